@@ -1,0 +1,381 @@
+"""The separation case: one pydantic schema, the single truth for the CLI, the engine and the service.
+
+Units are SI and carried in field names; angles at this edge are in degrees and named ``_deg``.
+Every physical scalar that can be dispersed is a :class:`Quantity`: a nominal value plus an
+optional tolerance.  A plain number is accepted wherever a ``Quantity`` is expected, so a case
+without tolerances reads as a list of numbers.
+
+Geometry convention (Jeyakumar & Nageswara Rao 2006, Fig. 2 and Sec. 2.3):
+lateral coordinates ``x_m``, ``y_m`` are along the body yaw (X) and pitch (Y) axes, measured from
+the vehicle's geometric (roll) axis; the axial coordinate is a *station* ``z_m`` measured aft from
+the vehicle reference point (nose cone), as in the paper's Table 2 ("Z (mm)").  The body roll
+axis +Z points forward, so a point at station ``s`` lies at body z = Z_CG - s (the paper's
+Z_M = L_MCG - M_AXIAL).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    field_validator,
+    model_validator,
+)
+
+#: Largest spring count and critical-point count a case may carry: bounded so no request can
+#: ask the engine for an unbounded amount of work per integration step.
+MAX_SPRINGS = 64
+MAX_CRITICAL_PAIRS = 32
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_default=True, allow_inf_nan=False)
+
+
+class Quantity(_Model):
+    """A dispersible scalar: nominal value, tolerance and the distribution the tolerance describes.
+
+    ``tolerance`` is a half-width: the paper's "1582.6 +- 16" is ``nominal=1582.6, tolerance=16``;
+    "3734 +- 10%" is ``nominal=3734, tolerance=10, tolerance_kind="percent"``.  By default the
+    tolerance is the 3-sigma value of a normal distribution (``sigma_level=3``): the paper's
+    statistics read that way (docs/validation.md, "what a tolerance means").  ``uniform`` means
+    the value is uniformly distributed on nominal +- tolerance; ``fixed`` means the tolerance is
+    recorded but the value is not dispersed.
+    """
+
+    nominal: Finite
+    tolerance: Finite = Field(0.0, ge=0.0, description="half-width, in the unit of the field or in percent")
+    tolerance_kind: Literal["absolute", "percent"] = "absolute"
+    distribution: Literal["normal", "uniform", "fixed"] = "normal"
+    sigma_level: Finite = Field(3.0, gt=0.0, description="how many standard deviations the tolerance stands for (normal)")
+
+    @property
+    def tolerance_abs(self) -> float:
+        """The tolerance half-width in the unit of the field."""
+        if self.tolerance_kind == "percent":
+            return abs(self.nominal) * self.tolerance / 100.0
+        return self.tolerance
+
+    @property
+    def sigma(self) -> float:
+        """Standard deviation of the distribution the tolerance stands for (0 if not dispersed)."""
+        if self.distribution == "fixed":
+            return 0.0
+        if self.distribution == "uniform":
+            return self.tolerance_abs / math.sqrt(3.0)
+        return self.tolerance_abs / self.sigma_level
+
+    @property
+    def dispersed(self) -> bool:
+        return self.sigma > 0.0
+
+
+def _as_quantity(v: object) -> object:
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return {"nominal": float(v)}
+    return v
+
+
+class _QuantityFields(_Model):
+    """Base for models whose ``Quantity`` fields may be given as plain numbers."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _numbers_to_quantities(cls, data: object) -> object:
+        if not isinstance(data, dict):
+            return data
+        out = dict(data)
+        for name, field in cls.model_fields.items():
+            if field.annotation is Quantity and name in out:
+                out[name] = _as_quantity(out[name])
+        return out
+
+
+def q(nominal: float, tolerance: float = 0.0, kind: str = "absolute") -> Quantity:
+    """Shorthand constructor used by examples and tests."""
+    return Quantity(nominal=nominal, tolerance=tolerance, tolerance_kind=kind)
+
+
+class Body(_QuantityFields):
+    """A rigid body: mass, CG location and inertia tensor about the CG in body axes.
+
+    Products of inertia follow the paper's eq (3): the tensor is
+    [[Ixx, -Ixy, -Ixz], [-Ixy, Iyy, -Iyz], [-Ixz, -Iyz, Izz]] with I_ij = integral of x_i x_j dm,
+    so a positive product of inertia enters the tensor with a minus sign.
+    """
+
+    mass_kg: Quantity = Field(description="mass, kg")
+    cg_x_m: Quantity = Field(description="CG offset along the yaw (X) axis from the geometric axis, m")
+    cg_y_m: Quantity = Field(description="CG offset along the pitch (Y) axis from the geometric axis, m")
+    cg_z_m: Quantity = Field(description="CG station, measured aft from the vehicle reference (nose), m")
+    ixx_kg_m2: Quantity = Field(description="moment of inertia about the yaw (X) axis, kg m^2")
+    iyy_kg_m2: Quantity = Field(description="moment of inertia about the pitch (Y) axis, kg m^2")
+    izz_kg_m2: Quantity = Field(description="moment of inertia about the roll (Z) axis, kg m^2")
+    ixy_kg_m2: Quantity = Field(q(0.0), description="product of inertia xy (eq 3 sign convention), kg m^2")
+    ixz_kg_m2: Quantity = Field(q(0.0), description="product of inertia xz (eq 3 sign convention), kg m^2")
+    iyz_kg_m2: Quantity = Field(q(0.0), description="product of inertia yz (eq 3 sign convention), kg m^2")
+
+    @model_validator(mode="after")
+    def _physical(self) -> Body:
+        if self.mass_kg.nominal <= 0.0:
+            raise ValueError("mass_kg: the mass must be positive")
+        check_inertia(
+            self.ixx_kg_m2.nominal, self.iyy_kg_m2.nominal, self.izz_kg_m2.nominal,
+            self.ixy_kg_m2.nominal, self.ixz_kg_m2.nominal, self.iyz_kg_m2.nominal,
+        )
+        return self
+
+    def inertia_tensor_kg_m2(self) -> np.ndarray:
+        """The 3x3 inertia tensor of eq (3), kg m^2."""
+        return inertia_tensor(
+            self.ixx_kg_m2.nominal, self.iyy_kg_m2.nominal, self.izz_kg_m2.nominal,
+            self.ixy_kg_m2.nominal, self.ixz_kg_m2.nominal, self.iyz_kg_m2.nominal,
+        )
+
+
+def inertia_tensor(ixx: float, iyy: float, izz: float, ixy: float, ixz: float, iyz: float) -> np.ndarray:
+    """Eq (3): the inertia tensor from moments and products of inertia (products enter negated)."""
+    return np.array([[ixx, -ixy, -ixz], [-ixy, iyy, -iyz], [-ixz, -iyz, izz]], dtype=float)
+
+
+def check_inertia(ixx: float, iyy: float, izz: float, ixy: float, ixz: float, iyz: float) -> None:
+    """Refuse a tensor no rigid body can have: it must be positive definite and its principal
+    moments must satisfy the triangle inequality (I1 + I2 >= I3 for every ordering)."""
+    if min(ixx, iyy, izz) <= 0.0:
+        raise ValueError("inertia: the moments of inertia must be positive")
+    eig = np.linalg.eigvalsh(inertia_tensor(ixx, iyy, izz, ixy, ixz, iyz))
+    if eig[0] <= 0.0:
+        raise ValueError(f"inertia: the tensor is not positive definite (principal moments {eig.tolist()})")
+    # Relative slack: a thin rod or flat plate sits exactly on the boundary.
+    if eig[0] + eig[1] < eig[2] * (1.0 - 1e-9):
+        raise ValueError(
+            "inertia: the principal moments violate the triangle inequality "
+            f"({eig[0]:.6g} + {eig[1]:.6g} < {eig[2]:.6g}); no rigid body has this tensor"
+        )
+
+
+class SpringOverride(_Model):
+    """Per-spring departures from the spring system's common values (0-based ``index``)."""
+
+    index: int = Field(ge=0, lt=MAX_SPRINGS)
+    enabled: bool = True
+    stiffness_n_per_m: Finite | None = Field(None, gt=0.0)
+    stroke_m: Finite | None = Field(None, gt=0.0)
+    radius_m: Finite | None = Field(None, ge=0.0)
+    azimuth_deg: Finite | None = None
+
+
+class SpringSystem(_QuantityFields):
+    """n helical compression springs at radius r_s and azimuth delta (Sec. 2.3, eqs 14-15).
+
+    Spring j sits at lateral position (r_s cos delta_j, -r_s sin delta_j) from the geometric axis
+    (the paper's convention, delta anticlockwise from P+).  Its seat on the ongoing body is at
+    station ``station_ongoing_m``, its seat on the spent body at ``station_spent_m``; the difference
+    is the compressed length, and the free length is the compressed length plus the stroke.
+    """
+
+    count: int = Field(12, ge=1, le=MAX_SPRINGS, description="number of springs")
+    model: Literal["paper", "contact"] = Field(
+        "paper",
+        description="paper: prescribed force kappa*xi*cos(w t) along each body's roll axis until the "
+        "quarter period (eqs 14-15); contact: push-only linear springs between the seats, force from "
+        "each spring's own compression along its own line of action",
+    )
+    stiffness_n_per_m: Quantity = Field(description="stiffness of each spring, N/m")
+    stroke_m: Quantity = Field(description="stroke (initial compression) of each spring, m")
+    radius_m: Quantity = Field(q(0.5), description="radial location of the springs from the geometric axis, m")
+    azimuths_deg: list[Finite] | None = Field(
+        None, description="azimuth of each spring, deg; default evenly spaced from first_azimuth_deg"
+    )
+    first_azimuth_deg: Finite = Field(0.0, description="azimuth of spring 0 when evenly spaced, deg")
+    station_ongoing_m: Finite = Field(description="station of the spring seats on the ongoing body, m")
+    station_spent_m: Finite = Field(description="station of the spring seats on the spent body, m")
+    overrides: list[SpringOverride] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _physical(self) -> SpringSystem:
+        if self.stiffness_n_per_m.nominal <= 0.0:
+            raise ValueError("stiffness_n_per_m: the spring stiffness must be positive")
+        if self.stroke_m.nominal <= 0.0:
+            raise ValueError("stroke_m: the stroke must be positive")
+        if self.radius_m.nominal < 0.0:
+            raise ValueError("radius_m: the spring radius cannot be negative")
+        if self.station_spent_m <= self.station_ongoing_m:
+            raise ValueError(
+                "station_spent_m: the spent body's seat must lie aft of the ongoing body's seat "
+                "(the difference is the compressed spring length)"
+            )
+        if self.azimuths_deg is not None and len(self.azimuths_deg) != self.count:
+            raise ValueError(f"azimuths_deg: {len(self.azimuths_deg)} azimuths given for {self.count} springs")
+        seen = set()
+        for o in self.overrides:
+            if o.index >= self.count:
+                raise ValueError(f"overrides: spring index {o.index} does not exist ({self.count} springs)")
+            if o.index in seen:
+                raise ValueError(f"overrides: spring {o.index} is overridden twice")
+            seen.add(o.index)
+        if not any(self.spring_enabled(j) for j in range(self.count)):
+            raise ValueError("overrides: at least one spring must be enabled")
+        return self
+
+    def _override(self, j: int) -> SpringOverride | None:
+        for o in self.overrides:
+            if o.index == j:
+                return o
+        return None
+
+    def spring_enabled(self, j: int) -> bool:
+        o = self._override(j)
+        return True if o is None else o.enabled
+
+    def azimuth_deg(self, j: int) -> float:
+        o = self._override(j)
+        if o is not None and o.azimuth_deg is not None:
+            return o.azimuth_deg
+        if self.azimuths_deg is not None:
+            return self.azimuths_deg[j]
+        return self.first_azimuth_deg + 360.0 * j / self.count
+
+    def spring_value(self, j: int, name: str) -> float:
+        """Nominal value of ``stiffness_n_per_m``, ``stroke_m`` or ``radius_m`` for spring j."""
+        o = self._override(j)
+        if o is not None and getattr(o, name) is not None:
+            return float(getattr(o, name))
+        return getattr(self, name).nominal
+
+
+class CriticalPoint(_Model):
+    x_m: Finite = Field(description="lateral offset along the yaw axis from the geometric axis, m")
+    y_m: Finite = Field(description="lateral offset along the pitch axis from the geometric axis, m")
+    z_m: Finite = Field(description="station, measured aft from the vehicle reference, m")
+
+
+class CriticalPair(_Model):
+    """A point on each body whose distance is tracked over the run (eq 20 between points)."""
+
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")
+    ongoing: CriticalPoint
+    spent: CriticalPoint
+
+
+class LaunchSite(_Model):
+    longitude_deg: Finite = Field(ge=-360.0, le=360.0, description="launch station longitude Theta, deg")
+    geodetic_latitude_deg: Finite = Field(ge=-90.0, le=90.0, description="geodetic latitude Phi_GD, deg")
+    azimuth_deg: Finite = Field(ge=-360.0, le=360.0, description="launch azimuth A_z, deg from north")
+
+
+class Earth(_Model):
+    """Earth model (Sec. 2.2); defaults are the paper's values."""
+
+    mu_m3_s2: Finite = Field(3.9860253e14, gt=0.0, description="gravitational parameter, m^3/s^2")
+    j2: Finite = 1.0827e-3
+    j3: Finite = -2.3e-6
+    j4: Finite = -1.8e-6
+    equatorial_radius_m: Finite = Field(6378165.6, gt=0.0)
+    polar_radius_m: Finite = Field(6356783.8, gt=0.0)
+    rotation_rate_rad_s: Finite = 7.29211e-5
+
+    @model_validator(mode="after")
+    def _physical(self) -> Earth:
+        if self.polar_radius_m > self.equatorial_radius_m:
+            raise ValueError("polar_radius_m: the polar radius cannot exceed the equatorial radius")
+        return self
+
+
+class MissionState(_QuantityFields):
+    """Trajectory state of the combined body at the separation instant (Table 1)."""
+
+    time_since_launch_s: Finite = Field(0.0, ge=0.0, description="time of separation since launch, s")
+    altitude_m: Finite | None = Field(None, description="altitude as quoted (informational; the engine derives it), m")
+    position_eci_m: tuple[Finite, Finite, Finite] = Field(description="ECI position of the combined CG, m")
+    velocity_eci_m_s: tuple[Finite, Finite, Finite] | None = Field(
+        None,
+        description="ECI velocity of the combined CG, m/s; used only to move the point where gravity is "
+        "evaluated. The paper gives none: omitted, gravity is evaluated about the separation point",
+    )
+    r_deg_s: Quantity = Field(q(0.0), description="initial yaw body rate r, deg/s")
+    q_deg_s: Quantity = Field(q(0.0), description="initial pitch body rate q, deg/s")
+    p_deg_s: Quantity = Field(q(0.0), description="initial roll body rate p, deg/s")
+    psi_deg: Quantity = Field(q(0.0), description="initial yaw attitude psi0 w.r.t. LPI, deg")
+    theta_deg: Quantity = Field(q(0.0), description="initial pitch attitude theta0 w.r.t. LPI, deg")
+    phi_deg: Quantity = Field(q(0.0), description="initial roll attitude phi0 w.r.t. LPI, deg")
+    disturbance_rate_deg_s: Quantity = Field(
+        q(0.0), description="body rate added to both bodies by the separation-system disturbance, deg/s"
+    )
+    disturbance_axis: tuple[Finite, Finite, Finite] = Field(
+        (1.0, 0.0, 0.0), description="body axis along which the disturbance rate acts (normalised)"
+    )
+
+    @field_validator("position_eci_m")
+    @classmethod
+    def _above_ground(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if math.sqrt(sum(c * c for c in v)) < 6.0e6:
+            raise ValueError("position_eci_m: the position lies inside the Earth")
+        return v
+
+    @field_validator("disturbance_axis")
+    @classmethod
+    def _unit_axis(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        n = math.sqrt(sum(c * c for c in v))
+        if n == 0.0:
+            raise ValueError("disturbance_axis: the axis cannot be the zero vector")
+        return (v[0] / n, v[1] / n, v[2] / n)
+
+    @model_validator(mode="after")
+    def _not_gimbal_locked(self) -> MissionState:
+        if abs(math.cos(math.radians(self.psi_deg.nominal))) < 1e-6:
+            raise ValueError("psi_deg: yaw attitude of +-90 deg is the singularity of eq (6)")
+        return self
+
+
+class Integration(_Model):
+    """How the equations are integrated (Sec. 4): fixed-step RK4 on time normalised by the
+    spring quarter period."""
+
+    step: Finite = Field(
+        0.02, gt=1e-5, le=0.5,
+        description="RK4 step in units of the spring quarter period (the paper uses 0.001); "
+        "the default comes from the convergence study in docs/validation.md",
+    )
+    coast_duration_s: Finite = Field(0.0, ge=0.0, le=600.0, description="coast after spring release (springs off, gravity on), s")
+    output_every: int = Field(1, ge=1, le=100000, description="keep every n-th step in the time histories")
+    gravity: bool = Field(True, description="apply J2-J4 gravity (eqs 7-8, 11-12)")
+    gravity_moment: bool = Field(True, description="apply the gravity-gradient moment (eq 13, see docs)")
+
+
+class Bodies(_Model):
+    ongoing: Body = Field(description="the ongoing body (M, the satellite)")
+    spent: Body = Field(description="the spent (separating) body (S)")
+
+
+class SeparationCase(_Model):
+    """Everything the engine needs for one separation analysis."""
+
+    name: str = Field("case", min_length=1, max_length=200)
+    description: str = Field("", max_length=10000)
+    mission: MissionState
+    launch_site: LaunchSite
+    earth: Earth = Field(default_factory=Earth)
+    bodies: Bodies
+    springs: SpringSystem
+    critical_pairs: list[CriticalPair] = Field(default_factory=list, max_length=MAX_CRITICAL_PAIRS)
+    integration: Integration = Field(default_factory=Integration)
+    spring_tolerances: Literal["shared", "independent"] = Field(
+        "shared",
+        description="shared: one stiffness/stroke draw for all springs (the paper's reading); "
+        "independent: each spring dispersed on its own",
+    )
+
+    @model_validator(mode="after")
+    def _unique_pairs(self) -> SeparationCase:
+        names = [p.name for p in self.critical_pairs]
+        if len(names) != len(set(names)):
+            raise ValueError("critical_pairs: names must be unique")
+        return self

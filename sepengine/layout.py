@@ -1,0 +1,72 @@
+"""Array layout shared by the case packer, the kernel and the outputs.
+
+A batch of cases is three float64 arrays with a leading batch axis:
+
+* ``params``  (B, N_PARAMS): scalar physical parameters, SI units, angles in radians;
+* ``springs`` (B, n_springs, N_SPRING): one row per spring;
+* ``points``  (B, n_pairs, 6): critical-point pairs (ongoing x, y, station; spent x, y, station).
+
+The state of one case is 24 numbers, 12 per body (the paper's 12 dof, Sec. 2.1), ongoing body
+first: body-axis velocity relative to the CBI frame (m/s), CBI position of the CG (m), body rates
+r, q, p (rad/s), Euler angles psi, theta, phi w.r.t. the LPI frame (rad).
+"""
+
+from __future__ import annotations
+
+# --- state, per body -----------------------------------------------------------------------
+VX, VY, VZ, X, Y, Z, R, Q, P, PSI, THETA, PHI = range(12)
+N_BODY_STATE = 12
+N_STATE = 2 * N_BODY_STATE
+ONGOING, SPENT = 0, 1
+BODY_NAMES = ("ongoing", "spent")
+DOF_NAMES = (
+    "v_x_m_s", "v_y_m_s", "v_z_m_s", "x_m", "y_m", "z_m",
+    "r_deg_s", "q_deg_s", "p_deg_s", "psi_deg", "theta_deg", "phi_deg",
+)
+
+# --- scalar parameters ----------------------------------------------------------------------
+# per body b, offset BODY0 + b * N_BODY_PARAMS
+B_MASS, B_CGX, B_CGY, B_CGZ, B_IXX, B_IYY, B_IZZ, B_IXY, B_IXZ, B_IYZ = range(10)
+N_BODY_PARAMS = 10
+BODY0 = 0
+_m = BODY0 + 2 * N_BODY_PARAMS
+(
+    R0, Q0, P0,  # initial body rates, rad/s
+    PSI0, THETA0, PHI0,  # initial attitude w.r.t. LPI, rad
+    DIST_RATE,  # separation-system disturbance rate, rad/s
+    DIST_AX, DIST_AY, DIST_AZ,  # unit body axis of the disturbance
+    RX, RY, RZ,  # ECI position of the combined CG, m
+    VX_ECI, VY_ECI, VZ_ECI,  # ECI velocity of the combined CG (0 = frozen), m/s
+    LON, LAT_GD, AZ,  # launch site longitude, geodetic latitude, azimuth, rad
+    MU, J2, J3, J4, RE, RP, OMEGA_E,  # Earth
+    GRAVITY_ON, GRAVITY_MOMENT_ON, SPRING_MODEL, COAST_S,  # options
+) = range(_m, _m + 30)
+N_PARAMS = _m + 30
+
+SPRING_MODEL_PAPER = 0.0
+SPRING_MODEL_CONTACT = 1.0
+
+# --- per spring -----------------------------------------------------------------------------
+S_K, S_XI, S_RADIUS, S_AZ, S_STATION_M, S_STATION_S, S_ENABLED = range(7)
+N_SPRING = 7
+
+# --- kernel result codes ------------------------------------------------------------------------
+STATUS_OK = 0
+STATUS_NONFINITE = 1
+STATUS_GIMBAL = 2
+STATUS_NO_RELEASE = 3
+STATUS_EVENT = 4
+STATUS_MESSAGES = {
+    STATUS_OK: "ok",
+    STATUS_NONFINITE: "the state became non-finite (the integration diverged)",
+    STATUS_GIMBAL: "yaw attitude reached +-90 deg, the singularity of the Euler kinematics (eq 6)",
+    STATUS_NO_RELEASE: "the springs did not release within 50 quarter periods",
+    STATUS_EVENT: "a spring release could not be located within the step",
+}
+STATUS_NAMES = {
+    STATUS_OK: "ok",
+    STATUS_NONFINITE: "diverged",
+    STATUS_GIMBAL: "gimbal_lock",
+    STATUS_NO_RELEASE: "no_release",
+    STATUS_EVENT: "event_failure",
+}

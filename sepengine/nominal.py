@@ -1,0 +1,110 @@
+"""The nominal run of one case: the JSON-ready report shared by ``sepengine run --json`` and the
+service's ``results`` (same keys, same numbers)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from . import layout as L
+from .batch import pack
+from .case import SeparationCase
+from .frames import position_geodesy
+from .results import history_table, outputs, release_outputs
+from .separation import history_capacity, simulate
+from .springs import quarter_period_s, reduced_mass_kg
+
+#: Largest time history one nominal run keeps (rows of 25 floats).
+MAX_HISTORY_ROWS = 200_000
+
+_DEG = 180.0 / math.pi
+
+
+def _f(x: float) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _state(o: dict[str, np.ndarray], body: str) -> dict[str, float | None]:
+    return {name: _f(o[f"{body}.{name}"][0]) for name in L.DOF_NAMES}
+
+
+def run_nominal(case: SeparationCase, *, history: bool = True) -> dict[str, Any]:
+    """Integrate the nominal case; return status, metrics, final/release states and (optionally)
+    the decimated time history as columns."""
+    arrays = pack(case)
+    integ = case.integration
+    names = [p.name for p in case.critical_pairs]
+    rows = 0
+    if history:
+        tq = float(quarter_period_s(arrays.springs[:, :, L.S_K], arrays.springs[:, :, L.S_ENABLED],
+                                    reduced_mass_kg(arrays.params[:, L.B_MASS],
+                                                    arrays.params[:, L.N_BODY_PARAMS + L.B_MASS]))[0])
+        rows = history_capacity(integ.step, integ.coast_duration_s / tq, integ.output_every, case.springs.count)
+        if rows > MAX_HISTORY_ROWS:
+            raise ValueError(
+                f"integration.output_every: the time history would hold {rows} rows (limit {MAX_HISTORY_ROWS}); "
+                "raise output_every or shorten the coast"
+            )
+    res = simulate(arrays.params, arrays.springs, arrays.points, integ.step, integ.output_every, rows)
+    code = int(res.status[0])
+    out = outputs(arrays.params, res, names)
+    rel = release_outputs(arrays.params, res)
+    m = case.mission
+    geo = position_geodesy(np.array([m.position_eci_m]), np.array([m.time_since_launch_s]),
+                           np.array([case.earth.equatorial_radius_m]), np.array([case.earth.polar_radius_m]),
+                           np.array([case.earth.rotation_rate_rad_s]))
+    metrics: dict[str, Any] = {
+        "relative_velocity_m_s": _f(out["relative_velocity_m_s"][0]),
+        "relative_distance_m": _f(out["relative_distance_m"][0]),
+        "initial_distance_m": _f(out["initial_distance_m"][0]),
+        "gap_m": _f(out["gap_m"][0]),
+        "interface_opening_m": _f(out["interface_opening_m"][0]) if "interface_opening_m" in out else None,
+        "quarter_period_s": _f(out["quarter_period_s"][0]),
+        "release_time_s": _f(out["release_time_s"][0]),
+        "end_time_s": _f(out["end_time_s"][0]),
+        "body_rate_deg_s": {b: _f(out[f"body_rate_deg_s.{b}"][0]) for b in L.BODY_NAMES},
+        "at_release": {
+            "relative_velocity_m_s": _f(rel["relative_velocity_m_s"][0]),
+            "relative_distance_m": _f(rel["relative_distance_m"][0]),
+            "body_rate_deg_s": {b: _f(rel[f"body_rate_deg_s.{b}"][0]) for b in L.BODY_NAMES},
+        },
+        "recontact": bool(res.recontact[0]),
+        "critical_points": {
+            n: {
+                "initial_m": _f(out[f"clearance.{n}.initial_m"][0]),
+                "release_m": _f(out[f"clearance.{n}.release_m"][0]),
+                "min_m": _f(out[f"clearance.{n}.min_m"][0]),
+                "min_time_s": _f(out[f"clearance.{n}.min_time_s"][0]),
+            }
+            for n in names
+        },
+        "separation_point": {
+            "altitude_m": _f(geo["altitude_m"][0]),
+            "geodetic_latitude_deg": _f(geo["geodetic_latitude_rad"][0] * _DEG),
+            "earth_longitude_deg": _f(geo["earth_longitude_rad"][0] * _DEG),
+        },
+    }
+    report: dict[str, Any] = {
+        "case": case.name,
+        "method": "nominal",
+        "status": L.STATUS_NAMES[code],
+        "reason": None if code == L.STATUS_OK else L.STATUS_MESSAGES[code],
+        "engine": {
+            "version": __version__,
+            "spring_model": case.springs.model,
+            "step": integ.step,
+            "steps": int(res.steps[0]),
+            "events": int(res.events[0]),
+        },
+        "metrics": metrics,
+        "final_state": {b: _state(out, b) for b in L.BODY_NAMES},
+        "release_state": {b: _state(rel, b) for b in L.BODY_NAMES},
+    }
+    if history and code == L.STATUS_OK:
+        table = history_table(arrays.params, res, 0)
+        report["timeseries"] = {k: [float(x) for x in v] for k, v in table.items()}
+    return report

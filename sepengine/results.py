@@ -1,0 +1,116 @@
+"""Physical outputs of a batch run, in the CBI frame (Jeyakumar & Nageswara Rao 2006, eqs 18-20).
+
+``outputs`` maps every named output to a (B,) array, the vocabulary shared by the nominal report,
+the statistics and the comparisons:
+
+* ``ongoing.<dof>`` / ``spent.<dof>`` - the 12 dof of each body at the end of the run: velocity
+  and position of the CG in CBI axes, body rates r, q, p (deg/s), Euler angles w.r.t. LPI (deg);
+* ``body_rate_deg_s.<body>`` - |omega| (eq 18);
+* ``relative_velocity_m_s`` - v_R (eq 19); ``relative_distance_m`` - d_R between the CGs (eq 20);
+* ``initial_distance_m``, ``gap_m`` (d_R at spring release minus d_R at t = 0, the paper's "gap"),
+  ``interface_opening_m`` (smallest increase of a spring's seat distance at release),
+  ``quarter_period_s``, ``release_time_s``;
+* ``clearance.<pair>.min_m`` / ``.min_time_s`` / ``.release_m`` / ``.initial_m`` for each critical pair.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import layout as L
+from .frames import t_cbi_to_body
+from .separation import BatchResult
+
+_DEG = 180.0 / math.pi
+
+
+def _cbi_velocity(y: np.ndarray, params: np.ndarray, b: int) -> np.ndarray:
+    o = 12 * b
+    t = t_cbi_to_body(y[:, o + L.PSI], y[:, o + L.THETA], y[:, o + L.PHI],
+                      params[:, L.PSI0], params[:, L.THETA0], params[:, L.PHI0])
+    return np.einsum("bji,bj->bi", t, y[:, o:o + 3])
+
+
+def dof(y: np.ndarray, params: np.ndarray) -> dict[str, np.ndarray]:
+    """The 12 dof of both bodies in output units from states (B, 24)."""
+    out: dict[str, np.ndarray] = {}
+    for b, body in enumerate(L.BODY_NAMES):
+        o = 12 * b
+        v = _cbi_velocity(y, params, b)
+        vals = [v[:, 0], v[:, 1], v[:, 2], y[:, o + L.X], y[:, o + L.Y], y[:, o + L.Z]]
+        vals += [y[:, o + i] * _DEG for i in (L.R, L.Q, L.P, L.PSI, L.THETA, L.PHI)]
+        for name, val in zip(L.DOF_NAMES, vals):
+            out[f"{body}.{name}"] = val
+    return out
+
+
+def _relative(y: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    dv = _cbi_velocity(y, params, 0) - _cbi_velocity(y, params, 1)
+    dr = y[:, L.X:L.Z + 1] - y[:, 12 + L.X:12 + L.Z + 1]
+    return np.linalg.norm(dv, axis=1), np.linalg.norm(dr, axis=1)
+
+
+def outputs(params: np.ndarray, result: BatchResult, pair_names: list[str] | tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Every named output (see module doc) for a batch, (B,) arrays; NaN where a case failed."""
+    y = result.y_final
+    out = dof(y, params)
+    for b, body in enumerate(L.BODY_NAMES):
+        o = 12 * b
+        out[f"body_rate_deg_s.{body}"] = np.linalg.norm(y[:, o + L.R:o + L.P + 1], axis=1) * _DEG  # eq (18)
+    v_r, d_r = _relative(y, params)
+    _, d_0 = _relative(result.y0, params)
+    _, d_rel = _relative(result.y_release, params)
+    out["relative_velocity_m_s"] = v_r  # eq (19)
+    out["relative_distance_m"] = d_r  # eq (20)
+    out["initial_distance_m"] = d_0
+    out["gap_m"] = d_rel - d_0
+    enabled = np.ones_like(result.seat_opening_m, dtype=bool)
+    if result.seat_opening_m.shape[1]:
+        out["interface_opening_m"] = np.min(np.where(enabled, result.seat_opening_m, np.inf), axis=1)
+    out["quarter_period_s"] = result.quarter_period_s
+    out["release_time_s"] = result.release_time_s
+    out["end_time_s"] = result.final_time_s
+    for k, name in enumerate(pair_names):
+        out[f"clearance.{name}.initial_m"] = result.pairs[:, k, 0]
+        out[f"clearance.{name}.release_m"] = result.pairs[:, k, 1]
+        out[f"clearance.{name}.min_m"] = result.pairs[:, k, 2]
+        out[f"clearance.{name}.min_time_s"] = result.pairs[:, k, 3]
+    bad = result.status != L.STATUS_OK
+    if bad.any():
+        for v in out.values():
+            v[bad] = np.nan
+    return out
+
+
+def release_outputs(params: np.ndarray, result: BatchResult) -> dict[str, np.ndarray]:
+    """The 12 dof and eqs (18)-(20) at the spring-release instant, (B,) arrays."""
+    y = result.y_release
+    out = dof(y, params)
+    for b, body in enumerate(L.BODY_NAMES):
+        o = 12 * b
+        out[f"body_rate_deg_s.{body}"] = np.linalg.norm(y[:, o + L.R:o + L.P + 1], axis=1) * _DEG
+    v_r, d_r = _relative(y, params)
+    out["relative_velocity_m_s"] = v_r
+    out["relative_distance_m"] = d_r
+    return out
+
+
+def history_table(params: np.ndarray, result: BatchResult, i: int) -> dict[str, np.ndarray]:
+    """Decimated time history of case i: time, 12 dof per body (output units), v_R, d_R, |omega|."""
+    if result.history is None or result.history_len is None:
+        raise ValueError("the run kept no history")
+    n = int(result.history_len[i])
+    h = result.history[i, :n]
+    pr = np.repeat(params[i:i + 1], n, axis=0)
+    y = h[:, 1:]
+    table = {"t_s": h[:, 0]}
+    table.update(dof(y, pr))
+    v_r, d_r = _relative(y, pr)
+    table["relative_velocity_m_s"] = v_r
+    table["relative_distance_m"] = d_r
+    for b, body in enumerate(L.BODY_NAMES):
+        o = 12 * b
+        table[f"body_rate_deg_s.{body}"] = np.linalg.norm(y[:, o + L.R:o + L.P + 1], axis=1) * _DEG
+    return table

@@ -1,0 +1,92 @@
+"""Helical compression springs between the two bodies (Jeyakumar & Nageswara Rao 2006, Sec. 2.3,
+eqs 14-17).
+
+Two models:
+
+* ``paper`` - eqs (14)-(15): spring j pushes each body along that body's own roll axis with the
+  prescribed force kappa_j xi_j cos(w t), w = sqrt(sum_j kappa_j / m*), m* = m_M m_S / (m_M + m_S),
+  until the quarter period t_q = pi / (2 w); its moment is r_Sj x F_Sj about each CG.  The paper
+  writes f_S = (1/2 pi) sqrt(n kappa / m*) and cos(f_S t); we read the argument as the angular
+  frequency, the only reading under which the force vanishes at the "1/4th of the period" where
+  the paper stops (docs/validation.md).  This is exactly the force history of the ideal 1-D
+  two-body spring oscillator.
+* ``contact`` - each spring is a push-only linear spring between its seat on the ongoing body and
+  its seat on the spent body: force kappa_j (L_free_j - L_j) along the line joining the seats while
+  the spring is compressed, none once it reaches its free length.  Equal and opposite on the two
+  bodies and along the line joining the points of application, it conserves linear and angular
+  momentum exactly.
+
+Spring seat geometry (Sec. 2.3): lateral position (r_s cos delta, -r_s sin delta) from the geometric
+axis, at the seat station; relative to a CG at (X, Y, station Z) the body-axis arm is
+(r_s cos delta - X, -r_s sin delta - Y, Z - station).  Units: N/m, m, kg, s, rad.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def reduced_mass_kg(mass_ongoing_kg: np.ndarray, mass_spent_kg: np.ndarray) -> np.ndarray:
+    """m* = m_M m_S / (m_M + m_S) (Sec. 2.3), kg, batch."""
+    a = np.asarray(mass_ongoing_kg, float)
+    b = np.asarray(mass_spent_kg, float)
+    return a * b / (a + b)
+
+
+def angular_frequency_rad_s(stiffness_n_per_m: np.ndarray, enabled: np.ndarray, reduced_mass: np.ndarray) -> np.ndarray:
+    """w = sqrt(sum_j kappa_j / m*) over the enabled springs, rad/s; stiffness (B, n), m* (B,)."""
+    k = np.sum(np.asarray(stiffness_n_per_m, float) * (np.asarray(enabled) > 0.5), axis=-1)
+    return np.sqrt(k / np.asarray(reduced_mass, float))
+
+
+def quarter_period_s(stiffness_n_per_m: np.ndarray, enabled: np.ndarray, reduced_mass: np.ndarray) -> np.ndarray:
+    """t_q = pi / (2 w), the spring relaxation time of Sec. 4, s, batch (B,)."""
+    return 0.5 * math.pi / angular_frequency_rad_s(stiffness_n_per_m, enabled, reduced_mass)
+
+
+def seat_arms_body_m(radius_m: np.ndarray, azimuth_rad: np.ndarray, seat_station_m: np.ndarray,
+                     cg_x_m: np.ndarray, cg_y_m: np.ndarray, cg_z_m: np.ndarray) -> np.ndarray:
+    """Body-axis position of each spring seat relative to the body CG (the r_Sj of eq 15), m.
+
+    radius, azimuth, station: (B, n); CG: (B,).  Returns (B, n, 3)."""
+    r = np.asarray(radius_m, float)
+    a = np.asarray(azimuth_rad, float)
+    return np.stack(
+        [
+            r * np.cos(a) - np.asarray(cg_x_m, float)[:, None],
+            -r * np.sin(a) - np.asarray(cg_y_m, float)[:, None],
+            np.asarray(cg_z_m, float)[:, None] - np.asarray(seat_station_m, float),
+        ],
+        axis=-1,
+    )
+
+
+def paper_force_moment(t_s: np.ndarray, omega_rad_s: np.ndarray, stiffness_n_per_m: np.ndarray,
+                       stroke_m: np.ndarray, enabled: np.ndarray, arms_m: np.ndarray,
+                       sign: float) -> tuple[np.ndarray, np.ndarray]:
+    """Eqs (14)-(15) for one body: F_S = sum_j F_Sj, M_S = sum_j r_Sj x F_Sj, body axes (B, 3).
+
+    F_Sj = sign kappa_j xi_j cos(w t) k for t below the quarter period, zero after; ``sign`` is +1
+    for the ongoing body (pushed forward) and -1 for the spent body."""
+    t = np.asarray(t_s, float)
+    w = np.asarray(omega_rad_s, float)
+    c = np.where(w * t < 0.5 * math.pi, np.cos(w * t), 0.0)
+    fz = sign * np.asarray(stiffness_n_per_m) * np.asarray(stroke_m) * (np.asarray(enabled) > 0.5) * c[:, None]
+    f = np.zeros(fz.shape + (3,))
+    f[..., 2] = fz
+    return f.sum(axis=1), np.cross(np.asarray(arms_m, float), f).sum(axis=1)
+
+
+def contact_force_cbi(seat_ongoing_cbi_m: np.ndarray, seat_spent_cbi_m: np.ndarray,
+                      stiffness_n_per_m: np.ndarray, free_length_m: np.ndarray,
+                      engaged: np.ndarray) -> np.ndarray:
+    """Contact model: force on the ongoing body's seat from each spring, CBI axes, (B, n, 3).
+
+    kappa (L_free - L) along the unit vector from the spent seat to the ongoing seat, for engaged
+    springs; the spent body's seat gets the opposite force."""
+    d = np.asarray(seat_ongoing_cbi_m, float) - np.asarray(seat_spent_cbi_m, float)
+    length = np.linalg.norm(d, axis=-1)
+    f = np.asarray(stiffness_n_per_m) * (np.asarray(free_length_m) - length) * (np.asarray(engaged) > 0.5)
+    return (f / length)[..., None] * d
