@@ -1,0 +1,97 @@
+"""The optimised separation kernel reproduces the reference outputs of the original kernel.
+
+reference.npz was written by bench/make_reference.py on the kernel of commit 9961f22 (before any
+performance work).  Every float output must agree to 1e-12 of its column's magnitude (the largest
+|value| of that output component over the scenario), NaNs must sit in the same places, and every
+integer output (status, events, steps, recontact, history length) must be identical.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sepengine.separation import rhs, simulate
+
+REF = Path(__file__).with_name("reference.npz")
+RTOL = 1e-12
+_data = np.load(REF)
+SCENARIOS = sorted({k.split("/")[0] for k in _data.files})
+FLOAT_FIELDS = ("y0", "y_release", "y_final", "quarter_period_s", "release_time_s", "final_time_s", "pairs",
+                "seat_opening_m")
+INT_FIELDS = ("status", "recontact", "events", "steps")
+
+
+def _inputs(name):
+    step, every, rows = _data[f"{name}/config"]
+    return (_data[f"{name}/params"], _data[f"{name}/springs"], _data[f"{name}/points"], float(step), int(every),
+            int(rows))
+
+
+def _close(new: np.ndarray, old: np.ndarray, what: str) -> None:
+    assert new.shape == old.shape, what
+    np.testing.assert_array_equal(np.isnan(new), np.isnan(old), err_msg=f"{what}: NaN pattern")
+    if old.size == 0:
+        return
+    axes = (0,) if old.ndim <= 2 else tuple(range(old.ndim - 1))
+    scale = np.nanmax(np.abs(old), axis=axes, keepdims=True)
+    scale = np.where(scale > 0.0, scale, 1.0)
+    err = np.where(np.isnan(old), 0.0, np.abs(new - old)) / scale
+    worst = float(np.max(err))
+    assert worst <= RTOL, f"{what}: max error {worst:.3g} of the column scale (limit {RTOL:g})"
+
+
+@pytest.fixture(scope="module")
+def results():
+    out = {}
+    for name in SCENARIOS:
+        p, s, pts, step, every, rows = _inputs(name)
+        out[name] = simulate(p, s, pts, step, every, rows)
+    return out
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_float_outputs(results, name):
+    r = results[name]
+    for f in FLOAT_FIELDS:
+        _close(np.asarray(getattr(r, f), float), _data[f"{name}/{f}"], f"{name}/{f}")
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_discrete_outputs(results, name):
+    r = results[name]
+    for f in INT_FIELDS:
+        np.testing.assert_array_equal(getattr(r, f), _data[f"{name}/{f}"], err_msg=f"{name}/{f}")
+
+
+@pytest.mark.parametrize("name", [n for n in SCENARIOS if f"{n}/history" in _data.files])
+def test_history(results, name):
+    r = results[name]
+    n_old = _data[f"{name}/history_len"]
+    np.testing.assert_array_equal(r.history_len, n_old)
+    old = _data[f"{name}/history"]
+    mask = np.arange(old.shape[1])[None, :] < n_old[:, None]
+    _close(np.where(mask[..., None], r.history, 0.0), np.where(mask[..., None], old, 0.0), f"{name}/history")
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_rhs(name):
+    """The public rhs() (the kernel's own right-hand side) at the initial and the release states."""
+    p, s, *_ = _inputs(name)
+    _close(rhs(0.0, _data[f"{name}/y0"], p, s), _data[f"{name}/rhs_t0"], f"{name}/rhs_t0")
+    _close(rhs(0.05, _data[f"{name}/y_release"], p, s), _data[f"{name}/rhs_mid"], f"{name}/rhs_mid")
+
+
+def test_batch_order_and_chunking_do_not_matter():
+    """A case's result does not depend on its batch neighbours or on where the batch is split."""
+    p, s, pts, step, every, rows = _inputs("batch64")
+    full = simulate(p, s, pts, step, every, rows)
+    idx = np.arange(p.shape[0])[::-1]
+    rev = simulate(p[idx], s[idx], pts[idx], step, every, rows)
+    np.testing.assert_array_equal(rev.y_final[idx], full.y_final)
+    np.testing.assert_array_equal(rev.pairs[idx], full.pairs)
+    one = simulate(p[5:6], s[5:6], pts[5:6], step, every, rows)
+    np.testing.assert_array_equal(one.y_final[0], full.y_final[5])
+    np.testing.assert_array_equal(one.history[0, :one.history_len[0]], full.history[5, :full.history_len[5]])
