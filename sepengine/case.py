@@ -379,3 +379,21 @@ class SeparationCase(_Model):
         if len(names) != len(set(names)):
             raise ValueError("critical_pairs: names must be unique")
         return self
+
+
+def validation_problems(err: object) -> list[dict[str, str]]:
+    """The problems of a pydantic ``ValidationError`` as ``{field, reason}`` with dotted field paths.
+
+    Physics checks made by a model validator name their field at the start of the message
+    ("mass_kg: the mass must be positive"); that name is joined to the model's location so every
+    problem names the exact field (``bodies.ongoing.mass_kg``)."""
+    out = []
+    for e in err.errors():  # type: ignore[attr-defined]
+        loc = [str(p) for p in e.get("loc", ()) if p != "__root__"]
+        msg = str(e.get("msg", "invalid")).removeprefix("Value error, ")
+        head, sep, rest = msg.partition(": ")
+        if sep and head.replace("_", "").isalnum() and " " not in head:
+            loc.append(head)
+            msg = rest
+        out.append({"field": ".".join(loc) or "case", "reason": msg})
+    return out

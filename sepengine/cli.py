@@ -1,0 +1,259 @@
+"""The ``sepengine`` command line: the package's edge (files, terminal, exit codes).
+
+Exit codes a pipeline can act on: 0 success, 2 bad input, 3 the run failed numerically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, NoReturn
+
+import yaml
+from pydantic import ValidationError
+
+from . import __version__
+
+EXIT_OK, EXIT_BAD_INPUT, EXIT_RUN_FAILED, EXIT_UNREACHABLE = 0, 2, 3, 4
+
+
+class BadInput(Exception):
+    """Input the CLI refuses; the message names the field."""
+
+
+def format_validation_error(err: ValidationError) -> str:
+    """One line naming each problem's field path and reason."""
+    from .case import validation_problems
+
+    return "; ".join(f"{p['field']}: {p['reason']}" for p in validation_problems(err))
+
+
+def load_document(source: str) -> Any:
+    """A JSON or YAML document from a path, or from stdin for ``-``."""
+    try:
+        text = sys.stdin.read() if source == "-" else Path(source).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise BadInput(f"{source}: cannot read ({exc.strerror})") from exc
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        try:
+            return yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise BadInput(f"{source}: neither valid JSON nor YAML ({str(exc).splitlines()[0]})") from exc
+
+
+def load_case(source: str):  # -> SeparationCase
+    from .case import SeparationCase
+
+    doc = load_document(source)
+    if not isinstance(doc, dict):
+        raise BadInput(f"{source}: a case must be a JSON/YAML object")
+    try:
+        return SeparationCase.model_validate(doc)
+    except ValidationError as exc:
+        raise BadInput(format_validation_error(exc)) from exc
+
+
+def _json(obj: Any) -> str:
+    return json.dumps(obj, indent=2, allow_nan=False)
+
+
+def _fmt(x: Any, digits: int = 6) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}" if math.isfinite(x) else str(x)
+    return str(x)
+
+
+def _print_run(report: dict[str, Any]) -> None:
+    m = report["metrics"]
+    print(f"case {report['case']}   status {report['status']}" + (f" ({report['reason']})" if report["reason"] else ""))
+    eng = report["engine"]
+    print(f"spring model {eng['spring_model']}, step {eng['step']} quarter periods, {eng['steps']} steps")
+    rows = [
+        ("quarter period", m["quarter_period_s"], "s"),
+        ("release time", m["release_time_s"], "s"),
+        ("relative velocity v_R (eq 19)", m["relative_velocity_m_s"], "m/s"),
+        ("relative distance d_R (eq 20)", m["relative_distance_m"], "m"),
+        ("initial CG distance", m["initial_distance_m"], "m"),
+        ("gap at release", m["gap_m"], "m"),
+        ("|omega| ongoing (eq 18)", m["body_rate_deg_s"]["ongoing"], "deg/s"),
+        ("|omega| spent (eq 18)", m["body_rate_deg_s"]["spent"], "deg/s"),
+    ]
+    for label, val, unit in rows:
+        print(f"  {label:32s} {_fmt(val):>14s} {unit}")
+    for name, cp in m.get("critical_points", {}).items():
+        print(f"  clearance {name:22s} min {_fmt(cp['min_m'])} m at {_fmt(cp['min_time_s'])} s")
+    print(f"\n  {'dof':12s} {'ongoing':>14s} {'spent':>14s}   (CBI frame; rates body axes; angles w.r.t. LPI)")
+    fs = report["final_state"]
+    for k in fs["ongoing"]:
+        print(f"  {k:12s} {_fmt(fs['ongoing'][k]):>14s} {_fmt(fs['spent'][k]):>14s}")
+
+
+def _cmd_example(args: argparse.Namespace) -> int:
+    from .examples import EXAMPLES
+
+    if args.name not in EXAMPLES:
+        raise BadInput(f"name: unknown example {args.name!r} (known: {', '.join(sorted(EXAMPLES))})")
+    print(_json(EXAMPLES[args.name]().model_dump(mode="json")))
+    return EXIT_OK
+
+
+def _write_timeseries(path: str, ts: dict[str, list[float]]) -> None:
+    cols = list(ts)
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(",".join(cols) + "\n")
+        for row in zip(*(ts[c] for c in cols)):
+            fh.write(",".join(repr(v) for v in row) + "\n")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .nominal import run_nominal
+
+    case = load_case(args.case)
+    try:
+        report = run_nominal(case, history=bool(args.timeseries))
+    except ValueError as exc:
+        raise BadInput(str(exc)) from exc
+    ts = report.pop("timeseries", None)
+    if args.timeseries and ts is not None:
+        _write_timeseries(args.timeseries, ts)
+    if args.json:
+        print(_json(report))
+    else:
+        _print_run(report)
+    return EXIT_OK if report["status"] == "ok" else EXIT_RUN_FAILED
+
+
+def _cmd_converge(args: argparse.Namespace) -> int:
+    from .convergence import convergence_study
+
+    case = load_case(args.case)
+    steps = tuple(args.steps) if args.steps else None
+    study = convergence_study(case, steps=steps) if steps else convergence_study(case)
+    if args.json:
+        print(_json(study))
+        return EXIT_OK
+    rows = study.get("rows", [])
+    if rows:
+        cols = [c for c in rows[0] if c != "step"]
+        print("step      " + " ".join(f"{c:>12s}" for c in cols))
+        for r in rows:
+            print(f"{r['step']:<9g} " + " ".join(f"{_fmt(r[c], 7):>12s}" for c in cols))
+    for k, v in study.items():
+        if k != "rows":
+            print(f"{k}: {v}")
+    return EXIT_OK
+
+
+class _Progress:
+    """A one-line progress bar on stderr, drawn only when stderr is a terminal."""
+
+    def __init__(self) -> None:
+        self.enabled = sys.stderr.isatty()
+
+    def __call__(self, fraction: float) -> None:
+        if self.enabled:
+            n = int(40 * max(0.0, min(1.0, fraction)))
+            sys.stderr.write(f"\r[{'#' * n}{'.' * (40 - n)}] {100 * fraction:5.1f}%")
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from .analysis import AnalysisSpec, run_analysis
+
+    case = load_case(args.case)
+    try:
+        spec = AnalysisSpec(method=args.method, samples=args.samples, seed=args.seed, sampling=args.sampling,
+                            history=False)
+    except ValidationError as exc:
+        raise BadInput(format_validation_error(exc)) from exc
+    bar = _Progress()
+    try:
+        result = run_analysis(case, spec, progress=bar)
+    finally:
+        bar.close()
+    if args.json:
+        print(_json(result))
+    else:
+        print(f"case {result.get('case')}   method {result.get('method')}   status {result.get('status')}")
+        if "seed" in result:
+            print(f"seed {result['seed']}   samples {result.get('samples')}")
+        print(f"  {'output':32s} {'mean':>12s} {'std':>12s} {'lower':>12s} {'upper':>12s}")
+        for name, s in result.get("statistics", {}).items():
+            print(f"  {name:32s} {_fmt(s['mean']):>12s} {_fmt(s['std']):>12s} {_fmt(s['lower']):>12s} {_fmt(s['upper']):>12s}")
+        for name in ("body_rate_deg_s.ongoing", "body_rate_deg_s.spent", "relative_velocity_m_s"):
+            ranked = result.get("sensitivity", {}).get(name)
+            if ranked:
+                top = ", ".join(f"{r['parameter']} {100 * r['variance_share']:.1f}%" for r in ranked[:3])
+                print(f"  drivers of {name}: {top}")
+    return EXIT_OK if result.get("status") == "ok" else EXIT_RUN_FAILED
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="sepengine", description="Separation dynamics of spring-driven separation (Jeyakumar & Nageswara Rao 2006).")
+    p.add_argument("--version", action="version", version=f"sepengine {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("example", help="print a built-in case as JSON")
+    s.add_argument("name", help="example name, e.g. jeyakumar2006")
+    s.set_defaults(func=_cmd_example)
+
+    s = sub.add_parser("run", help="run the nominal case")
+    s.add_argument("case", help="case file (JSON or YAML), or - for stdin")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.add_argument("--timeseries", metavar="CSV", help="write the decimated time history to this CSV file")
+    s.set_defaults(func=_cmd_run)
+
+    s = sub.add_parser("converge", help="step-size convergence study (the paper's Table 3)")
+    s.add_argument("case")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--steps", type=float, nargs="+", help="steps in quarter periods (default 0.1 0.01 0.001 ...)")
+    s.set_defaults(func=_cmd_converge)
+
+    s = sub.add_parser("analyze", help="tolerance analysis: FOSM (eqs 21-22) or Monte Carlo")
+    s.add_argument("case")
+    s.add_argument("--method", choices=("fosm", "montecarlo"), default="fosm")
+    s.add_argument("--samples", type=int, default=10_000)
+    s.add_argument("--seed", type=int, default=None)
+    s.add_argument("--sampling", choices=("random", "lhs"), default="random")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_cmd_analyze)
+
+    try:
+        from app.cli import register  # the service's commands: serve, worker, ...
+    except ImportError:
+        pass
+    else:
+        register(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except BadInput as exc:
+        print(f"sepengine: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except BrokenPipeError:
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

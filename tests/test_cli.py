@@ -1,0 +1,104 @@
+"""The command line: the paper's case end to end, JSON shapes, and exit codes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sepengine import layout as L
+from sepengine.cli import main
+from sepengine.nominal import run_nominal
+
+
+def _cli(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "sepengine.cli", *args], input=stdin, capture_output=True,
+                          text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def case_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = _cli("example", "jeyakumar2006")
+    assert out.returncode == 0, out.stderr
+    p = tmp_path_factory.mktemp("cli") / "case.json"
+    p.write_text(out.stdout)
+    return p
+
+
+def test_example_is_the_papers_case(case_file: Path) -> None:
+    doc = json.loads(case_file.read_text())
+    assert doc["springs"]["count"] == 12
+    assert doc["springs"]["stiffness_n_per_m"]["nominal"] == 9360.0
+    assert doc["springs"]["stroke_m"]["nominal"] == pytest.approx(0.0938)
+    assert doc["bodies"]["spent"]["izz_kg_m2"] == {
+        "nominal": 3734.0, "tolerance": 10.0, "tolerance_kind": "percent", "distribution": "normal", "sigma_level": 3.0}
+    assert "not given by the paper" in doc["description"].lower()
+
+
+def test_run_json_has_the_documented_keys_and_matches_the_library(case_file: Path, paper_case) -> None:
+    out = _cli("run", str(case_file), "--json")
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    m = doc["metrics"]
+    for key in ("relative_velocity_m_s", "relative_distance_m", "initial_distance_m", "gap_m", "quarter_period_s"):
+        assert isinstance(m[key], float)
+    assert set(m["body_rate_deg_s"]) == {"ongoing", "spent"}
+    for body in ("ongoing", "spent"):
+        assert list(doc["final_state"][body]) == list(L.DOF_NAMES)
+    lib = run_nominal(paper_case, history=False)
+    assert doc["metrics"] == json.loads(json.dumps(lib["metrics"]))
+    assert doc["final_state"] == json.loads(json.dumps(lib["final_state"]))
+
+
+def test_run_reads_yaml_from_stdin_and_prints_a_table(case_file: Path) -> None:
+    import yaml
+
+    text = yaml.safe_dump(json.loads(case_file.read_text()))
+    out = _cli("run", "-", stdin=text)
+    assert out.returncode == 0, out.stderr
+    assert "relative velocity v_R" in out.stdout and "m/s" in out.stdout
+
+
+def test_timeseries_csv(case_file: Path, tmp_path: Path) -> None:
+    csv = tmp_path / "ts.csv"
+    assert main(["run", str(case_file), "--timeseries", str(csv)]) == 0
+    lines = csv.read_text().splitlines()
+    header = lines[0].split(",")
+    assert header[0] == "t_s" and "relative_distance_m" in header
+    assert len(lines) > 10
+    assert float(lines[1].split(",")[0]) == 0.0
+
+
+@pytest.mark.parametrize(
+    ("mutate", "field"),
+    [
+        (lambda c: c["bodies"]["ongoing"]["mass_kg"].update(nominal=-1.0), "bodies.ongoing.mass_kg"),
+        (lambda c: c["springs"].update(count=0), "springs.count"),
+        (lambda c: c["bodies"]["spent"]["ixx_kg_m2"].update(nominal=1e6), "bodies.spent.inertia"),
+        (lambda c: c["springs"].update(overrides=[{"index": i, "enabled": False} for i in range(12)]),
+         "springs.overrides"),
+        (lambda c: c["mission"].update(position_eci_m=[1.0, 2.0, 3.0]), "mission.position_eci_m"),
+    ],
+)
+def test_bad_input_exits_2_naming_the_field(case_file: Path, tmp_path: Path, mutate, field: str) -> None:
+    doc = json.loads(case_file.read_text())
+    mutate(doc)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    out = _cli("run", str(bad))
+    assert out.returncode == 2
+    assert len(out.stderr.strip().splitlines()) == 1
+    assert field in out.stderr
+
+
+def test_unreadable_and_malformed_files_exit_2(tmp_path: Path) -> None:
+    assert _cli("run", str(tmp_path / "missing.json")).returncode == 2
+    junk = tmp_path / "junk.json"
+    junk.write_text("[1, 2")
+    out = _cli("run", str(junk))
+    assert out.returncode == 2 and "junk.json" in out.stderr
+    assert _cli("example", "nope").returncode == 2
+    assert _cli("frobnicate").returncode == 2
