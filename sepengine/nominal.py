@@ -105,6 +105,6 @@ def run_nominal(case: SeparationCase, *, history: bool = True) -> dict[str, Any]
         "release_state": {b: _state(rel, b) for b in L.BODY_NAMES},
     }
     if history and code == L.STATUS_OK:
-        table = history_table(arrays.params, res, 0)
+        table = history_table(arrays.params, res, 0, arrays.points, names)
         report["timeseries"] = {k: [float(x) for x in v] for k, v in table.items()}
     return report

@@ -97,8 +97,26 @@ def release_outputs(params: np.ndarray, result: BatchResult) -> dict[str, np.nda
     return out
 
 
-def history_table(params: np.ndarray, result: BatchResult, i: int) -> dict[str, np.ndarray]:
-    """Decimated time history of case i: time, 12 dof per body (output units), v_R, d_R, |omega|."""
+def point_distance_m(y: np.ndarray, params: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Distance (eq 20 between points) of each critical pair at states (B, 24), m, (B, m).
+
+    ``points`` (B, m, 6) holds each pair's (x, y, station) on the ongoing then the spent body."""
+    pos = []
+    for b in range(2):
+        o = 12 * b
+        t = t_cbi_to_body(y[:, o + L.PSI], y[:, o + L.THETA], y[:, o + L.PHI],
+                          params[:, L.PSI0], params[:, L.THETA0], params[:, L.PHI0])
+        cg = params[:, L.BODY0 + b * L.N_BODY_PARAMS:]
+        arm = np.stack([points[:, :, 3 * b] - cg[:, None, L.B_CGX], points[:, :, 3 * b + 1] - cg[:, None, L.B_CGY],
+                        cg[:, None, L.B_CGZ] - points[:, :, 3 * b + 2]], axis=-1)
+        pos.append(y[:, None, o + L.X:o + L.Z + 1] + np.einsum("bji,bkj->bki", t, arm))
+    return np.linalg.norm(pos[0] - pos[1], axis=-1)
+
+
+def history_table(params: np.ndarray, result: BatchResult, i: int, points: np.ndarray | None = None,
+                  pair_names: list[str] | tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Decimated time history of case i: time, 12 dof per body (output units), v_R, d_R, |omega|,
+    and the distance of each critical pair (``clearance.<pair>_m``) when ``points`` (B, m, 6) is given."""
     if result.history is None or result.history_len is None:
         raise ValueError("the run kept no history")
     n = int(result.history_len[i])
@@ -113,4 +131,8 @@ def history_table(params: np.ndarray, result: BatchResult, i: int) -> dict[str, 
     for b, body in enumerate(L.BODY_NAMES):
         o = 12 * b
         table[f"body_rate_deg_s.{body}"] = np.linalg.norm(y[:, o + L.R:o + L.P + 1], axis=1) * _DEG
+    if points is not None and len(pair_names):
+        d = point_distance_m(y, pr, np.repeat(points[i:i + 1], n, axis=0))
+        for k, name in enumerate(pair_names):
+            table[f"clearance.{name}_m"] = d[:, k]
     return table
