@@ -117,9 +117,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     case = load_case(args.case)
     try:
-        report = run_nominal(case, history=bool(args.timeseries))
+        report = run_nominal(case, history=bool(args.timeseries or args.plots))
     except ValueError as exc:
         raise BadInput(str(exc)) from exc
+    if args.plots and "timeseries" in report:
+        from .plots import RUN_PLOTS, render
+
+        out_dir = Path(args.plots)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for name, make in RUN_PLOTS.items():
+            (out_dir / f"{name}.png").write_bytes(render(make(report), "png"))
     ts = report.pop("timeseries", None)
     if args.timeseries and ts is not None:
         _write_timeseries(args.timeseries, ts)
@@ -217,6 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("case", help="case file (JSON or YAML), or - for stdin")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--timeseries", metavar="CSV", help="write the decimated time history to this CSV file")
+    s.add_argument("--plots", metavar="DIR", help="write PNG plots of the time histories into DIR")
     s.set_defaults(func=_cmd_run)
 
     s = sub.add_parser("converge", help="step-size convergence study (the paper's Table 3)")

@@ -102,3 +102,21 @@ def test_unreadable_and_malformed_files_exit_2(tmp_path: Path) -> None:
     assert out.returncode == 2 and "junk.json" in out.stderr
     assert _cli("example", "nope").returncode == 2
     assert _cli("frobnicate").returncode == 2
+
+
+def test_plots_are_written_as_png(case_file: Path, tmp_path: Path) -> None:
+    out_dir = tmp_path / "plots"
+    assert main(["run", str(case_file), "--plots", str(out_dir)]) == 0
+    names = sorted(p.name for p in out_dir.iterdir())
+    assert names == ["attitude.png", "body_rates.png", "clearance.png", "distance.png", "velocity.png"]
+    for p in out_dir.iterdir():
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert p.stat().st_size > 10_000  # a drawn figure, not an empty canvas
+
+
+def test_svg_render_names_the_case(paper_case) -> None:
+    from sepengine.plots import RUN_PLOTS, render
+
+    report = run_nominal(paper_case)
+    svg = render(RUN_PLOTS["clearance"](report), "svg").decode()
+    assert "jeyakumar2006" in svg and "mm" in svg
