@@ -1,0 +1,122 @@
+"""Engine and session set-up, and the Alembic entry points used at start-up.
+
+SQLite is configured for several processes writing concurrently: WAL journal (readers never block
+the writer), ``busy_timeout`` (a writer waits for the lock instead of failing), foreign keys on, and
+every write transaction opened with ``BEGIN IMMEDIATE`` so it takes the write lock up front.  With
+pysqlite's default deferred ``BEGIN``, two transactions that both read then write deadlock and
+one gets "database is locked" at once, ignoring busy_timeout.  The recipe is SQLAlchemy's
+documented one for pysqlite (disable the driver's own BEGIN, emit ours from the ``begin`` event).
+Read-only sessions (``read_sessions``) use a plain deferred ``BEGIN`` so polling clients do not
+queue behind the write lock.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from alembic import command
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import Connection, make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+#: The Alembic scripts live at the repository root, next to alembic.ini.
+MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
+
+_READ_ONLY = "sep_read_only"
+
+
+def _configure_sqlite(engine: Engine, busy_timeout_ms: int) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        # Stop pysqlite from emitting its own BEGIN; SQLAlchemy's begin event below does it.
+        dbapi_connection.isolation_level = None
+        cur = dbapi_connection.cursor()
+        cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute(f"PRAGMA busy_timeout={int(busy_timeout_ms)}")
+        cur.execute("PRAGMA foreign_keys=ON")
+        cur.execute("PRAGMA synchronous=NORMAL")
+        cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn: Connection) -> None:
+        if conn.get_execution_options().get(_READ_ONLY):
+            conn.exec_driver_sql("BEGIN")
+        else:
+            conn.exec_driver_sql("BEGIN IMMEDIATE")
+
+
+def make_engine(url: str, *, sqlite_busy_timeout_ms: int = 30_000) -> Engine:
+    """Create the engine for ``url``; for a SQLite file, create its directory first."""
+    u = make_url(url)
+    is_sqlite = u.get_backend_name() == "sqlite"
+    if is_sqlite and u.database and u.database != ":memory:":
+        Path(u.database).parent.mkdir(parents=True, exist_ok=True)
+    kwargs: dict[str, Any] = {}
+    if not is_sqlite:
+        kwargs["pool_pre_ping"] = True
+    engine = create_engine(url, **kwargs)
+    if is_sqlite:
+        _configure_sqlite(engine, sqlite_busy_timeout_ms)
+    return engine
+
+
+@dataclass(frozen=True)
+class Database:
+    """The engine plus its two session factories (write: BEGIN IMMEDIATE on SQLite; read: deferred)."""
+
+    engine: Engine
+    write_sessions: sessionmaker[Session]
+    read_sessions: sessionmaker[Session]
+
+    @classmethod
+    def connect(cls, url: str, *, sqlite_busy_timeout_ms: int = 30_000) -> Database:
+        engine = make_engine(url, sqlite_busy_timeout_ms=sqlite_busy_timeout_ms)
+        reader = engine.execution_options(**{_READ_ONLY: True})
+        return cls(
+            engine=engine,
+            write_sessions=sessionmaker(engine, expire_on_commit=False),
+            read_sessions=sessionmaker(reader, expire_on_commit=False),
+        )
+
+    @contextmanager
+    def write(self) -> Iterator[Session]:
+        """One write transaction: committed when the block ends, rolled back on an exception."""
+        with self.write_sessions.begin() as session:
+            yield session
+
+    @contextmanager
+    def read(self) -> Iterator[Session]:
+        """One read transaction (nothing is committed)."""
+        with self.read_sessions() as session, session.begin():
+            yield session
+
+    def dispose(self) -> None:
+        self.engine.dispose()
+
+
+def alembic_config(url: str) -> Config:
+    """An Alembic config for ``url`` that works from any working directory."""
+    cfg = Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS_DIR))
+    cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    return cfg
+
+
+def upgrade_to_head(url: str) -> None:
+    """Apply every pending migration (idempotent)."""
+    command.upgrade(alembic_config(url), "head")
+
+
+def head_revision(url: str) -> str | None:
+    return ScriptDirectory.from_config(alembic_config(url)).get_current_head()
+
+
+def current_revision(conn: Connection) -> str | None:
+    return MigrationContext.configure(conn).get_current_revision()

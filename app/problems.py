@@ -1,0 +1,162 @@
+"""RFC 9457 problem details: every error the API returns is ``application/problem+json`` with
+``type``, ``title``, ``status``, ``detail`` (and ``errors`` for validation), never a traceback.
+
+Services raise :class:`Problem` subclasses; ``install`` turns them, FastAPI's request validation
+errors and any unexpected exception into problem responses.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, Field, ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+log = logging.getLogger(__name__)
+
+PROBLEM_JSON = "application/problem+json"
+TYPE_BASE = "https://sepengine.dev/problems/"
+
+# The engine's validators report "field_name: reason" from a model-level check; the field name
+# is moved from the message into the location so clients see e.g. ``bodies.ongoing.mass_kg``.
+_FIELD_PREFIX = re.compile(r"^(?:Value error, )?([a-z][a-z0-9_]*): (.+)$", re.DOTALL)
+
+
+class FieldError(BaseModel):
+    field: str = Field(description="dotted path of the offending field in the request, e.g. bodies.ongoing.mass_kg")
+    reason: str = Field(description="why the value was refused")
+
+
+class ProblemDetail(BaseModel):
+    """The RFC 9457 body of every error response."""
+
+    type: str
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None
+    errors: list[FieldError] | None = None
+
+
+class Problem(Exception):
+    """An error with an HTTP status and a stable problem type; raised by services."""
+
+    status: int = 500
+    type_name: str = "internal-error"
+    title: str = "Internal server error"
+
+    def __init__(self, detail: str, *, errors: Sequence[FieldError] | None = None,
+                 headers: dict[str, str] | None = None) -> None:
+        super().__init__(detail)
+        self.detail = detail
+        self.errors = list(errors) if errors is not None else None
+        self.headers = headers
+
+
+class NotFound(Problem):
+    status, type_name, title = 404, "not-found", "Resource not found"
+
+
+class Conflict(Problem):
+    status, type_name, title = 409, "conflict", "Conflict with the resource's state"
+
+
+class InvalidRequest(Problem):
+    status, type_name, title = 422, "validation-error", "The request is not valid"
+
+
+class IdempotencyMismatch(Problem):
+    status, type_name, title = 422, "idempotency-key-reused", "Idempotency-Key reused with a different request"
+
+
+class PayloadTooLarge(Problem):
+    status, type_name, title = 413, "payload-too-large", "Request body too large"
+
+
+def field_errors(errors: Iterable[dict[str, Any]], prefix: Sequence[str | int] = ()) -> list[FieldError]:
+    """Pydantic error dicts -> ``FieldError`` with dotted paths (``prefix`` is prepended)."""
+    out: list[FieldError] = []
+    for e in errors:
+        loc = [*prefix, *e.get("loc", ())]
+        msg = str(e.get("msg", "invalid value"))
+        m = _FIELD_PREFIX.match(msg)
+        if m and e.get("type") == "value_error":
+            name, msg = m.group(1), m.group(2)
+            if not loc or loc[-1] != name:
+                loc.append(name)
+        elif msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+        out.append(FieldError(field=".".join(str(p) for p in loc) or "(body)", reason=msg))
+    return out
+
+
+def from_validation_error(exc: ValidationError, prefix: Sequence[str | int] = ()) -> InvalidRequest:
+    errs = field_errors(exc.errors(include_url=False, include_input=False), prefix)
+    return InvalidRequest(_summary(errs), errors=errs)
+
+
+def _summary(errs: list[FieldError]) -> str:
+    if not errs:
+        return "the request is not valid"
+    first = f"{errs[0].field}: {errs[0].reason}"
+    return first if len(errs) == 1 else f"{first} (and {len(errs) - 1} more)"
+
+
+def problem_response(status: int, type_name: str, title: str, detail: str, *, instance: str | None = None,
+                     errors: list[FieldError] | None = None, headers: dict[str, str] | None = None,
+                     extra: dict[str, Any] | None = None) -> JSONResponse:
+    body = ProblemDetail(type=TYPE_BASE + type_name, title=title, status=status, detail=detail,
+                         instance=instance, errors=errors).model_dump(exclude_none=True)
+    if extra:
+        body.update(extra)
+    return JSONResponse(body, status_code=status, media_type=PROBLEM_JSON, headers=headers)
+
+
+def install(app: FastAPI) -> None:
+    """Register the handlers that make every error a problem document."""
+
+    @app.exception_handler(Problem)
+    async def _problem(request: Request, exc: Problem) -> JSONResponse:
+        return problem_response(exc.status, exc.type_name, exc.title, exc.detail, instance=request.url.path,
+                                errors=exc.errors, headers=exc.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        raw = list(exc.errors())
+        # FastAPI prefixes locations with where the value came from; the body prefix is noise for
+        # clients ("bodies.ongoing.mass_kg" reads better than "body.bodies.ongoing.mass_kg").
+        for e in raw:
+            loc = tuple(e.get("loc", ()))
+            e["loc"] = loc[1:] if loc[:1] == ("body",) else loc
+            if e.get("type") == "json_invalid":
+                e["msg"] = "the body is not valid JSON: " + str(e.get("ctx", {}).get("error", e.get("msg")))
+        errs = field_errors(raw)
+        return problem_response(422, InvalidRequest.type_name, InvalidRequest.title, _summary(errs),
+                                instance=request.url.path, errors=errs)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        title = {404: "Resource not found", 405: "Method not allowed"}.get(exc.status_code, "HTTP error")
+        return problem_response(exc.status_code, f"http-{exc.status_code}", title, str(exc.detail),
+                                instance=request.url.path, headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return problem_response(500, Problem.type_name, Problem.title,
+                                "the server failed to handle the request; the error was logged",
+                                instance=request.url.path)
+
+
+def responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` entries documenting problem bodies for the given statuses."""
+    return {s: {"model": ProblemDetail, "content": {PROBLEM_JSON: {}},
+                "description": {404: "Not found", 409: "Conflict", 413: "Body too large",
+                                422: "Invalid request (problem with field errors)",
+                                503: "Not ready"}.get(s, "Error")} for s in statuses}

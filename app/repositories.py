@@ -1,0 +1,277 @@
+"""All SQL lives here.  Repositories take a Session owned by the caller (the service layer decides
+transaction boundaries) and never commit.
+
+The queue statements are written so they stay correct on PostgreSQL under READ COMMITTED: the claim
+selects a candidate ``FOR UPDATE SKIP LOCKED`` (ignored by SQLite, whose BEGIN IMMEDIATE already
+serialises writers) and then updates it conditionally on ``status = 'queued'``, so two claimers can
+never both win a run; every later write by a worker is conditional on its lease token.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy import ColumnElement, and_, func, or_, select, update
+from sqlalchemy.orm import InstrumentedAttribute, Session
+
+from .models import Case, Run, RunExecution, RunTimeseries, Worker
+
+
+@dataclass(frozen=True)
+class Claim:
+    """What a worker gets from a claim: ids and plain data, never ORM objects."""
+
+    run_id: str
+    token: str
+    attempt: int
+    case: dict[str, Any]
+    analysis: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class ReapReport:
+    requeued: list[str]
+    failed: list[str]
+    cancelled: list[str]
+
+
+class CaseRepository:
+    def __init__(self, session: Session) -> None:
+        self.s = session
+
+    def add(self, case: Case) -> None:
+        self.s.add(case)
+        self.s.flush()
+
+    def get(self, case_id: str) -> Case | None:
+        return self.s.get(Case, case_id)
+
+    def get_many(self, ids: Sequence[str]) -> dict[str, Case]:
+        rows = self.s.scalars(select(Case).where(Case.id.in_(list(ids))))
+        return {c.id: c for c in rows}
+
+    def find_by_hash(self, content_hash: str) -> Case | None:
+        return self.s.scalars(
+            select(Case).where(Case.content_hash == content_hash).order_by(Case.created_at, Case.id).limit(1)
+        ).first()
+
+    def page(self, limit: int, after: tuple[dt.datetime, str] | None) -> list[Case]:
+        q = select(Case)
+        if after is not None:
+            q = q.where(or_(Case.created_at > after[0], and_(Case.created_at == after[0], Case.id > after[1])))
+        return list(self.s.scalars(q.order_by(Case.created_at, Case.id).limit(limit)))
+
+
+#: Columns a run list may be sorted by (API name -> column).
+RUN_SORT_COLUMNS: dict[str, InstrumentedAttribute[Any]] = {
+    "created_at": Run.created_at,
+    "max_body_rate_deg_s": Run.max_body_rate_deg_s,
+    "relative_velocity_m_s": Run.relative_velocity_m_s,
+    "relative_distance_m": Run.relative_distance_m,
+    "gap_m": Run.gap_m,
+}
+
+
+@dataclass(frozen=True)
+class RunFilter:
+    case_id: str | None = None
+    status: str | None = None
+    method: str | None = None
+    created_after: dt.datetime | None = None
+    created_before: dt.datetime | None = None
+    #: (column name, ">" or "<", value) thresholds on the denormalised result columns.
+    thresholds: tuple[tuple[str, str, float], ...] = ()
+
+
+class RunRepository:
+    def __init__(self, session: Session) -> None:
+        self.s = session
+
+    # -- resources -------------------------------------------------------------------------------
+    def add(self, run: Run) -> None:
+        self.s.add(run)
+        self.s.flush()
+
+    def get(self, run_id: str) -> Run | None:
+        return self.s.get(Run, run_id)
+
+    def get_many(self, ids: Sequence[str]) -> dict[str, Run]:
+        return {r.id: r for r in self.s.scalars(select(Run).where(Run.id.in_(list(ids))))}
+
+    def by_idempotency_key(self, key: str) -> Run | None:
+        return self.s.scalars(select(Run).where(Run.idempotency_key == key)).first()
+
+    def timeseries(self, run_id: str) -> dict[str, Any] | None:
+        row = self.s.get(RunTimeseries, run_id)
+        return None if row is None else row.columns
+
+    def executions(self, run_id: str | None = None) -> list[RunExecution]:
+        q = select(RunExecution).order_by(RunExecution.id)
+        if run_id is not None:
+            q = q.where(RunExecution.run_id == run_id)
+        return list(self.s.scalars(q))
+
+    def page(self, f: RunFilter, sort: str, descending: bool, limit: int,
+             after: tuple[Any, str] | None) -> list[Run]:
+        col = RUN_SORT_COLUMNS[sort]
+        conds: list[ColumnElement[bool]] = []
+        if f.case_id is not None:
+            conds.append(Run.case_id == f.case_id)
+        if f.status is not None:
+            conds.append(Run.status == f.status)
+        if f.method is not None:
+            conds.append(Run.method == f.method)
+        if f.created_after is not None:
+            conds.append(Run.created_at > f.created_after)
+        if f.created_before is not None:
+            conds.append(Run.created_at < f.created_before)
+        for name, op, value in f.thresholds:
+            c = RUN_SORT_COLUMNS[name]
+            conds.append(c > value if op == ">" else c < value)
+        if sort != "created_at":
+            conds.append(col.is_not(None))  # keyset order needs a total order; NULL rows are left out
+        if after is not None:
+            v, last_id = after
+            if descending:
+                conds.append(or_(col < v, and_(col == v, Run.id < last_id)))
+            else:
+                conds.append(or_(col > v, and_(col == v, Run.id > last_id)))
+        order = (col.desc(), Run.id.desc()) if descending else (col.asc(), Run.id.asc())
+        return list(self.s.scalars(select(Run).where(*conds).order_by(*order).limit(limit)))
+
+    def cancel_queued(self, run_id: str, now: dt.datetime) -> bool:
+        """Cancel a run that no worker holds; True when it was queued."""
+        res = self.s.execute(
+            update(Run).where(Run.id == run_id, Run.status == "queued")
+            .values(status="cancelled", cancel_requested=True, finished_at=now)
+        )
+        return res.rowcount == 1
+
+    def request_cancel_running(self, run_id: str) -> bool:
+        res = self.s.execute(
+            update(Run).where(Run.id == run_id, Run.status == "running").values(cancel_requested=True)
+        )
+        return res.rowcount == 1
+
+    # -- queue -----------------------------------------------------------------------------------
+    def claim(self, worker_id: str, token: str, now: dt.datetime, lease_expires_at: dt.datetime) -> Claim | None:
+        """Take the oldest queued run: one UPDATE conditional on it still being queued."""
+        for _ in range(5):
+            run_id = self.s.scalars(
+                select(Run.id).where(Run.status == "queued").order_by(Run.created_at, Run.id)
+                .limit(1).with_for_update(skip_locked=True)
+            ).first()
+            if run_id is None:
+                return None
+            res = self.s.execute(
+                update(Run).where(Run.id == run_id, Run.status == "queued").values(
+                    status="running", lease_token=token, lease_expires_at=lease_expires_at,
+                    attempts=Run.attempts + 1, worker_id=worker_id,
+                    started_at=func.coalesce(Run.started_at, now),
+                )
+            )
+            if res.rowcount == 1:
+                break
+        else:
+            return None
+        run = self.s.get(Run, run_id, populate_existing=True)
+        assert run is not None
+        case = self.s.get(Case, run.case_id)
+        assert case is not None
+        self.s.add(RunExecution(run_id=run_id, attempt=run.attempts, token=token, worker_id=worker_id,
+                                claimed_at=now))
+        self.s.flush()
+        return Claim(run_id=run_id, token=token, attempt=run.attempts, case=case.body, analysis=run.analysis)
+
+    def extend_lease(self, run_id: str, token: str, lease_expires_at: dt.datetime,
+                     progress: float | None) -> bool | None:
+        """Renew the lease (and record progress); returns the cancel flag, or None if the lease is lost."""
+        values: dict[str, Any] = {"lease_expires_at": lease_expires_at}
+        if progress is not None:
+            values["progress"] = progress
+        res = self.s.execute(
+            update(Run).where(Run.id == run_id, Run.lease_token == token, Run.status == "running").values(**values)
+        )
+        if res.rowcount != 1:
+            return None
+        return bool(self.s.scalar(select(Run.cancel_requested).where(Run.id == run_id)))
+
+    def finish(self, run_id: str, token: str, now: dt.datetime, *, status: str,
+               values: dict[str, Any]) -> bool:
+        """Publish a terminal state; accepted only while ``token`` still holds the lease."""
+        res = self.s.execute(
+            update(Run).where(Run.id == run_id, Run.lease_token == token, Run.status == "running").values(
+                status=status, finished_at=now, lease_token=None, lease_expires_at=None, **values)
+        )
+        return res.rowcount == 1
+
+    def release(self, run_id: str, token: str) -> bool:
+        """Give a claimed run back to the queue (worker shutting down); the claim does not count."""
+        res = self.s.execute(
+            update(Run).where(Run.id == run_id, Run.lease_token == token, Run.status == "running").values(
+                status="queued", lease_token=None, lease_expires_at=None, worker_id=None,
+                attempts=Run.attempts - 1)
+        )
+        return res.rowcount == 1
+
+    def add_timeseries(self, run_id: str, columns: dict[str, Any]) -> None:
+        self.s.add(RunTimeseries(run_id=run_id, columns=columns))
+
+    def close_execution(self, token: str, now: dt.datetime, outcome: str, detail: str | None = None) -> None:
+        self.s.execute(
+            update(RunExecution).where(RunExecution.token == token, RunExecution.outcome.is_(None))
+            .values(finished_at=now, outcome=outcome, detail=detail)
+        )
+
+    def reap(self, now: dt.datetime, max_attempts: int) -> ReapReport:
+        """Return expired leases to the queue; fail runs out of attempts; finish cancelled ones."""
+        expired = list(self.s.execute(
+            select(Run.id, Run.attempts, Run.cancel_requested, Run.lease_token)
+            .where(Run.status == "running", Run.lease_expires_at < now).with_for_update(skip_locked=True)
+        ))
+        report = ReapReport([], [], [])
+        for run_id, attempts, cancel, token in expired:
+            cond = (Run.id == run_id, Run.lease_token == token, Run.status == "running")
+            if cancel:
+                values: dict[str, Any] = {"status": "cancelled", "finished_at": now}
+                bucket = report.cancelled
+            elif attempts >= max_attempts:
+                values = {"status": "failed", "finished_at": now, "error": {
+                    "code": "lease_expired",
+                    "message": f"the worker running this run stopped answering and the run has been "
+                               f"claimed {attempts} times (limit {max_attempts}); it is not retried again",
+                }}
+                bucket = report.failed
+            else:
+                values = {"status": "queued", "worker_id": None}
+                bucket = report.requeued
+            res = self.s.execute(update(Run).where(*cond).values(lease_token=None, lease_expires_at=None, **values))
+            if res.rowcount == 1:
+                bucket.append(run_id)
+                self.close_execution(token, now, "lost", "lease expired without a heartbeat")
+        return report
+
+
+class WorkerRepository:
+    def __init__(self, session: Session) -> None:
+        self.s = session
+
+    def beat(self, worker_id: str, hostname: str, pid: int, now: dt.datetime) -> None:
+        w = self.s.get(Worker, worker_id)
+        if w is None:
+            self.s.add(Worker(id=worker_id, hostname=hostname, pid=pid, started_at=now, heartbeat_at=now))
+        else:
+            w.heartbeat_at = now
+        self.s.flush()
+
+    def stopped(self, worker_id: str, now: dt.datetime) -> None:
+        self.s.execute(update(Worker).where(Worker.id == worker_id).values(stopped_at=now, heartbeat_at=now))
+
+    def latest_heartbeat(self) -> dt.datetime | None:
+        return self.s.scalar(select(func.max(Worker.heartbeat_at)).where(Worker.stopped_at.is_(None)))
+
+    def all(self) -> list[Worker]:
+        return list(self.s.scalars(select(Worker).order_by(Worker.started_at)))

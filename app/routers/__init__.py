@@ -1,0 +1,1 @@
+"""HTTP routers: request parsing and response shaping only; the rules are in ``app.services``."""

@@ -1,0 +1,45 @@
+"""/v1/cases: store and read immutable separation cases."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Query, Response, status
+
+from sepengine.case import SeparationCase
+
+from ..dependencies import Services, services
+from ..problems import responses
+from ..schemas import CaseOut, CasePage
+from ..services import MAX_PAGE
+
+router = APIRouter(prefix="/v1/cases", tags=["cases"])
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=CaseOut, responses=responses(413, 422))
+def create_case(
+    case: SeparationCase,
+    response: Response,
+    svc: Annotated[Services, Depends(services)],
+    parent_id: Annotated[str | None, Query(description="id of the case this one is a new version of")] = None,
+) -> CaseOut:
+    """Store a case (the body is a SeparationCase).  Cases never change: a new version is a new
+    case whose ``parent_id`` names the old one."""
+    out = svc.cases.create(case, parent_id)
+    response.headers["Location"] = f"/v1/cases/{out.id}"
+    return out
+
+
+@router.get("", response_model=CasePage, responses=responses(422))
+def list_cases(
+    svc: Annotated[Services, Depends(services)],
+    limit: Annotated[int, Query(ge=1, le=MAX_PAGE, description="page size")] = 50,
+    cursor: Annotated[str | None, Query(description="next_cursor of the previous page")] = None,
+) -> CasePage:
+    """Cases, oldest first, keyset-paginated."""
+    return svc.cases.list(limit, cursor)
+
+
+@router.get("/{case_id}", response_model=CaseOut, responses=responses(404))
+def get_case(case_id: str, svc: Annotated[Services, Depends(services)]) -> CaseOut:
+    return svc.cases.get(case_id)

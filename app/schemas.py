@@ -1,0 +1,121 @@
+"""API schemas (pydantic), separate from the ORM models.  The case and analysis schemas are the
+engine's own (``SeparationCase``, ``AnalysisSpec``), reused so the API cannot drift from the engine."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from sepengine.analysis import AnalysisSpec
+from sepengine.case import SeparationCase
+
+RunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+Method = Literal["nominal", "fosm", "montecarlo"]
+
+
+class _Out(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+
+class CaseSummary(_Out):
+    id: str = Field(description="case id")
+    name: str = Field(description="the case's name")
+    parent_id: str | None = Field(description="the case this one is a new version of")
+    content_hash: str = Field(description="SHA-256 of the case's canonical JSON")
+    created_at: dt.datetime
+
+
+class CaseOut(CaseSummary):
+    case: SeparationCase = Field(description="the stored case, with every default filled in")
+
+
+class CasePage(BaseModel):
+    items: list[CaseSummary]
+    next_cursor: str | None = Field(description="pass as `cursor` for the next page; null on the last page")
+
+
+class RunCreate(BaseModel):
+    """A run request: a stored case by id or an inline case (stored as a new case), plus what to compute."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    case_id: str | None = Field(None, description="id of a stored case")
+    case: SeparationCase | None = Field(None, description="an inline case (stored, then run)")
+    analysis: AnalysisSpec = Field(default_factory=AnalysisSpec, description="what to compute")
+
+    @model_validator(mode="after")
+    def _one_case(self) -> RunCreate:
+        if (self.case_id is None) == (self.case is None):
+            raise ValueError("case_id: give exactly one of case_id and case")
+        return self
+
+
+class RunError(BaseModel):
+    code: str = Field(description="stable error code, e.g. engine_error, method_unavailable, lease_expired")
+    message: str = Field(description="what went wrong, for a human")
+
+
+class RunSummary(_Out):
+    id: str
+    case_id: str
+    method: Method
+    status: RunStatus
+    progress: float = Field(ge=0.0, le=1.0, description="fraction of the analysis done, 0..1")
+    attempts: int = Field(description="how many times a worker claimed the run")
+    cancel_requested: bool
+    created_at: dt.datetime
+    started_at: dt.datetime | None
+    finished_at: dt.datetime | None
+    max_body_rate_deg_s: float | None = Field(description="larger final body rate of the two bodies, deg/s")
+    relative_velocity_m_s: float | None = Field(description="final relative velocity of the CGs, m/s")
+    relative_distance_m: float | None = Field(description="final relative distance of the CGs, m")
+    gap_m: float | None = Field(description="increase of the CG distance at spring release, m")
+
+
+class RunOut(RunSummary):
+    analysis: AnalysisSpec = Field(description="the analysis as run (a Monte Carlo seed is chosen when omitted)")
+    error: RunError | None = Field(description="why the run failed (status failed)")
+    result: dict[str, Any] | None = Field(
+        description="the engine's JSON result (metrics, final_state, release_state, statistics, sensitivity, "
+        "engine) without the time history, which is at /v1/runs/{id}/timeseries; units are in the key names")
+
+
+class RunPage(BaseModel):
+    items: list[RunSummary]
+    next_cursor: str | None = Field(description="pass as `cursor` for the next page; null on the last page")
+
+
+class CompareRun(BaseModel):
+    id: str
+    case_id: str
+    method: Method
+    status: RunStatus
+
+
+class MetricComparison(BaseModel):
+    path: str = Field(description="dotted path in the result, e.g. metrics.gap_m")
+    values: list[float | None] = Field(description="the value in each run, in request order")
+    abs_diff: list[float | None] = Field(description="value minus the first run's value")
+    rel_diff: list[float | None] = Field(description="abs_diff divided by |first run's value| (null when it is 0)")
+
+
+class ParameterDifference(BaseModel):
+    path: str = Field(description="dotted path in the case, e.g. bodies.spent.mass_kg.nominal")
+    values: list[Any] = Field(description="the parameter in each run's case, in request order (null: absent)")
+
+
+class Comparison(BaseModel):
+    runs: list[CompareRun]
+    metrics: list[MetricComparison] = Field(description="every numeric leaf of the results, compared to the first run")
+    case_differences: list[ParameterDifference] = Field(description="case parameters that differ between the runs")
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+
+
+class Readiness(BaseModel):
+    status: Literal["ready", "not ready"]
+    checks: dict[str, str] = Field(description="each check's outcome: ok or why it failed")

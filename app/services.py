@@ -1,0 +1,436 @@
+"""The service layer: every rule of the API and of the queue, one transaction per call.
+
+Routers call these with plain values and get API schemas back; workers call ``QueueService`` with
+run ids and tokens.  Nothing here holds a transaction open while the engine computes.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as dt
+import hashlib
+import json
+import math
+import secrets
+import uuid
+from collections.abc import Sequence
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+
+from sepengine.case import SeparationCase
+
+from .db import Database, current_revision, head_revision
+from .models import Case, Run
+from .problems import Conflict, FieldError, IdempotencyMismatch, InvalidRequest, NotFound
+from .repositories import (
+    RUN_SORT_COLUMNS,
+    CaseRepository,
+    Claim,
+    ReapReport,
+    RunFilter,
+    RunRepository,
+    WorkerRepository,
+)
+from .schemas import (
+    CaseOut,
+    CasePage,
+    CaseSummary,
+    Comparison,
+    CompareRun,
+    MetricComparison,
+    ParameterDifference,
+    Readiness,
+    RunCreate,
+    RunOut,
+    RunPage,
+    RunSummary,
+)
+from .settings import Settings
+
+MAX_PAGE = 100
+MAX_COMPARE = 20
+
+
+def utcnow() -> dt.datetime:
+    return dt.datetime.now(dt.UTC)
+
+
+def canonical_json(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def new_id() -> str:
+    return str(uuid.uuid4())
+
+
+# -- cursors ---------------------------------------------------------------------------------------
+def encode_cursor(sort: str, value: Any, last_id: str) -> str:
+    if isinstance(value, dt.datetime):
+        value = value.isoformat()
+    raw = json.dumps([sort, value, last_id], separators=(",", ":")).encode()
+    return base64.urlsafe_b64encode(raw).decode().rstrip("=")
+
+
+def decode_cursor(cursor: str, sort: str) -> tuple[Any, str]:
+    """The (sort value, id) a page continues after; 422 when the cursor is not one of ours."""
+    try:
+        raw = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4))
+        key, value, last_id = json.loads(raw)
+        if key != sort or not isinstance(last_id, str):
+            raise ValueError("cursor was issued for another sort order")
+        if sort == "created_at":
+            value = dt.datetime.fromisoformat(value)
+        elif not isinstance(value, (int, float)):
+            raise ValueError("bad cursor value")
+        return value, last_id
+    except (ValueError, TypeError, json.JSONDecodeError) as e:
+        raise InvalidRequest("cursor: not a cursor returned by this list with this sort order",
+                             errors=[FieldError(field="cursor", reason=str(e) or "malformed cursor")]) from e
+
+
+# -- cases -----------------------------------------------------------------------------------------
+class CaseService:
+    def __init__(self, db: Database) -> None:
+        self.db = db
+
+    def create(self, case: SeparationCase, parent_id: str | None = None) -> CaseOut:
+        with self.db.write() as s:
+            repo = CaseRepository(s)
+            if parent_id is not None and repo.get(parent_id) is None:
+                raise InvalidRequest(f"parent_id: no case {parent_id}",
+                                     errors=[FieldError(field="parent_id", reason="no case with this id")])
+            row = _new_case(case, parent_id)
+            repo.add(row)
+            return _case_out(row)
+
+    def get(self, case_id: str) -> CaseOut:
+        with self.db.read() as s:
+            row = CaseRepository(s).get(case_id)
+            if row is None:
+                raise NotFound(f"no case {case_id}")
+            return _case_out(row)
+
+    def list(self, limit: int, cursor: str | None) -> CasePage:
+        after = decode_cursor(cursor, "created_at") if cursor else None
+        with self.db.read() as s:
+            rows = CaseRepository(s).page(limit + 1, after)
+            more = len(rows) > limit
+            rows = rows[:limit]
+            nxt = encode_cursor("created_at", rows[-1].created_at, rows[-1].id) if more and rows else None
+            return CasePage(items=[CaseSummary.model_validate(r) for r in rows], next_cursor=nxt)
+
+
+def _new_case(case: SeparationCase, parent_id: str | None) -> Case:
+    body = case.model_dump(mode="json")
+    return Case(id=new_id(), name=case.name, parent_id=parent_id, content_hash=sha256(canonical_json(body)),
+                body=body, created_at=utcnow())
+
+
+def _case_out(row: Case) -> CaseOut:
+    return CaseOut(id=row.id, name=row.name, parent_id=row.parent_id, content_hash=row.content_hash,
+                   created_at=row.created_at, case=SeparationCase.model_validate(row.body))
+
+
+# -- runs ------------------------------------------------------------------------------------------
+class RunService:
+    def __init__(self, db: Database, settings: Settings) -> None:
+        self.db = db
+        self.settings = settings
+
+    def submit(self, req: RunCreate, idempotency_key: str | None = None) -> tuple[RunOut, bool]:
+        """Queue a run; returns it and whether it was created (False: an idempotent replay)."""
+        if req.analysis.samples > self.settings.max_samples and req.analysis.method == "montecarlo":
+            raise InvalidRequest(
+                f"analysis.samples: at most {self.settings.max_samples} samples per run",
+                errors=[FieldError(field="analysis.samples",
+                                   reason=f"at most {self.settings.max_samples} samples per run")])
+        request_hash = sha256(canonical_json(req.model_dump(mode="json")))
+        try:
+            return self._submit(req, idempotency_key, request_hash)
+        except IntegrityError:
+            # Lost a race with a concurrent request carrying the same key: that one created the run.
+            if idempotency_key is None:
+                raise
+            return self._submit(req, idempotency_key, request_hash)
+
+    def _submit(self, req: RunCreate, key: str | None, request_hash: str) -> tuple[RunOut, bool]:
+        with self.db.write() as s:
+            runs, cases = RunRepository(s), CaseRepository(s)
+            if key is not None:
+                existing = runs.by_idempotency_key(key)
+                if existing is not None:
+                    if existing.request_hash != request_hash:
+                        raise IdempotencyMismatch(
+                            "this Idempotency-Key was used for a different request body; use a new key")
+                    return _run_out(existing), False
+            if req.case_id is not None:
+                case = cases.get(req.case_id)
+                if case is None:
+                    raise InvalidRequest(f"case_id: no case {req.case_id}",
+                                         errors=[FieldError(field="case_id", reason="no case with this id")])
+            else:
+                assert req.case is not None
+                body = req.case.model_dump(mode="json")
+                case = cases.find_by_hash(sha256(canonical_json(body)))
+                if case is None:
+                    case = _new_case(req.case, None)
+                    cases.add(case)
+            spec = req.analysis
+            if spec.method == "montecarlo" and spec.seed is None:
+                # Chosen here and stored, so the run can be repeated exactly.
+                spec = spec.model_copy(update={"seed": secrets.randbelow(2**63)})
+            run = Run(id=new_id(), case_id=case.id, method=spec.method, analysis=spec.model_dump(mode="json"),
+                      status="queued", progress=0.0, cancel_requested=False, attempts=0,
+                      created_at=utcnow(), idempotency_key=key, request_hash=request_hash if key else None)
+            runs.add(run)
+            return _run_out(run), True
+
+    def get(self, run_id: str) -> RunOut:
+        with self.db.read() as s:
+            run = RunRepository(s).get(run_id)
+            if run is None:
+                raise NotFound(f"no run {run_id}")
+            return _run_out(run)
+
+    def timeseries(self, run_id: str) -> dict[str, list[float]]:
+        with self.db.read() as s:
+            repo = RunRepository(s)
+            run = repo.get(run_id)
+            if run is None:
+                raise NotFound(f"no run {run_id}")
+            if run.status != "succeeded":
+                raise Conflict(f"run {run_id} is {run.status}; a time history exists only for a succeeded run")
+            cols = repo.timeseries(run_id)
+            if cols is None:
+                raise NotFound(f"run {run_id} kept no time history "
+                               "(analysis.history was false, the method keeps none, or the run did not end ok)")
+            return cols
+
+    def cancel(self, run_id: str) -> RunOut:
+        with self.db.write() as s:
+            repo = RunRepository(s)
+            if not repo.cancel_queued(run_id, utcnow()):
+                repo.request_cancel_running(run_id)
+            run = repo.get(run_id)
+            if run is None:
+                raise NotFound(f"no run {run_id}")
+            if run.status in ("succeeded", "failed"):
+                raise Conflict(f"run {run_id} already {run.status}; it cannot be cancelled")
+            return _run_out(run)
+
+    def list(self, f: RunFilter, sort: str, limit: int, cursor: str | None) -> RunPage:
+        descending = sort.startswith("-")
+        key = sort.lstrip("-")
+        if key not in RUN_SORT_COLUMNS:
+            raise InvalidRequest(f"sort: unknown sort key {key!r}", errors=[FieldError(
+                field="sort", reason=f"one of {', '.join(RUN_SORT_COLUMNS)}, optionally prefixed with -")])
+        after = decode_cursor(cursor, sort) if cursor else None
+        with self.db.read() as s:
+            rows = RunRepository(s).page(f, key, descending, limit + 1, after)
+            more = len(rows) > limit
+            rows = rows[:limit]
+            nxt = None
+            if more and rows:
+                nxt = encode_cursor(sort, getattr(rows[-1], key), rows[-1].id)
+            return RunPage(items=[RunSummary.model_validate(r) for r in rows], next_cursor=nxt)
+
+    def compare(self, run_ids: Sequence[str]) -> Comparison:
+        if not 2 <= len(run_ids) <= MAX_COMPARE:
+            raise InvalidRequest(f"run_id: give between 2 and {MAX_COMPARE} run ids",
+                                 errors=[FieldError(field="run_id", reason=f"2 to {MAX_COMPARE} values")])
+        with self.db.read() as s:
+            runs = RunRepository(s).get_many(run_ids)
+            missing = [i for i in run_ids if i not in runs]
+            if missing:
+                raise NotFound(f"no run {', '.join(missing)}")
+            ordered = [runs[i] for i in run_ids]
+            cases = CaseRepository(s).get_many({r.case_id for r in ordered})
+            return compare_runs(
+                [CompareRun(id=r.id, case_id=r.case_id, method=r.method, status=r.status) for r in ordered],
+                [r.result for r in ordered], [cases[r.case_id].body for r in ordered])
+
+
+def _run_out(run: Run) -> RunOut:
+    return RunOut.model_validate(run)
+
+
+# -- compare ---------------------------------------------------------------------------------------
+def flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
+    """Leaves of nested dicts/lists keyed by dotted path (list items by index)."""
+    out: dict[str, Any] = {}
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            out.update(flatten(v, f"{prefix}{k}."))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            out.update(flatten(v, f"{prefix}{i}."))
+    else:
+        out[prefix[:-1]] = obj
+    return out
+
+
+def _number(v: Any) -> float | None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    return float(v) if math.isfinite(v) else None
+
+
+def compare_runs(runs: list[CompareRun], results: list[dict[str, Any] | None],
+                 cases: list[dict[str, Any]]) -> Comparison:
+    """Every numeric result leaf side by side (differences to the first run) and the differing
+    case parameters.  Paths are the union over runs, so a statistic only one run has still shows."""
+    flat = [flatten(r) if r else {} for r in results]
+    paths: dict[str, None] = {}
+    for f in flat:
+        for p, v in f.items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                paths.setdefault(p)
+    metrics = []
+    for p in paths:
+        values = [_number(f.get(p)) for f in flat]
+        base = values[0]
+        absd = [None if base is None or v is None else v - base for v in values]
+        reld = [None if a is None or base == 0.0 else a / abs(base) for a in absd]  # type: ignore[operator]
+        metrics.append(MetricComparison(path=p, values=values, abs_diff=absd, rel_diff=reld))
+    flat_cases = [flatten(c) for c in cases]
+    keys: dict[str, None] = {}
+    for f in flat_cases:
+        for p in f:
+            keys.setdefault(p)
+    diffs = [ParameterDifference(path=p, values=[f.get(p) for f in flat_cases])
+             for p in keys if len({canonical_json(f.get(p)) for f in flat_cases}) > 1]
+    return Comparison(runs=runs, metrics=metrics, case_differences=diffs)
+
+
+# -- queue (worker side) ---------------------------------------------------------------------------
+class LeaseLost(Exception):
+    """The run's lease is no longer ours (reaped after a missed heartbeat): stop and publish nothing."""
+
+
+def denormalised(result: dict[str, Any]) -> dict[str, float | None]:
+    """The result columns kept on ``runs`` for filtering: from a nominal result's metrics."""
+    m = result.get("metrics") if result.get("status") == "ok" else None
+    if not isinstance(m, dict):
+        return {"max_body_rate_deg_s": None, "relative_velocity_m_s": None, "relative_distance_m": None,
+                "gap_m": None}
+    rates = [_number(v) for v in (m.get("body_rate_deg_s") or {}).values()]
+    rates_ok = [r for r in rates if r is not None]
+    return {
+        "max_body_rate_deg_s": max(rates_ok) if rates_ok else None,
+        "relative_velocity_m_s": _number(m.get("relative_velocity_m_s")),
+        "relative_distance_m": _number(m.get("relative_distance_m")),
+        "gap_m": _number(m.get("gap_m")),
+    }
+
+
+class QueueService:
+    """What workers do to the queue: claim, heartbeat, publish, release, reap."""
+
+    def __init__(self, db: Database, settings: Settings) -> None:
+        self.db = db
+        self.settings = settings
+
+    def _expiry(self, now: dt.datetime) -> dt.datetime:
+        return now + dt.timedelta(seconds=self.settings.lease_seconds)
+
+    def claim(self, worker_id: str) -> Claim | None:
+        now = utcnow()
+        with self.db.write() as s:
+            return RunRepository(s).claim(worker_id, secrets.token_hex(16), now, self._expiry(now))
+
+    def heartbeat(self, claim: Claim, progress: float | None = None) -> bool:
+        """Extend the lease; returns whether cancellation was requested; raises LeaseLost."""
+        now = utcnow()
+        with self.db.write() as s:
+            flag = RunRepository(s).extend_lease(claim.run_id, claim.token, self._expiry(now), progress)
+        if flag is None:
+            raise LeaseLost(claim.run_id)
+        return flag
+
+    def succeed(self, claim: Claim, result: dict[str, Any]) -> bool:
+        """Publish a result; False (and nothing stored) when the lease was lost meanwhile."""
+        timeseries = result.get("timeseries")
+        stored = {k: v for k, v in result.items() if k != "timeseries"}
+        now = utcnow()
+        with self.db.write() as s:
+            repo = RunRepository(s)
+            ok = repo.finish(claim.run_id, claim.token, now, status="succeeded",
+                             values={"result": stored, "progress": 1.0, **denormalised(stored)})
+            if ok and timeseries is not None:
+                repo.add_timeseries(claim.run_id, timeseries)
+            repo.close_execution(claim.token, now, "succeeded" if ok else "stale",
+                                 None if ok else "the lease had been lost; the result was discarded")
+        return ok
+
+    def fail(self, claim: Claim, code: str, message: str) -> bool:
+        now = utcnow()
+        with self.db.write() as s:
+            repo = RunRepository(s)
+            ok = repo.finish(claim.run_id, claim.token, now, status="failed",
+                             values={"error": {"code": code, "message": message}})
+            repo.close_execution(claim.token, now, "failed" if ok else "stale", message)
+        return ok
+
+    def cancelled(self, claim: Claim) -> bool:
+        now = utcnow()
+        with self.db.write() as s:
+            repo = RunRepository(s)
+            ok = repo.finish(claim.run_id, claim.token, now, status="cancelled", values={})
+            repo.close_execution(claim.token, now, "cancelled" if ok else "stale")
+        return ok
+
+    def release(self, claim: Claim) -> bool:
+        now = utcnow()
+        with self.db.write() as s:
+            repo = RunRepository(s)
+            ok = repo.release(claim.run_id, claim.token)
+            repo.close_execution(claim.token, now, "released", "worker stopped before finishing")
+        return ok
+
+    def reap(self) -> ReapReport:
+        with self.db.write() as s:
+            return RunRepository(s).reap(utcnow(), self.settings.max_attempts)
+
+    def worker_beat(self, worker_id: str, hostname: str, pid: int) -> None:
+        with self.db.write() as s:
+            WorkerRepository(s).beat(worker_id, hostname, pid, utcnow())
+
+    def worker_stopped(self, worker_id: str) -> None:
+        with self.db.write() as s:
+            WorkerRepository(s).stopped(worker_id, utcnow())
+
+
+# -- health ----------------------------------------------------------------------------------------
+class HealthService:
+    def __init__(self, db: Database, settings: Settings) -> None:
+        self.db = db
+        self.settings = settings
+
+    def readiness(self) -> Readiness:
+        checks: dict[str, str] = {}
+        try:
+            with self.db.read() as s:
+                s.execute(select(1))
+                checks["database"] = "ok"
+                rev, head = current_revision(s.connection()), head_revision(self.settings.database_url)
+                checks["migrations"] = "ok" if rev == head else f"database at {rev}, code at {head}"
+                if self.settings.ready_requires_worker:
+                    last = WorkerRepository(s).latest_heartbeat()
+                    age = None if last is None else (utcnow() - last).total_seconds()
+                    if age is None:
+                        checks["worker"] = "no worker has reported"
+                    elif age > self.settings.ready_heartbeat_s:
+                        checks["worker"] = f"last worker heartbeat {age:.0f} s ago"
+                    else:
+                        checks["worker"] = "ok"
+        except Exception as e:  # noqa: BLE001 - readiness reports any failure instead of raising
+            checks.setdefault("database", f"unreachable: {type(e).__name__}")
+        ready = all(v == "ok" for v in checks.values())
+        return Readiness(status="ready" if ready else "not ready", checks=checks)
+

@@ -1,0 +1,44 @@
+"""Service configuration, read from ``SEP_*`` environment variables (pydantic-settings).
+
+One object is passed explicitly to every component (API, workers, supervisor) instead of being read
+from a global, so tests can run several differently configured services in one process.
+"""
+
+from __future__ import annotations
+
+import os
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def _cores() -> int:
+    return os.cpu_count() or 1
+
+
+class Settings(BaseSettings):
+    """Everything the service reads from its environment."""
+
+    model_config = SettingsConfigDict(env_prefix="SEP_", extra="ignore")
+
+    database_url: str = Field("sqlite:///./var/sepengine.db", description="SQLAlchemy URL of the database")
+    host: str = Field("127.0.0.1", description="address the API listens on")
+    port: int = Field(8000, ge=0, le=65535, description="TCP port the API listens on")
+    workers: int = Field(default_factory=_cores, ge=0, le=256,
+                         description="worker processes started by `serve` (0 = API only)")
+
+    max_body_bytes: int = Field(1_048_576, ge=1024, description="largest request body accepted, bytes")
+    max_samples: int = Field(1_000_000, ge=2, description="most Monte Carlo samples one run may ask for")
+    lease_seconds: float = Field(30.0, gt=0.0, description="how long a claim stays valid without a heartbeat, s")
+    max_attempts: int = Field(3, ge=1, description="claims of one run before a lost run is failed")
+    poll_interval_s: float = Field(0.5, gt=0.0, description="idle worker's pause between claim attempts, s")
+    reap_interval_s: float = Field(5.0, gt=0.0, description="how often each worker looks for expired leases, s")
+    ready_heartbeat_s: float = Field(30.0, gt=0.0,
+                                     description="/readyz wants a worker heartbeat at most this old, s")
+    ready_requires_worker: bool = Field(True, description="whether /readyz needs a live worker at all")
+    sqlite_busy_timeout_ms: int = Field(30_000, ge=0, description="SQLite busy_timeout, ms")
+
+    @property
+    def heartbeat_interval_s(self) -> float:
+        """A lease is renewed three times per lease period, so one late beat never loses it."""
+        return self.lease_seconds / 3.0
