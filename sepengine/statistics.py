@@ -499,9 +499,11 @@ def finalize(plan: MonteCarloPlan, part: Partial) -> dict[str, Any]:
 
 
 def run_montecarlo(plan: MonteCarloPlan, *, progress: Progress | None = None,
-                   should_cancel: ShouldCancel | None = None) -> dict[str, Any]:
+                   should_cancel: ShouldCancel | None = None,
+                   progress_span: tuple[float, float] = (0.0, 1.0)) -> dict[str, Any]:
     """All blocks of the plan in this process, then ``finalize``."""
-    return finalize(plan, run_blocks(plan, 0, plan.blocks, progress=progress, should_cancel=should_cancel))
+    return finalize(plan, run_blocks(plan, 0, plan.blocks, progress=progress, should_cancel=should_cancel,
+                                     progress_span=progress_span))
 
 
 # ----------------------------------------------------------------------------- comparison
@@ -594,7 +596,7 @@ def analyze(case: SeparationCase, spec: AnalysisSpec, progress: Progress | None 
         out["comparison"] = None
         return out
     plan = plan_montecarlo(case, spec.samples, spec.seed, spec.sampling, f)
-    mc = run_montecarlo(plan, progress=progress, should_cancel=should_cancel)
+    mc = run_montecarlo(plan, progress=progress, should_cancel=should_cancel, progress_span=(0.02, 1.0))
     out.update({k: mc[k] for k in ("seed", "samples", "sampling", "block_size", "valid_samples", "invalid_samples",
                                    "invalid_reasons", "failed_samples", "histograms")})
     out["statistics"] = mc["statistics"]
