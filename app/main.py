@@ -49,4 +49,11 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     return app
 
 
-app = create_app()
+def __getattr__(name: str) -> FastAPI:
+    """``app.main:app`` for ``uvicorn``, built on first access so importing this module opens no
+    database (and creates no ./var directory)."""
+    if name == "app":
+        instance = create_app()
+        globals()["app"] = instance
+        return instance
+    raise AttributeError(name)

@@ -1,0 +1,183 @@
+"""A queue worker: claim a run, run the engine in this process, publish the result.
+
+Transactions are short and never span the computation: claim (one transaction), then the engine
+runs with no transaction open, then publish (one transaction, accepted only while our lease token
+is current).  A background thread renews the lease every ``lease_seconds / 3`` so a long stretch
+between the engine's progress checkpoints (or the first call's JIT compilation) does not lose it;
+the progress callback itself records progress, reads the cancel flag and raises ``Cancelled``.
+
+``python -m app.worker`` runs one worker with settings from SEP_* (and ``--database-url``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import secrets
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable
+from types import FrameType
+from typing import Any
+
+from sepengine.analysis import AnalysisSpec, Cancelled, run_analysis
+from sepengine.case import SeparationCase
+
+from .db import Database
+from .repositories import Claim
+from .services import LeaseLost, QueueService
+from .settings import Settings
+
+log = logging.getLogger("app.worker")
+
+Analyze = Callable[..., dict[str, Any]]
+
+#: Shortest pause between two progress writes from the progress callback, s.
+PROGRESS_WRITE_INTERVAL_S = 0.25
+
+
+class _Execution:
+    """The flags shared by the engine thread (progress/should_cancel) and the lease thread."""
+
+    def __init__(self, queue: QueueService, claim: Claim, stop_event: threading.Event) -> None:
+        self.queue = queue
+        self.claim = claim
+        self.stop_event = stop_event
+        self.cancel = threading.Event()
+        self.lost = threading.Event()
+        self.done = threading.Event()
+        self._last_write = 0.0
+
+    def _beat(self, progress: float | None) -> None:
+        try:
+            if self.queue.heartbeat(self.claim, progress):
+                self.cancel.set()
+        except LeaseLost:
+            self.lost.set()
+
+    def should_cancel(self) -> bool:
+        return self.cancel.is_set() or self.lost.is_set() or self.stop_event.is_set()
+
+    def progress(self, fraction: float) -> None:
+        """The engine's checkpoint: record progress, learn about cancellation, stop if asked."""
+        now = time.monotonic()
+        if now - self._last_write >= PROGRESS_WRITE_INTERVAL_S or fraction >= 1.0:
+            self._last_write = now
+            self._beat(min(max(float(fraction), 0.0), 1.0))
+        if self.should_cancel():
+            raise Cancelled(self.claim.run_id)
+
+    def keep_lease(self, interval_s: float) -> None:
+        while not self.done.wait(interval_s):
+            self._beat(None)
+            if self.lost.is_set():
+                return
+
+
+def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: threading.Event,
+            analyze: Analyze = run_analysis) -> str:
+    """Run one claimed run to a published outcome; returns the outcome's name."""
+    ex = _Execution(queue, claim, stop_event)
+    lease = threading.Thread(target=ex.keep_lease, args=(settings.heartbeat_interval_s,),
+                             name=f"lease-{claim.run_id[:8]}", daemon=True)
+    lease.start()
+    try:
+        try:
+            case = SeparationCase.model_validate(claim.case)
+            spec = AnalysisSpec.model_validate(claim.analysis)
+            result = analyze(case, spec, progress=ex.progress, should_cancel=ex.should_cancel)
+        except Cancelled:
+            if ex.lost.is_set():
+                return "lost"
+            if ex.cancel.is_set():
+                queue.cancelled(claim)
+                return "cancelled"
+            queue.release(claim)  # shutting down: another worker takes it from the start
+            return "released"
+        except ImportError as e:
+            queue.fail(claim, "method_unavailable",
+                       f"analysis method {claim.analysis.get('method')!r} is not available in this engine: {e}")
+            return "failed"
+        except Exception as e:  # noqa: BLE001 - any engine error ends this run, not the worker
+            log.exception("run %s failed", claim.run_id)
+            queue.fail(claim, "engine_error", f"{type(e).__name__}: {e}")
+            return "failed"
+        if ex.lost.is_set():
+            return "lost"
+        return "succeeded" if queue.succeed(claim, result) else "lost"
+    finally:
+        ex.done.set()
+        lease.join()
+
+
+def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
+               analyze: Analyze = run_analysis, parent_pid: int | None = None) -> None:
+    """Claim and execute runs until ``stop_event`` is set (or the parent process is gone)."""
+    stop = stop_event or threading.Event()
+    db = Database.connect(settings.database_url, sqlite_busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+    queue = QueueService(db, settings)
+    hostname, pid = socket.gethostname(), os.getpid()
+    worker_id = f"{hostname}-{pid}-{secrets.token_hex(3)}"
+    queue.worker_beat(worker_id, hostname, pid)
+    log.info("worker %s started on %s", worker_id, settings.database_url)
+    last_beat = last_reap = time.monotonic()
+    try:
+        while not stop.is_set():
+            if parent_pid is not None and os.getppid() != parent_pid:
+                log.warning("worker %s: supervisor %d is gone, stopping", worker_id, parent_pid)
+                break
+            now = time.monotonic()
+            if now - last_reap >= settings.reap_interval_s:
+                last_reap = now
+                report = queue.reap()
+                if report.requeued or report.failed or report.cancelled:
+                    log.warning("reaped expired leases: requeued %s, failed %s, cancelled %s",
+                                report.requeued, report.failed, report.cancelled)
+            if now - last_beat >= settings.heartbeat_interval_s:
+                last_beat = now
+                queue.worker_beat(worker_id, hostname, pid)
+            claim = queue.claim(worker_id)
+            if claim is None:
+                stop.wait(settings.poll_interval_s)
+                continue
+            outcome = execute(queue, claim, settings, stop, analyze)
+            log.info("run %s (attempt %d): %s", claim.run_id, claim.attempt, outcome)
+            queue.worker_beat(worker_id, hostname, pid)
+            last_beat = time.monotonic()
+    finally:
+        queue.worker_stopped(worker_id)
+        db.dispose()
+        log.info("worker %s stopped", worker_id)
+
+
+def install_stop_signals(stop: threading.Event) -> None:
+    """SIGTERM and SIGINT ask the loop to stop after (or, at a checkpoint, during) the current run."""
+
+    def _handler(signum: int, _frame: FrameType | None) -> None:
+        log.info("worker: signal %d, stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _handler)
+    signal.signal(signal.SIGINT, _handler)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m app.worker", description="Run one sepengine queue worker.")
+    parser.add_argument("--database-url", help="overrides SEP_DATABASE_URL")
+    parser.add_argument("--parent-pid", type=int, help="stop when this process (the supervisor) is gone")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s[%(process)d] %(message)s")
+    overrides = {"database_url": args.database_url} if args.database_url else {}
+    settings = Settings(**overrides)
+    stop = threading.Event()
+    install_stop_signals(stop)
+    run_worker(settings, stop, parent_pid=args.parent_pid)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
