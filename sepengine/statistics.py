@@ -339,7 +339,8 @@ def block_values(plan: MonteCarloPlan, k: int) -> np.ndarray:
     return dispersion.values_from_scores(plan.params, z)
 
 
-def _empty(plan: MonteCarloPlan) -> Partial:
+def empty_partial(plan: MonteCarloPlan) -> Partial:
+    """The partial of no blocks."""
     kk = len(plan.names)
     return Partial({}, np.full((kk, plan.tail), np.inf), np.full((kk, plan.tail), -np.inf),
                    np.zeros((kk, HIST_BINS + 2), dtype=np.int64), {}, {})
@@ -353,8 +354,14 @@ def _add_counts(into: dict[str, int], more: dict[str, int]) -> None:
 def _block(plan: MonteCarloPlan, k: int, acc: Partial) -> None:
     values = block_values(plan, k)
     ok, reasons = dispersion.validity(plan.case, plan.params, values)
-    _add_counts(acc.invalid, reasons)
     psi, status = engine_outputs(plan.case, plan.params, values[ok], plan.names, plan.base)
+    reduce_block(plan, k, psi, status, reasons, acc)
+
+
+def reduce_block(plan: MonteCarloPlan, k: int, psi: np.ndarray, status: np.ndarray, reasons: dict[str, int],
+                 acc: Partial) -> None:
+    """Fold block k's outputs ``psi`` (m, K), kernel ``status`` (m,) and rejection counts into ``acc``."""
+    _add_counts(acc.invalid, reasons)
     for code in np.unique(status[status != L.STATUS_OK]):
         _add_counts(acc.failed, {L.STATUS_NAMES[int(code)]: int(np.count_nonzero(status == code))})
     x = np.ascontiguousarray(psi.T)  # (K, m): reductions along contiguous rows
@@ -387,7 +394,7 @@ def run_blocks(plan: MonteCarloPlan, a: int, b: int, *, progress: Progress | Non
     fraction done, mapped into ``progress_span``, after every block."""
     if not (0 <= a <= b <= plan.blocks):
         raise ValueError(f"blocks [{a}, {b}) outside [0, {plan.blocks})")
-    acc = _empty(plan)
+    acc = empty_partial(plan)
     p0, p1 = progress_span
     for k in range(a, b):
         if should_cancel is not None and should_cancel():
@@ -401,7 +408,7 @@ def run_blocks(plan: MonteCarloPlan, a: int, b: int, *, progress: Progress | Non
 def merge(plan: MonteCarloPlan, partials: Sequence[Partial]) -> Partial:
     """Combine partials of disjoint block ranges, in any order: the result is exact (blocks are
     kept apart until ``finalize``; tails and histograms merge exactly)."""
-    acc = _empty(plan)
+    acc = empty_partial(plan)
     for p in partials:
         overlap = acc.moments.keys() & p.moments.keys()
         if overlap:
