@@ -262,14 +262,23 @@ def _run_out(run: Run) -> RunOut:
 
 # -- compare ---------------------------------------------------------------------------------------
 def flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
-    """Leaves of nested dicts/lists keyed by dotted path (list items by index)."""
+    """Leaves of nested dicts/lists keyed by dotted path.  List items are keyed by index, except
+    lists of records naming themselves (a ``parameter`` or ``path`` string, as in the engine's
+    sensitivity rankings and parameter tables), keyed by that name so runs line up by meaning
+    rather than by rank."""
     out: dict[str, Any] = {}
     if isinstance(obj, dict):
         for k, v in obj.items():
             out.update(flatten(v, f"{prefix}{k}."))
     elif isinstance(obj, list):
         for i, v in enumerate(obj):
-            out.update(flatten(v, f"{prefix}{i}."))
+            key: Any = i
+            if isinstance(v, dict):
+                field = next((f for f in ("parameter", "path") if isinstance(v.get(f), str)), None)
+                if field is not None:
+                    key = v[field]
+                    v = {k: x for k, x in v.items() if k != field}
+            out.update(flatten(v, f"{prefix}{key}."))
     else:
         out[prefix[:-1]] = obj
     return out
@@ -314,19 +323,25 @@ class LeaseLost(Exception):
 
 
 def denormalised(result: dict[str, Any]) -> dict[str, float | None]:
-    """The result columns kept on ``runs`` for filtering: from a nominal result's metrics."""
-    m = result.get("metrics") if result.get("status") == "ok" else None
-    if not isinstance(m, dict):
-        return {"max_body_rate_deg_s": None, "relative_velocity_m_s": None, "relative_distance_m": None,
-                "gap_m": None}
-    rates = [_number(v) for v in (m.get("body_rate_deg_s") or {}).values()]
+    """The result columns kept on ``runs`` for filtering: a nominal run's metrics, or for FOSM and
+    Monte Carlo the nominal case's values the engine reports under ``nominal``."""
+    cols: dict[str, float | None] = dict.fromkeys(
+        ("max_body_rate_deg_s", "relative_velocity_m_s", "relative_distance_m", "gap_m"))
+    if result.get("status") != "ok":
+        return cols
+    m = result.get("metrics")
+    if isinstance(m, dict):
+        rates = [_number(v) for v in (m.get("body_rate_deg_s") or {}).values()]
+        values = {k: _number(m.get(k)) for k in ("relative_velocity_m_s", "relative_distance_m", "gap_m")}
+    elif isinstance(result.get("nominal"), dict):
+        n = result["nominal"]
+        rates = [_number(n.get("body_rate_deg_s.ongoing")), _number(n.get("body_rate_deg_s.spent"))]
+        values = {k: _number(n.get(k)) for k in ("relative_velocity_m_s", "relative_distance_m", "gap_m")}
+    else:
+        return cols
     rates_ok = [r for r in rates if r is not None]
-    return {
-        "max_body_rate_deg_s": max(rates_ok) if rates_ok else None,
-        "relative_velocity_m_s": _number(m.get("relative_velocity_m_s")),
-        "relative_distance_m": _number(m.get("relative_distance_m")),
-        "gap_m": _number(m.get("gap_m")),
-    }
+    cols.update(values, max_body_rate_deg_s=max(rates_ok) if rates_ok else None)
+    return cols
 
 
 class QueueService:
