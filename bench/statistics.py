@@ -191,14 +191,19 @@ def main(argv: list[str] | None = None) -> int:
     print(f"baseline solve_ivp RK45 per-case loop: {rate_base:.2f} cases/s "
           f"(largest relative final-state difference from the engine at step {case.integration.step}: {worst:.2e})")
 
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    ru0 = resource.getrusage(resource.RUSAGE_SELF)
     t = time.perf_counter()
     res = S.analyze(case, AnalysisSpec(method="montecarlo", samples=args.samples, seed=args.seed))
     dt = time.perf_counter() - t
-    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    ru1 = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     rate = args.samples / dt
+    # CPU seconds per wall second: how many cores the run actually got (the machine may be shared)
     print(f"Monte Carlo {args.samples} samples: {dt:.1f} s ({rate:.0f} samples/s; target 1e6 in < 30 s), "
-          f"peak RSS {rss1:.0f} MiB (before {rss0:.0f} MiB)")
+          f"{cpu / dt:.2f} cores busy on average (load average now {os.getloadavg()[0]:.2f}); "
+          f"peak RSS of the process {ru1.ru_maxrss / 1024.0:.0f} MiB (before the run {ru0.ru_maxrss / 1024.0:.0f} MiB)")
+    print(f"per case per busy core: {cpu / args.samples * 1e6:.0f} us; 1e6 samples on 2 fully busy cores: "
+          f"{cpu / args.samples * 1e6 / 2.0:.0f} s")
     print(f"engine Monte Carlo throughput / solve_ivp baseline: {rate / rate_base:.0f}x")
     print(f"invalid samples {res['invalid_samples']} ({res['invalid_samples'] / args.samples:.3%}) "
           f"{res['invalid_reasons']}; failed {res['failed_samples']}")
