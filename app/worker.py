@@ -24,6 +24,7 @@ from collections.abc import Callable
 from types import FrameType
 from typing import Any
 
+from sepengine import examples
 from sepengine.analysis import AnalysisSpec, Cancelled, run_analysis
 from sepengine.case import SeparationCase
 
@@ -114,6 +115,18 @@ def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: t
         lease.join()
 
 
+def warm_up(analyze: Analyze) -> None:
+    """Run a tiny nominal case before reporting alive: the first engine call in a process loads
+    (or, after an engine change, compiles) the Numba kernels, which can take from a second to a
+    minute or more; done here, /readyz only counts a worker once it can compute, and that time is
+    not charged to a user's run."""
+    case = examples.jeyakumar2006().model_copy(deep=True)
+    case.integration.step = 0.5
+    t0 = time.monotonic()
+    analyze(case, AnalysisSpec(history=False))
+    log.info("engine warm-up took %.1f s", time.monotonic() - t0)
+
+
 def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
                analyze: Analyze = run_analysis, parent_pid: int | None = None) -> None:
     """Claim and execute runs until ``stop_event`` is set (or the parent process is gone)."""
@@ -122,6 +135,7 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
     queue = QueueService(db, settings)
     hostname, pid = socket.gethostname(), os.getpid()
     worker_id = f"{hostname}-{pid}-{secrets.token_hex(3)}"
+    warm_up(analyze)
     queue.worker_beat(worker_id, hostname, pid)
     log.info("worker %s started on %s", worker_id, settings.database_url)
     last_beat = last_reap = time.monotonic()

@@ -1,0 +1,72 @@
+"""The queue under concurrency: 4 worker processes drain 200 cheap runs, each executed exactly once."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from sqlalchemy import func, select
+
+from app.db import Database
+from app.models import Run, RunExecution
+from app.repositories import RunRepository
+from app.schemas import RunCreate
+from app.services import RunService
+from app.settings import Settings
+from sepengine.analysis import AnalysisSpec
+from sepengine.case import SeparationCase
+
+from .procs import REPO, service_env, wait_until
+
+pytestmark = pytest.mark.slow
+
+RUNS = 200
+WORKERS = 4
+
+
+def test_four_workers_execute_each_of_200_runs_exactly_once(database: Database, settings: Settings,
+                                                            cheap_case: dict, tmp_path: Path) -> None:
+    svc = RunService(database, settings)
+    case = SeparationCase.model_validate(cheap_case)
+    ids = {svc.submit(RunCreate(case=case, analysis=AnalysisSpec(history=False)))[0].id for _ in range(RUNS)}
+    assert len(ids) == RUNS
+
+    env = service_env(settings.database_url, SEP_POLL_INTERVAL_S="0.1")
+    logs = [(tmp_path / f"worker{i}.log").open("wb") for i in range(WORKERS)]
+    procs = [subprocess.Popen([sys.executable, "-m", "app.worker"], cwd=REPO, env=env, stdout=f,
+                              stderr=subprocess.STDOUT) for f in logs]
+
+    def done() -> bool:
+        with database.read() as s:
+            return s.scalar(select(func.count()).select_from(Run).where(Run.status == "queued")) == 0 and \
+                s.scalar(select(func.count()).select_from(Run).where(Run.status == "running")) == 0
+
+    try:
+        wait_until(done, 180, interval=0.5, what="the queue to drain")
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGTERM)
+        for p in procs:
+            p.wait(30)
+        for f in logs:
+            f.close()
+    assert [p.returncode for p in procs] == [0] * WORKERS
+
+    with database.read() as s:
+        runs = list(s.scalars(select(Run)))
+        executions = RunRepository(s).executions()
+    assert {r.id for r in runs} == ids
+    assert Counter(r.status for r in runs) == {"succeeded": RUNS}
+    assert all(r.attempts == 1 and r.result is not None and r.lease_token is None for r in runs)
+    per_run = Counter(e.run_id for e in executions)
+    assert set(per_run) == ids and set(per_run.values()) == {1}, "a run was claimed more than once"
+    assert all(e.outcome == "succeeded" for e in executions)
+    assert len({e.token for e in executions}) == RUNS
+    busy = Counter(e.worker_id for e in executions)
+    assert len(busy) >= 2, f"the work was not shared between processes: {busy}"
+    for f in logs:
+        assert "Traceback" not in Path(f.name).read_text()
