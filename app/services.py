@@ -426,6 +426,13 @@ class HealthService:
     def __init__(self, db: Database, settings: Settings) -> None:
         self.db = db
         self.settings = settings
+        self._head: str | None = None
+
+    def _code_head(self) -> str | None:
+        """The migration head of the code, read once: scripts do not change under a running process."""
+        if self._head is None:
+            self._head = head_revision(self.settings.database_url)
+        return self._head
 
     def readiness(self) -> Readiness:
         checks: dict[str, str] = {}
@@ -433,7 +440,7 @@ class HealthService:
             with self.db.read() as s:
                 s.execute(select(1))
                 checks["database"] = "ok"
-                rev, head = current_revision(s.connection()), head_revision(self.settings.database_url)
+                rev, head = current_revision(s.connection()), self._code_head()
                 checks["migrations"] = "ok" if rev == head else f"database at {rev}, code at {head}"
                 if self.settings.ready_requires_worker:
                     last = WorkerRepository(s).latest_heartbeat()

@@ -61,12 +61,13 @@ def wait_until(predicate, timeout: float, interval: float = 0.2, what: str = "co
 
 
 @contextmanager
-def running_server(db_url: str, tmp: Path, workers: int, ready_timeout: float = 120.0) -> Iterator[Server]:
+def running_server(db_url: str, tmp: Path, workers: int, ready_timeout: float = 120.0,
+                   extra_env: dict[str, str] | None = None) -> Iterator[Server]:
     """``python -m app.serve`` on a free port; waits for /readyz (or /healthz with no workers)."""
     port = free_port()
     log = tmp / f"serve-{port}.log"
     env = service_env(db_url, SEP_PORT=str(port), SEP_WORKERS=str(workers),
-                      SEP_READY_REQUIRES_WORKER="true" if workers else "false")
+                      SEP_READY_REQUIRES_WORKER="true" if workers else "false", **(extra_env or {}))
     with log.open("wb") as out:
         proc = subprocess.Popen([sys.executable, "-m", "app.serve"], cwd=REPO, env=env, stdout=out,
                                 stderr=subprocess.STDOUT)

@@ -111,3 +111,40 @@ def test_sigterm_stops_api_and_workers_and_a_killed_worker_is_replaced(tmp_path:
             assert "restarting" in log and "Traceback" not in log
     finally:
         db.dispose()
+
+
+def test_run_of_a_killed_worker_is_requeued_and_finished_by_another(tmp_path: Path, expected: dict) -> None:
+    """SIGKILL the worker holding a run: its lease expires, a reaper requeues the run, another
+    worker executes it; the execution log shows the lost claim and the successful one."""
+    import os
+
+    from sqlalchemy import select
+
+    from app.models import Run
+
+    url = _db(tmp_path)
+    upgrade_to_head(url)
+    db = Database.connect(url)
+    body = {"case": jeyakumar2006().model_dump(mode="json"),
+            "analysis": {"method": "montecarlo", "samples": 60_000, "seed": 3}}
+    try:
+        with running_server(url, tmp_path, workers=2, extra_env={"SEP_LEASE_SECONDS": "3",
+                                                                 "SEP_REAP_INTERVAL_S": "0.5"}) as srv:
+            with srv.client() as c:
+                run_id = c.post("/v1/runs", json=body).json()["id"]
+                wait_until(lambda: c.get(f"/v1/runs/{run_id}").json()["status"] == "running", 60,
+                           what="the run to start")
+                with db.read() as s:
+                    worker_id = s.scalar(select(Run.worker_id).where(Run.id == run_id))
+                    pid = next(w.pid for w in WorkerRepository(s).all() if w.id == worker_id)
+                os.kill(pid, signal.SIGKILL)
+                run = _wait_final(c, run_id, timeout=120)
+                assert run["status"] == "succeeded" and run["attempts"] == 2, run
+                assert "statistics" in run["result"]
+        with db.read() as s:
+            from app.repositories import RunRepository
+
+            log = [(e.attempt, e.outcome) for e in RunRepository(s).executions(run_id)]
+        assert log == [(1, "lost"), (2, "succeeded")]
+    finally:
+        db.dispose()

@@ -36,3 +36,47 @@ def test_sqlite_pragmas(tmp_path) -> None:
             assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
     finally:
         db.dispose()
+
+
+def test_sqlite_writers_wait_for_each_other_instead_of_failing(tmp_path) -> None:
+    """Two read-then-write transactions at once: with BEGIN IMMEDIATE the second waits for the
+    first (busy_timeout) instead of failing with 'database is locked' on its upgrade to a writer."""
+    import threading
+
+    from sqlalchemy import select, update
+
+    from app.db import upgrade_to_head
+    from app.models import Worker
+    from app.repositories import WorkerRepository
+    from app.services import utcnow
+
+    url = f"sqlite:///{tmp_path / 'w.db'}"
+    upgrade_to_head(url)
+    db = Database.connect(url, sqlite_busy_timeout_ms=10_000)
+    with db.write() as s:
+        WorkerRepository(s).beat("w", "h", 1, utcnow())
+    inside = threading.Event()
+    errors: list[BaseException] = []
+
+    def bump(hold: bool) -> None:
+        try:
+            with db.write() as s:
+                pid = s.scalar(select(Worker.pid).where(Worker.id == "w"))
+                if hold:
+                    inside.set()
+                    threading.Event().wait(0.3)
+                s.execute(update(Worker).where(Worker.id == "w").values(pid=pid + 1))
+        except BaseException as e:  # noqa: BLE001 - collected for the assertion below
+            errors.append(e)
+
+    first = threading.Thread(target=bump, args=(True,))
+    first.start()
+    inside.wait(5)
+    bump(False)
+    first.join()
+    try:
+        assert errors == []
+        with db.read() as s:
+            assert s.scalar(select(Worker.pid)) == 3  # neither increment was lost
+    finally:
+        db.dispose()

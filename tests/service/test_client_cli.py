@@ -1,0 +1,96 @@
+"""The pipeline client (sepengine.client) and the CLI's remote commands against a live server:
+real `python -m app.serve` with worker processes, over real HTTP on 127.0.0.1."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from sepengine.client import ApiError, Client, Unreachable
+from sepengine.examples import jeyakumar2006
+
+from .procs import free_port, running_server
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    tmp = tmp_path_factory.mktemp("client")
+    with running_server(f"sqlite:///{tmp / 'sep.db'}", tmp, workers=2) as srv:
+        yield srv.base_url
+
+
+def _fast_case(name: str = "fast", spent_mass_kg: float = 3200.0) -> dict:
+    doc = jeyakumar2006().model_dump(mode="json")
+    doc["name"] = name
+    doc["integration"]["step"] = 0.1
+    doc["bodies"]["spent"]["mass_kg"]["nominal"] = spent_mass_kg
+    return doc
+
+
+def _cli(*args: str, server: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "sepengine.cli", *args, "--server", server],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_submit_wait_returns_the_result_and_retries_are_idempotent(server: str) -> None:
+    with Client(server) as c:
+        run = c.submit(case=_fast_case(), analysis={"method": "fosm"}, idempotency_key="k-1", wait=True)
+        assert run["status"] == "succeeded"
+        stats = run["result"]["statistics"]
+        assert stats["relative_velocity_m_s"]["std"] > 0.0
+        again = c.submit(case=_fast_case(), analysis={"method": "fosm"}, idempotency_key="k-1")
+        assert again["id"] == run["id"]
+        assert run["id"] in {r["id"] for r in c.iter_runs(method="fosm", limit=1)}
+        ts = c.timeseries(c.submit(case=_fast_case(), wait=True)["id"])
+        assert ts["t_s"][0] == 0.0 and len(ts["t_s"]) == len(ts["relative_distance_m"])
+
+
+def test_refusals_carry_the_field(server: str) -> None:
+    bad = _fast_case()
+    bad["bodies"]["ongoing"]["mass_kg"]["nominal"] = -5.0
+    with Client(server) as c, pytest.raises(ApiError) as exc:
+        c.push_case(bad)
+    assert exc.value.status == 422
+    assert "bodies.ongoing.mass_kg" in str(exc.value)
+
+
+def test_unreachable_server() -> None:
+    with Client(f"http://127.0.0.1:{free_port()}", timeout_s=2) as c, pytest.raises(Unreachable):
+        c.health()
+
+
+def test_cli_pipeline_commands_and_exit_codes(server: str, tmp_path: Path) -> None:
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps(_fast_case("a")))
+    b.write_text(json.dumps(_fast_case("b", spent_mass_kg=3400.0)))
+    pushed = _cli("cases", "push", str(a), server=server)
+    assert pushed.returncode == 0, pushed.stderr
+    case_id = pushed.stdout.strip()
+    with Client(server) as c:
+        assert c.get_case(case_id)["case"]["name"] == "a"
+    ids = []
+    for f in (a, b):
+        out = _cli("submit", str(f), "--wait", server=server)
+        assert out.returncode == 0, out.stderr
+        ids.append(json.loads(out.stdout)["id"])
+    cmp = _cli("compare", *ids, server=server)
+    assert cmp.returncode == 0, cmp.stderr
+    assert "bodies.spent.mass_kg.nominal" in cmp.stdout and "metrics.relative_velocity_m_s" in cmp.stdout
+    listed = _cli("runs", "list", "--json", server=server)
+    assert listed.returncode == 0 and set(ids) <= {r["id"] for r in json.loads(listed.stdout)["items"]}
+    shown = _cli("runs", "show", ids[0], server=server)
+    assert shown.returncode == 0 and json.loads(shown.stdout)["status"] == "succeeded"
+    assert _cli("runs", "show", "no-such-run", server=server).returncode == 2
+    bad = tmp_path / "bad.json"
+    doc = _fast_case()
+    doc["springs"]["count"] = 0
+    bad.write_text(json.dumps(doc))
+    assert _cli("submit", str(bad), server=server).returncode == 2
+    assert _cli("runs", "list", server=f"http://127.0.0.1:{free_port()}").returncode == 4
