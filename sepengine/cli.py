@@ -1,6 +1,7 @@
 """The ``sepengine`` command line: the package's edge (files, terminal, exit codes).
 
-Exit codes a pipeline can act on: 0 success, 2 bad input, 3 the run failed numerically.
+Exit codes a pipeline can act on: 0 success, 2 bad input (or a request the server refused),
+3 the run failed (numerically, or it was cancelled), 4 the server is unreachable.
 """
 
 from __future__ import annotations
@@ -206,6 +207,112 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return EXIT_OK if result.get("status") == "ok" else EXIT_RUN_FAILED
 
 
+def _client(args: argparse.Namespace):
+    from .client import Client
+
+    return Client(args.server, api_key=args.api_key)
+
+
+def _remote(fn):
+    """Map the client's errors onto the CLI's exit codes."""
+
+    def wrapped(args: argparse.Namespace) -> int:
+        from .client import ApiError, RunTimeout, Unreachable
+
+        try:
+            return fn(args)
+        except Unreachable as exc:
+            print(f"sepengine: server unreachable: {exc}", file=sys.stderr)
+            return EXIT_UNREACHABLE
+        except ApiError as exc:
+            print(f"sepengine: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT if 400 <= exc.status < 500 else EXIT_RUN_FAILED
+        except RunTimeout as exc:
+            print(f"sepengine: {exc}", file=sys.stderr)
+            return EXIT_RUN_FAILED
+
+    return wrapped
+
+
+def _run_exit(run: dict[str, Any]) -> int:
+    if run["status"] in ("failed", "cancelled"):
+        return EXIT_RUN_FAILED
+    result = run.get("result") or {}
+    return EXIT_RUN_FAILED if result.get("status") not in (None, "ok") else EXIT_OK
+
+
+@_remote
+def _cmd_submit(args: argparse.Namespace) -> int:
+    case = load_case(args.case)
+    analysis: dict[str, Any] = {"method": args.method}
+    if args.samples is not None:
+        analysis["samples"] = args.samples
+    if args.seed is not None:
+        analysis["seed"] = args.seed
+    with _client(args) as c:
+        run = c.submit(case=case, analysis=analysis, idempotency_key=args.idempotency_key, wait=args.wait,
+                       progress=args.wait)
+    print(_json(run) if args.json or args.wait else run["id"])
+    return _run_exit(run) if args.wait else EXIT_OK
+
+
+@_remote
+def _cmd_runs_list(args: argparse.Namespace) -> int:
+    with _client(args) as c:
+        page = c.list_runs(status=args.status, method=args.method, case_id=args.case_id, limit=args.limit)
+    if args.json:
+        print(_json(page))
+        return EXIT_OK
+    print(f"{'id':36s} {'method':10s} {'status':10s} {'progress':>8s} {'max rate':>10s} {'v_R':>10s}")
+    for r in page["items"]:
+        print(f"{r['id']:36s} {r['method']:10s} {r['status']:10s} {r['progress']:8.2f} "
+              f"{_fmt(r.get('max_body_rate_deg_s')):>10s} {_fmt(r.get('relative_velocity_m_s')):>10s}")
+    return EXIT_OK
+
+
+@_remote
+def _cmd_runs_show(args: argparse.Namespace) -> int:
+    with _client(args) as c:
+        run = c.get_run(args.id)
+    print(_json(run))
+    return _run_exit(run) if run["status"] in ("failed", "cancelled", "succeeded") else EXIT_OK
+
+
+@_remote
+def _cmd_compare(args: argparse.Namespace) -> int:
+    with _client(args) as c:
+        cmp = c.compare(args.ids)
+    if args.json:
+        print(_json(cmp))
+        return EXIT_OK
+    print("case differences:")
+    for d in cmp["case_differences"]:
+        print(f"  {d['path']:50s} " + "  ".join(_fmt(v) for v in d["values"]))
+    print("results (value, then relative difference to the first run):")
+    for m in cmp["metrics"]:
+        if any(v not in (None, 0.0) for v in m["abs_diff"][1:]):
+            rel = "  ".join("-" if r is None else f"{100 * r:+.2f}%" for r in m["rel_diff"][1:])
+            print(f"  {m['path']:50s} {_fmt(m['values'][0]):>12s}  {rel}")
+    return EXIT_OK
+
+
+@_remote
+def _cmd_cases_push(args: argparse.Namespace) -> int:
+    case = load_case(args.case)
+    with _client(args) as c:
+        out = c.push_case(case, parent_id=args.parent)
+    print(out["id"])
+    return EXIT_OK
+
+
+def _add_remote(p: argparse.ArgumentParser) -> None:
+    import os
+
+    p.add_argument("--server", default=os.environ.get("SEP_SERVER", "http://127.0.0.1:8000"),
+                   help="service base URL (default $SEP_SERVER or http://127.0.0.1:8000)")
+    p.add_argument("--api-key", default=os.environ.get("SEP_API_KEY"), help="API key (default $SEP_API_KEY)")
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message}\n")
@@ -241,6 +348,46 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sampling", choices=("random", "lhs"), default="random")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_analyze)
+
+    s = sub.add_parser("submit", help="submit a run to a server")
+    s.add_argument("case")
+    s.add_argument("--method", choices=("nominal", "fosm", "montecarlo"), default="nominal")
+    s.add_argument("--samples", type=int)
+    s.add_argument("--seed", type=int)
+    s.add_argument("--idempotency-key", help="retry-safe key (default: a fresh one)")
+    s.add_argument("--wait", action="store_true", help="wait for the run and print it")
+    s.add_argument("--json", action="store_true")
+    _add_remote(s)
+    s.set_defaults(func=_cmd_submit)
+
+    runs = sub.add_parser("runs", help="list or show runs on a server")
+    rs = runs.add_subparsers(dest="runs_command", required=True, parser_class=_Parser)
+    s = rs.add_parser("list")
+    s.add_argument("--status")
+    s.add_argument("--method")
+    s.add_argument("--case-id")
+    s.add_argument("--limit", type=int, default=50)
+    s.add_argument("--json", action="store_true")
+    _add_remote(s)
+    s.set_defaults(func=_cmd_runs_list)
+    s = rs.add_parser("show")
+    s.add_argument("id")
+    _add_remote(s)
+    s.set_defaults(func=_cmd_runs_show)
+
+    s = sub.add_parser("compare", help="compare two or more runs on a server")
+    s.add_argument("ids", nargs="+")
+    s.add_argument("--json", action="store_true")
+    _add_remote(s)
+    s.set_defaults(func=_cmd_compare)
+
+    cases = sub.add_parser("cases", help="store cases on a server")
+    cs = cases.add_subparsers(dest="cases_command", required=True, parser_class=_Parser)
+    s = cs.add_parser("push")
+    s.add_argument("case")
+    s.add_argument("--parent", help="id of the case this one is a new version of")
+    _add_remote(s)
+    s.set_defaults(func=_cmd_cases_push)
 
     try:
         from app.cli import register  # the service's commands: serve, worker, ...

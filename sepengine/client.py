@@ -1,0 +1,178 @@
+"""A typed Python client for the sepengine service (httpx), for mission-design pipelines.
+
+    from sepengine.client import Client
+    with Client("http://127.0.0.1:8000") as c:
+        run = c.submit(case=my_case, analysis={"method": "fosm"}, wait=True)
+        print(run["result"]["statistics"]["relative_velocity_m_s"])
+
+Errors: :class:`ApiError` carries the server's RFC 9457 problem (status, title, detail, the field
+errors); :class:`Unreachable` means no server answered.  ``submit(..., wait=True)`` polls with
+exponential backoff and, on a terminal, can draw a progress bar.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import httpx
+
+from .case import SeparationCase
+
+TERMINAL = frozenset({"succeeded", "failed", "cancelled"})
+
+
+class ApiError(Exception):
+    """The server refused or failed a request; ``problem`` is its problem+json body."""
+
+    def __init__(self, status: int, problem: dict[str, Any]):
+        self.status = status
+        self.problem = problem
+        detail = problem.get("detail") or problem.get("title") or "error"
+        fields = "; ".join(f"{e.get('field')}: {e.get('reason')}" for e in problem.get("errors", []) or [])
+        super().__init__(f"HTTP {status}: {detail}" + (f" ({fields})" if fields else ""))
+
+
+class Unreachable(Exception):
+    """No server answered at the base URL."""
+
+
+class RunTimeout(Exception):
+    """``wait`` gave up before the run reached a terminal status."""
+
+
+def _case_json(case: SeparationCase | dict[str, Any]) -> dict[str, Any]:
+    return case.model_dump(mode="json") if isinstance(case, SeparationCase) else case
+
+
+class Client:
+    """One service at ``base_url``; pass ``api_key`` where the service requires keys."""
+
+    def __init__(self, base_url: str = "http://127.0.0.1:8000", *, api_key: str | None = None,
+                 timeout_s: float = 30.0, transport: httpx.BaseTransport | None = None):
+        headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
+        self._http = httpx.Client(base_url=base_url.rstrip("/"), headers=headers, timeout=timeout_s,
+                                  transport=transport)
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._http.close()
+
+    def _request(self, method: str, url: str, **kw: Any) -> httpx.Response:
+        try:
+            r = self._http.request(method, url, **kw)
+        except httpx.TransportError as exc:
+            raise Unreachable(f"{self._http.base_url}: {exc}") from exc
+        if r.status_code >= 400:
+            try:
+                problem = r.json()
+            except ValueError:
+                problem = {"title": r.reason_phrase, "detail": r.text[:500]}
+            raise ApiError(r.status_code, problem if isinstance(problem, dict) else {"detail": str(problem)})
+        return r
+
+    # --- health
+    def health(self) -> dict[str, Any]:
+        return self._request("GET", "/healthz").json()
+
+    def ready(self) -> dict[str, Any]:
+        return self._request("GET", "/readyz").json()
+
+    # --- cases
+    def push_case(self, case: SeparationCase | dict[str, Any], parent_id: str | None = None) -> dict[str, Any]:
+        """Store a case; returns the stored case resource (with its id)."""
+        params = {"parent_id": parent_id} if parent_id else None
+        return self._request("POST", "/v1/cases", json=_case_json(case), params=params).json()
+
+    def get_case(self, case_id: str) -> dict[str, Any]:
+        return self._request("GET", f"/v1/cases/{case_id}").json()
+
+    def list_cases(self, limit: int = 50, cursor: str | None = None) -> dict[str, Any]:
+        params: dict[str, Any] = {"limit": limit}
+        if cursor:
+            params["cursor"] = cursor
+        return self._request("GET", "/v1/cases", params=params).json()
+
+    # --- runs
+    def submit(self, *, case: SeparationCase | dict[str, Any] | None = None, case_id: str | None = None,
+               analysis: dict[str, Any] | None = None, idempotency_key: str | None = None, wait: bool = False,
+               timeout_s: float = 3600.0, progress: bool | Callable[[dict[str, Any]], None] = False) -> dict[str, Any]:
+        """Submit a run of a stored (``case_id``) or inline (``case``) case.
+
+        An idempotency key is always sent (a fresh one unless given), so a retried submission
+        never creates a second run.  With ``wait`` the call returns the terminal run."""
+        body: dict[str, Any] = {"analysis": analysis or {}}
+        if case is not None:
+            body["case"] = _case_json(case)
+        if case_id is not None:
+            body["case_id"] = case_id
+        key = idempotency_key or uuid.uuid4().hex
+        run = self._request("POST", "/v1/runs", json=body, headers={"Idempotency-Key": key}).json()
+        return self.wait(run["id"], timeout_s=timeout_s, progress=progress) if wait else run
+
+    def get_run(self, run_id: str) -> dict[str, Any]:
+        return self._request("GET", f"/v1/runs/{run_id}").json()
+
+    def wait(self, run_id: str, *, timeout_s: float = 3600.0,
+             progress: bool | Callable[[dict[str, Any]], None] = False) -> dict[str, Any]:
+        """Poll until the run is terminal (backoff 0.1 s doubling to 2 s)."""
+        draw = _terminal_bar if progress is True else (progress or None)
+        deadline = time.monotonic() + timeout_s
+        delay = 0.1
+        while True:
+            run = self.get_run(run_id)
+            if draw:
+                draw(run)
+            if run["status"] in TERMINAL:
+                if progress is True:
+                    _terminal_bar(None)
+                return run
+            if time.monotonic() > deadline:
+                raise RunTimeout(f"run {run_id} still {run['status']} after {timeout_s} s")
+            time.sleep(delay)
+            delay = min(2.0, delay * 2.0)
+
+    def list_runs(self, **filters: Any) -> dict[str, Any]:
+        """One page of runs; filters as in ``GET /v1/runs`` (status, method, case_id, limit, cursor,
+        max_body_rate_deg_s_gt, ...)."""
+        return self._request("GET", "/v1/runs", params={k: v for k, v in filters.items() if v is not None}).json()
+
+    def iter_runs(self, **filters: Any) -> Iterator[dict[str, Any]]:
+        """Every run matching the filters, following the cursor."""
+        cursor = None
+        while True:
+            page = self.list_runs(**filters, cursor=cursor)
+            yield from page["items"]
+            cursor = page.get("next_cursor")
+            if not cursor:
+                return
+
+    def cancel(self, run_id: str) -> dict[str, Any]:
+        return self._request("POST", f"/v1/runs/{run_id}/cancel").json()
+
+    def timeseries(self, run_id: str, fmt: str = "json") -> dict[str, list[float]] | str:
+        r = self._request("GET", f"/v1/runs/{run_id}/timeseries", params={"format": fmt})
+        return r.json() if fmt == "json" else r.text
+
+    def compare(self, run_ids: list[str]) -> dict[str, Any]:
+        return self._request("GET", "/v1/compare", params=[("run_id", i) for i in run_ids]).json()
+
+
+def _terminal_bar(run: dict[str, Any] | None) -> None:
+    if not sys.stderr.isatty():
+        return
+    if run is None:
+        sys.stderr.write("\n")
+        return
+    frac = float(run.get("progress") or 0.0)
+    n = int(40 * frac)
+    sys.stderr.write(f"\r{run['status']:10s} [{'#' * n}{'.' * (40 - n)}] {100 * frac:5.1f}%")
+    sys.stderr.flush()
