@@ -432,7 +432,9 @@ def _quantile(low: np.ndarray, high: np.ndarray, n: int, p: float) -> tuple[floa
         i = min(max(i, 0), n - 1)
         if i < low.shape[0]:
             return float(low[i])
-        return float(high[n - 1 - i])
+        if n - 1 - i < high.shape[0]:
+            return float(high[n - 1 - i])
+        raise ValueError(f"order statistic {i} of {n} is outside the kept tails (tail_size too small)")
 
     pos = (n - 1) * p
     i = math.floor(pos)

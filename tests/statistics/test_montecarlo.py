@@ -99,3 +99,20 @@ def test_fosm_agrees_with_montecarlo_on_near_linear_outputs(fosm, agreement, nam
     mc = agreement[name]
     assert abs(fosm.result.mean[k] - mc["mean"]) < 3 * mc["mean_se"]
     assert abs(fosm.result.std[k] - mc["std"]) < 3 * mc["std_se"]
+
+
+def test_block_stream_is_the_spawned_child(plan) -> None:
+    # block k's scores come from SeedSequence(seed).spawn(K)[k]: any worker can draw any block alone
+    k = 3
+    child = np.random.SeedSequence(plan.seed).spawn(plan.blocks)[k]
+    lo, hi = plan.block_range(k)
+    z = np.random.default_rng(child).standard_normal((hi - lo, len(plan.params)))
+    expected = S.dispersion.values_from_scores(plan.params, z)
+    np.testing.assert_array_equal(S.block_values(plan, k), expected)
+
+
+def test_tail_size_covers_the_quantile_interval() -> None:
+    for n in (2, 10, 1000, 4096, 1_000_000, 10_000_000):
+        k = S.tail_size(n)
+        np_ = n * S.TAIL_P
+        assert k >= min(n, int(np_ + 1.96 * (np_ * (1 - S.TAIL_P)) ** 0.5) + 2)
