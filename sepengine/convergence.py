@@ -35,9 +35,14 @@ from .case import SeparationCase
 from .results import outputs
 from .separation import simulate
 
-#: Absolute floor of the error scale, by unit suffix (1e-3 of the output unit: 1 mm/s, 1 mm,
-#: 1e-3 deg/s, 1e-3 deg).  Below it a quantity counts as ~0 and its error is taken as absolute.
-DEFAULT_FLOORS = {"_m_s": 1e-3, "_deg_s": 1e-3, "_deg": 1e-3, "_m": 1e-3}
+#: Absolute floor of the error scale, by unit suffix.  A quantity smaller than its floor counts as
+#: ~0 and its error is measured against the floor, i.e. absolutely.  The floors are a few per cent
+#: of the magnitudes the separation produces, so that an accidental near-zero (a rate the
+#: disturbance happens to cancel, a lateral position) is not judged by a meaningless relative
+#: error: 0.01 m/s (1 % of v_R ~ 1 m/s), 0.01 m (10 % of the stroke), 0.1 deg/s (5-10 % of the
+#: 1-2 deg/s tip-off and disturbance rates), 0.01 deg (the attitude change over a separation is
+#: 0.01-0.5 deg).
+DEFAULT_FLOORS = {"_m_s": 1e-2, "_deg_s": 1e-1, "_deg": 1e-2, "_m": 1e-2}
 
 #: The reference run uses this fraction of the smallest step studied unless told otherwise.
 REFERENCE_DIVISOR = 16

@@ -34,8 +34,9 @@ def test_study_observes_fourth_order_on_the_paper_case():
 def test_default_step_meets_1e8_for_the_paper_model():
     """The evidence behind Integration.step (docs/validation.md, convergence): on the paper's case
     with the paper spring model the default step gives <= 1e-8 on every reported quantity (measured
-    1.5e-9; <= 3e-9 over 3-sigma dispersions of the masses, CG offsets, products of inertia and
-    disturbance).  If someone raises the default, this fails."""
+    1.5e-9; <= 5.4e-9 over 16 draws dispersing the masses, CG offsets, products of inertia and
+    disturbance within their tolerances, validation/convergence_table.py).  If someone raises the
+    default, this fails."""
     h = Integration().step
     s = convergence_study(jeyakumar2006(), (2 * h, h), reference_step=h / 32)
     assert s["steps"][1]["max_error"] <= 1e-8
@@ -45,7 +46,8 @@ def test_default_step_meets_1e8_for_the_paper_model():
 
 def test_contact_model_needs_a_smaller_step():
     """The contact model's force depends on the state (a stiff oscillator plus 12 release events):
-    at the default step its error is ~1.6e-7, and 0.005 is needed for 1e-8 (measured 5.4e-10)."""
+    at the default step its error is ~1.6e-7; 0.005 gives 5.4e-10 on the nominal case (0.0025 is
+    needed for 1e-8 on the worst of 16 dispersed draws, validation/convergence_table.py)."""
     case = jeyakumar2006()
     case.springs.model = "contact"
     s = convergence_study(case, (0.02, 0.005), reference_step=0.005 / 16)
@@ -55,8 +57,8 @@ def test_contact_model_needs_a_smaller_step():
 
 def test_floor_makes_zero_quantities_absolute():
     """The symmetric case has x = y = 0 for both CGs; their 'relative' error would be 0/0.  With
-    the 1e-3 floor their errors are absolute and finite: roundoff of the attitude transforms
-    leaves x ~ 1e-21 m, i.e. an error ~1e-18 of the 1 mm floor."""
+    the 1 cm floor their errors are absolute and finite: roundoff of the attitude transforms
+    leaves x ~ 1e-21 m, i.e. an error ~1e-19 of the floor."""
     s = convergence_study(make_case("paper"), (0.1,), reference_step=0.01)
     assert s["steps"][0]["errors"]["ongoing.x_m"] < 1e-15
     assert s["steps"][0]["errors"]["ongoing.v_z_m_s"] > 1e-12  # the axial motion has a real error
