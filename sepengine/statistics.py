@@ -525,7 +525,8 @@ def compare(fosm_stats: dict[str, dict[str, Any]], mc_stats: dict[str, dict[str,
     (0.135 % / 99.865 %) by more than BAND_MARGIN of the Monte Carlo band width plus 3 standard
     errors of that point: a tenth of the band is where a design margin read from the FOSM band
     is materially wrong, and the standard-error term keeps sampling noise at modest N from
-    raising the flag.  ``mean_z`` is (E_FOSM - mean_MC) / SE(mean_MC)."""
+    raising the flag.  ``mean_z`` is (E_FOSM - mean_MC) / SE(mean_MC) (None, like ``std_ratio``,
+    for an output whose Monte Carlo spread is round-off only)."""
     out: dict[str, Any] = {}
     for name, m in mc_stats.items():
         f = fosm_stats.get(name)
@@ -534,8 +535,10 @@ def compare(fosm_stats: dict[str, dict[str, Any]], mc_stats: dict[str, dict[str,
         width = (m["upper"] - m["lower"]) if m.get("upper") is not None and m.get("lower") is not None else None
         row: dict[str, Any] = {"fosm": {k: f[k] for k in ("mean", "std", "lower", "upper")},
                                "montecarlo": {k: m.get(k) for k in ("mean", "std", "lower", "upper")}}
-        row["mean_z"] = _f((f["mean"] - m["mean"]) / m["mean_se"]) if m.get("mean_se") else None
-        row["std_ratio"] = _f(f["std"] / m["std"]) if m.get("std") else None
+        # an output that does not vary has only round-off spread: no z-score or ratio is meaningful
+        varies = bool(m.get("std")) and m["std"] > 1e-12 * max(abs(m["mean"]), 1.0)
+        row["mean_z"] = _f((f["mean"] - m["mean"]) / m["mean_se"]) if varies and m.get("mean_se") else None
+        row["std_ratio"] = _f(f["std"] / m["std"]) if varies else None
         flag = None
         if width is not None:
             tol_l = BAND_MARGIN * width + 3.0 * (m.get("lower_se") or 0.0)
