@@ -166,3 +166,30 @@ def test_paper_model_linear_momentum():
     defect = np.max(np.abs(p1 - p0))
     assert defect < 2 * impulse * dth
     assert defect > 1e-9 * impulse  # the paper model really does not conserve it exactly
+
+
+def test_contact_springs_are_laterally_destabilising():
+    """A pin-ended compressed spring between seats pushes along the line joining them: if the
+    spent body sits delta to the side, each spring leans by delta/L and pushes the ongoing body
+    *away* from the spent body's offset with kappa (L_free - L) delta / L, a negative lateral
+    stiffness n kappa (L_free - L)/L ~ 12 * 9360 * 0.0938/0.1 ~ 1.05e5 N/m.  Checked on the
+    kernel's right-hand side (separation.rhs) at t = 0, exact formula, rtol 1e-9."""
+    from sepengine.separation import rhs
+
+    case = make_case("contact")
+    a, res = run(case)
+    y = res.y0.copy()
+    delta = 1e-3
+    y[0, 12 + L.X] += delta  # spent CG displaced along CBI x (= body x at t = 0)
+    d = rhs(0.0, y, a.params, a.springs)[0]
+    l0 = 0.1
+    length = math.hypot(l0, delta)
+    f_lat = N_SPRINGS * KAPPA * (l0 + XI - length) / length * delta
+    assert d[L.VX] == pytest.approx(-f_lat / M_ONGOING, rel=1e-9)
+    assert d[12 + L.VX] == pytest.approx(+f_lat / M_SPENT, rel=1e-9)
+    # the paper model has no such force: its springs push along each body's own roll axis
+    ap = make_case("paper")
+    a2, res2 = run(ap)
+    y2 = res2.y0.copy()
+    y2[0, 12 + L.X] += delta
+    assert rhs(0.0, y2, a2.params, a2.springs)[0, L.VX] == 0.0
