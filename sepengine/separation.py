@@ -22,14 +22,11 @@ from numba import njit, prange
 
 from . import layout as L
 from .frames import _geocentric_latitude, _matmul3_into, _matmul3t_into, _t_eci_to_lpi_into, _t_lpi_to_body_into
-from .gravity import _acceleration, _gradient_torque
 from .integrator import RK4
-from .rigidbody import _body_derivative
 
 _A = RK4.a
 _B = RK4.b
 _C = RK4.c
-_S = RK4.stages
 
 #: Contact-model events are located until the compression is below this, m.
 _EVENT_TOL_M = 1e-13
@@ -63,119 +60,10 @@ def _seat(y: np.ndarray, tcb: np.ndarray, b: int, arm: np.ndarray) -> tuple[floa
     )
 
 
-@njit(cache=True)
-def _compressions(y: np.ndarray, t_lb0: np.ndarray, tlb: np.ndarray, tcb: np.ndarray, arms: np.ndarray,
-                  lfree: np.ndarray, out: np.ndarray) -> None:
-    """L_free_j - L_j for every spring (positive while the spring is compressed), m."""
-    _attitude(y, t_lb0, tlb, tcb)
-    for j in range(lfree.shape[0]):
-        ax, ay, az = _seat(y, tcb, 0, arms[0, j])
-        bx, by, bz = _seat(y, tcb, 1, arms[1, j])
-        out[j] = lfree[j] - math.sqrt((ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2)
-
-
-@njit(cache=True)
-def _rhs(t: float, y: np.ndarray, out: np.ndarray, mass: np.ndarray, inertia: np.ndarray,
-         inv_inertia: np.ndarray, t_el: np.ndarray, t_lb0: np.ndarray, t_cbi_eci: np.ndarray,
-         arms: np.ndarray, kap: np.ndarray, lfree: np.ndarray, engaged: np.ndarray,
-         fcoef: np.ndarray, mcoef: np.ndarray, sc: np.ndarray, tlb: np.ndarray, tcb: np.ndarray,
-         tg: np.ndarray, force: np.ndarray, moment: np.ndarray) -> None:
-    """dy/dt of the 24-state at time t (s since separation)."""
-    _attitude(y, t_lb0, tlb, tcb)
-    for b in range(2):
-        for i in range(3):
-            force[b, i] = 0.0
-            moment[b, i] = 0.0
-    if sc[_SC_GRAV] > 0.5:
-        for b in range(2):
-            o = 12 * b
-            px = sc[_SC_R] + sc[_SC_V] * t
-            py = sc[_SC_R + 1] + sc[_SC_V + 1] * t
-            pz = sc[_SC_R + 2] + sc[_SC_V + 2] * t
-            for i in range(3):
-                d = t_cbi_eci[i, 0] * y[o + L.X] + t_cbi_eci[i, 1] * y[o + L.Y] + t_cbi_eci[i, 2] * y[o + L.Z]
-                if i == 0:
-                    px += d
-                elif i == 1:
-                    py += d
-                else:
-                    pz += d
-            gx, gy, gz = _acceleration(px, py, pz, sc[_SC_MU], sc[_SC_RE], sc[_SC_J2], sc[_SC_J3], sc[_SC_J4])
-            # eq (11): g_body = T_LB T_EL g_ECI;  eq (12): F_g = m g
-            _matmul3_into(tlb[b], t_el, tg)
-            m = mass[b]
-            for i in range(3):
-                force[b, i] += m * (tg[i, 0] * gx + tg[i, 1] * gy + tg[i, 2] * gz)
-            if sc[_SC_GMOM] > 0.5:
-                rn = math.sqrt(px * px + py * py + pz * pz)
-                ux = (tg[0, 0] * px + tg[0, 1] * py + tg[0, 2] * pz) / rn
-                uy = (tg[1, 0] * px + tg[1, 1] * py + tg[1, 2] * pz) / rn
-                uz = (tg[2, 0] * px + tg[2, 1] * py + tg[2, 2] * pz) / rn
-                mx, my, mz = _gradient_torque(ux, uy, uz, rn, sc[_SC_MU], inertia[b])
-                moment[b, 0] += mx
-                moment[b, 1] += my
-                moment[b, 2] += mz
-    if sc[_SC_MODEL] < 0.5:
-        # eqs (14)-(15): the prescribed force, on until the quarter period
-        if t <= sc[_SC_TQ] and sc[_SC_PHASE] < 0.5:
-            c = math.cos(sc[_SC_W] * t)
-            for b in range(2):
-                force[b, 2] += fcoef[b] * c
-                for i in range(3):
-                    moment[b, i] += mcoef[b, i] * c
-    else:
-        for j in range(kap.shape[0]):
-            if engaged[j] < 0.5:
-                continue
-            ax, ay, az = _seat(y, tcb, 0, arms[0, j])
-            bx, by, bz = _seat(y, tcb, 1, arms[1, j])
-            dx, dy, dz = ax - bx, ay - by, az - bz
-            ln = math.sqrt(dx * dx + dy * dy + dz * dz)
-            f = kap[j] * (lfree[j] - ln) / ln
-            fx, fy, fz = f * dx, f * dy, f * dz  # CBI force on the ongoing seat
-            for b in range(2):
-                s = 1.0 if b == 0 else -1.0
-                t3 = tcb[b]
-                bfx = s * (t3[0, 0] * fx + t3[0, 1] * fy + t3[0, 2] * fz)
-                bfy = s * (t3[1, 0] * fx + t3[1, 1] * fy + t3[1, 2] * fz)
-                bfz = s * (t3[2, 0] * fx + t3[2, 1] * fy + t3[2, 2] * fz)
-                a = arms[b, j]
-                force[b, 0] += bfx
-                force[b, 1] += bfy
-                force[b, 2] += bfz
-                moment[b, 0] += a[1] * bfz - a[2] * bfy
-                moment[b, 1] += a[2] * bfx - a[0] * bfz
-                moment[b, 2] += a[0] * bfy - a[1] * bfx
-    for b in range(2):
-        o = 12 * b
-        _body_derivative(y[o:o + 3], y[o + 6:o + 9], y[o + 9:o + 12], tcb[b], force[b], moment[b],
-                         mass[b], inertia[b], inv_inertia[b], out[o:o + 12])
-
-
 # scalar context slots
 _SC_W, _SC_TQ, _SC_R, _SC_V, _SC_MU, _SC_RE, _SC_J2, _SC_J3, _SC_J4, _SC_GRAV, _SC_GMOM, _SC_MODEL, _SC_PHASE = (
     0, 1, 2, 5, 8, 9, 10, 11, 12, 13, 14, 15, 16)
 _N_SC = 17
-
-
-@njit(cache=True)
-def _rk_step(t: float, y: np.ndarray, h: float, ynew: np.ndarray, k: np.ndarray, ytmp: np.ndarray,
-             mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged, fcoef, mcoef,
-             sc, tlb, tcb, tg, force, moment) -> None:
-    n = y.shape[0]
-    for s in range(_S):
-        for i in range(n):
-            acc = y[i]
-            for r in range(s):
-                acc += h * _A[s, r] * k[r, i]
-            ytmp[i] = acc
-        _rhs(t + _C[s] * h, ytmp, k[s], mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap,
-             lfree, engaged, fcoef, mcoef, sc, tlb, tcb, tg, force, moment)
-    for i in range(n):
-        acc = 0.0
-        for s in range(_S):
-            acc += _B[s] * k[s, i]
-        ynew[i] = y[i] + h * acc
 
 
 # ----------------------------------------------------------------------------- case set-up
@@ -306,35 +194,359 @@ def _setup(p: np.ndarray, spr: np.ndarray, pts: np.ndarray, y0: np.ndarray, mass
         engaged[j] = 1.0 if spr[j, L.S_ENABLED] > 0.5 else 0.0
 
 
-# ----------------------------------------------------------------------------- the batch kernel
+# ----------------------------------------------------------------------------- hot path
+#
+# Layout.  Numba reference-counts every array passed to a compiled function (an atomic
+# increment/decrement pair per array per call, not all of which LLVM removes), so the hot path
+# passes two arrays: ``cx``, the case's constants (and the springs' engaged flags), and ``w``, the
+# work vector holding the state, the RK stages and the attitude records.  Offsets below.
+#
+# Attitude record (_N_ATT floats per body): T_LPI->body (row-major, 9), T_CBI->body = T_LB T_LB0^T
+# (9), T_LB T_EL (9), cos/sin psi, cos/sin phi.  It is computed once per state (6 libm calls per
+# body, which LLVM pairs into sincos) and shared by the right-hand side, the Euler kinematics, the
+# spring seats, the critical pairs and the gimbal check; the record of the state a step ends on is
+# the one the next step's first stage needs, so one RK4 step evaluates the trigonometry 4 times
+# (the original kernel: 4 x 8 in the RHS + 12 for seats and pairs).  Every expression keeps the
+# operand order of the reference functions (frames.py, gravity.py, rigidbody.py), so rounding is
+# the same; the one departure is tan(psi) taken as sin(psi)/cos(psi) (an ulp, see
+# tests/perf_equivalence).
+
+_AT_LB, _AT_CB, _AT_TG, _AT_CP, _AT_SP, _AT_CF, _AT_SF = 0, 9, 18, 27, 28, 29, 30
+_N_ATT = 31
+
+# constants cx: fixed part, then per-spring arrays (ns = cx[_CX_NS])
+_CX_MASS, _CX_I, _CX_IINV, _CX_TEL, _CX_TLB0, _CX_TCE, _CX_FCOEF, _CX_MCOEF, _CX_SC, _CX_NS = (
+    0, 2, 20, 38, 47, 56, 65, 67, 73, 90)
+_CX_ARMS = 91  # arms[b, j, i] at _CX_ARMS + 3 ns b + 3 j + i; then kap, lfree, engaged (ns each)
+
+# work vector w
+_W_Y, _W_YN, _W_YT, _W_K, _W_ATY, _W_ATN, _W_ATS = 0, 24, 48, 72, 168, 168 + 2 * _N_ATT, 168 + 4 * _N_ATT
+_N_W = 168 + 6 * _N_ATT
 
 
 @njit(cache=True)
-def _pair_distance(y, tcb, pt_arms, k) -> float:
-    ax, ay, az = _seat(y, tcb, 0, pt_arms[k, 0])
-    bx, by, bz = _seat(y, tcb, 1, pt_arms[k, 1])
+def _n_cx(ns: int) -> int:
+    return _CX_ARMS + 9 * ns
+
+
+@njit(cache=True)
+def _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged, fcoef, mcoef, sc,
+             cx) -> None:
+    ns = kap.shape[0]
+    for b in range(2):
+        cx[_CX_MASS + b] = mass[b]
+        cx[_CX_FCOEF + b] = fcoef[b]
+        for i in range(3):
+            cx[_CX_MCOEF + 3 * b + i] = mcoef[b, i]
+            for j in range(3):
+                cx[_CX_I + 9 * b + 3 * i + j] = inertia[b, i, j]
+                cx[_CX_IINV + 9 * b + 3 * i + j] = inv_inertia[b, i, j]
+    for i in range(3):
+        for j in range(3):
+            cx[_CX_TEL + 3 * i + j] = t_el[i, j]
+            cx[_CX_TLB0 + 3 * i + j] = t_lb0[i, j]
+            cx[_CX_TCE + 3 * i + j] = t_cbi_eci[i, j]
+    for i in range(_N_SC):
+        cx[_CX_SC + i] = sc[i]
+    cx[_CX_NS] = ns
+    for b in range(2):
+        for j in range(ns):
+            for i in range(3):
+                cx[_CX_ARMS + 3 * ns * b + 3 * j + i] = arms[b, j, i]
+    for j in range(ns):
+        cx[_CX_ARMS + 6 * ns + j] = kap[j]
+        cx[_CX_ARMS + 7 * ns + j] = lfree[j]
+        cx[_CX_ARMS + 8 * ns + j] = engaged[j]
+
+
+@njit(cache=True, error_model='numpy')
+def _att(w: np.ndarray, yo: int, ao: int, cx: np.ndarray) -> None:
+    """Attitude records of both bodies of the state at w[yo:yo+24] into w[ao:ao+2*_N_ATT]."""
+    for b in range(2):
+        o = yo + 12 * b
+        a = ao + _N_ATT * b
+        psi, theta, phi = w[o + L.PSI], w[o + L.THETA], w[o + L.PHI]
+        cp, sp = math.cos(psi), math.sin(psi)
+        ct, st = math.cos(theta), math.sin(theta)
+        cf, sf = math.cos(phi), math.sin(phi)
+        # eq (10), as frames._t_lpi_to_body_into
+        w[a + 0] = cf * ct + sf * sp * st
+        w[a + 1] = sf * cp
+        w[a + 2] = -cf * st + sf * sp * ct
+        w[a + 3] = -sf * ct + cf * sp * st
+        w[a + 4] = cf * cp
+        w[a + 5] = sf * st + cf * sp * ct
+        w[a + 6] = cp * st
+        w[a + 7] = -sp
+        w[a + 8] = cp * ct
+        # T_CBI->body = T_LB T_LB0^T (frames._matmul3t_into), T_LB T_EL (frames._matmul3_into)
+        for i in range(3):
+            r0, r1, r2 = w[a + 3 * i], w[a + 3 * i + 1], w[a + 3 * i + 2]
+            for j in range(3):
+                w[a + _AT_CB + 3 * i + j] = (r0 * cx[_CX_TLB0 + 3 * j] + r1 * cx[_CX_TLB0 + 3 * j + 1]
+                                             + r2 * cx[_CX_TLB0 + 3 * j + 2])
+                w[a + _AT_TG + 3 * i + j] = (r0 * cx[_CX_TEL + j] + r1 * cx[_CX_TEL + 3 + j]
+                                             + r2 * cx[_CX_TEL + 6 + j])
+        w[a + _AT_CP] = cp
+        w[a + _AT_SP] = sp
+        w[a + _AT_CF] = cf
+        w[a + _AT_SF] = sf
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _seat_w(w: np.ndarray, yo: int, ao: int, b: int, a0: float, a1: float, a2: float) -> tuple[float, float, float]:
+    """CBI position of a body-fixed point with body-axis arm (a0, a1, a2) from body b's CG (as _seat)."""
+    o = yo + 12 * b
+    c = ao + _N_ATT * b + _AT_CB
+    return (
+        w[o + L.X] + w[c + 0] * a0 + w[c + 3] * a1 + w[c + 6] * a2,
+        w[o + L.Y] + w[c + 1] * a0 + w[c + 4] * a1 + w[c + 7] * a2,
+        w[o + L.Z] + w[c + 2] * a0 + w[c + 5] * a1 + w[c + 8] * a2,
+    )
+
+
+@njit(cache=True, error_model='numpy')
+def _compressions_w(w: np.ndarray, yo: int, ao: int, cx: np.ndarray, out: np.ndarray) -> None:
+    """L_free_j - L_j for every spring (positive while the spring is compressed), m."""
+    ns = out.shape[0]
+    for j in range(ns):
+        ra = _CX_ARMS + 3 * j
+        rb = _CX_ARMS + 3 * ns + 3 * j
+        ax, ay, az = _seat_w(w, yo, ao, 0, cx[ra], cx[ra + 1], cx[ra + 2])
+        bx, by, bz = _seat_w(w, yo, ao, 1, cx[rb], cx[rb + 1], cx[rb + 2])
+        out[j] = cx[_CX_ARMS + 7 * ns + j] - math.sqrt((ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2)
+
+
+@njit(cache=True, error_model='numpy')
+def _pair_distance_w(w: np.ndarray, yo: int, ao: int, pt_arms: np.ndarray, k: int) -> float:
+    ax, ay, az = _seat_w(w, yo, ao, 0, pt_arms[k, 0, 0], pt_arms[k, 0, 1], pt_arms[k, 0, 2])
+    bx, by, bz = _seat_w(w, yo, ao, 1, pt_arms[k, 1, 0], pt_arms[k, 1, 1], pt_arms[k, 1, 2])
     return math.sqrt((ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2)
 
 
-@njit(cache=True)
-def _ok(y: np.ndarray) -> int:
-    for i in range(y.shape[0]):
-        if not math.isfinite(y[i]):
+@njit(cache=True, inline='always', error_model='numpy')
+def _accel(x: float, y: float, z: float, mu: float, re: float, j2: float, j3: float,
+           j4: float) -> tuple[float, float, float]:
+    """gravity._acceleration, expression for expression (a copy so that numba inlines it here)."""
+    r2 = x * x + y * y + z * z
+    r = math.sqrt(r2)
+    inv_r = 1.0 / r
+    s = z * inv_r
+    s2 = s * s
+    e = re * inv_r
+    e2 = e * e
+    c2 = j2 * e2
+    c3 = j3 * e2 * e
+    c4 = j4 * e2 * e2
+    p2 = 0.5 * (3.0 * s2 - 1.0)
+    p3 = 0.5 * s * (5.0 * s2 - 3.0)
+    p4 = 0.125 * (35.0 * s2 * s2 - 30.0 * s2 + 3.0)
+    d2 = 3.0 * s
+    d3 = 0.5 * (15.0 * s2 - 3.0)
+    d4 = 0.5 * s * (35.0 * s2 - 15.0)
+    radial = 1.0 - (c2 * (3.0 * p2 + s * d2) + c3 * (4.0 * p3 + s * d3) + c4 * (5.0 * p4 + s * d4))
+    axial = c2 * d2 + c3 * d3 + c4 * d4
+    k = -mu / r2
+    return k * radial * x * inv_r, k * radial * y * inv_r, k * (radial * s + axial)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _gravity_w(t: float, w: np.ndarray, yo: int, ao: int, b: int,
+               cx: np.ndarray) -> tuple[float, float, float, float, float, float]:
+    """Gravity force and gradient moment on body b, body axes (eqs 7-8, 11-13)."""
+    o = yo + 12 * b
+    s = _CX_SC
+    x, yy, z = w[o + L.X], w[o + L.Y], w[o + L.Z]
+    px = cx[s + _SC_R] + cx[s + _SC_V] * t
+    py = cx[s + _SC_R + 1] + cx[s + _SC_V + 1] * t
+    pz = cx[s + _SC_R + 2] + cx[s + _SC_V + 2] * t
+    e = _CX_TCE
+    px += cx[e + 0] * x + cx[e + 1] * yy + cx[e + 2] * z
+    py += cx[e + 3] * x + cx[e + 4] * yy + cx[e + 5] * z
+    pz += cx[e + 6] * x + cx[e + 7] * yy + cx[e + 8] * z
+    mu = cx[s + _SC_MU]
+    gx, gy, gz = _accel(px, py, pz, mu, cx[s + _SC_RE], cx[s + _SC_J2], cx[s + _SC_J3], cx[s + _SC_J4])
+    g = ao + _N_ATT * b + _AT_TG
+    m = cx[_CX_MASS + b]
+    fx = m * (w[g + 0] * gx + w[g + 1] * gy + w[g + 2] * gz)
+    fy = m * (w[g + 3] * gx + w[g + 4] * gy + w[g + 5] * gz)
+    fz = m * (w[g + 6] * gx + w[g + 7] * gy + w[g + 8] * gz)
+    mx = 0.0
+    my = 0.0
+    mz = 0.0
+    if cx[s + _SC_GMOM] > 0.5:
+        rn = math.sqrt(px * px + py * py + pz * pz)
+        ux = (w[g + 0] * px + w[g + 1] * py + w[g + 2] * pz) / rn
+        uy = (w[g + 3] * px + w[g + 4] * py + w[g + 5] * pz) / rn
+        uz = (w[g + 6] * px + w[g + 7] * py + w[g + 8] * pz) / rn
+        # gravity._gradient_torque: M = 3 mu / r^3 (u x I u)
+        i = _CX_I + 9 * b
+        ix = cx[i + 0] * ux + cx[i + 1] * uy + cx[i + 2] * uz
+        iy = cx[i + 3] * ux + cx[i + 4] * uy + cx[i + 5] * uz
+        iz = cx[i + 6] * ux + cx[i + 7] * uy + cx[i + 8] * uz
+        kk = 3.0 * mu / (rn * rn * rn)
+        mx, my, mz = kk * (uy * iz - uz * iy), kk * (uz * ix - ux * iz), kk * (ux * iy - uy * ix)
+    return fx, fy, fz, mx, my, mz
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _body_w(w: np.ndarray, yo: int, ao: int, ko: int, b: int, fx: float, fy: float, fz: float, mx: float,
+            my: float, mz: float, cx: np.ndarray) -> None:
+    """rigidbody._body_derivative for body b: (dv, dpos, domega, deuler) into w[ko + 12 b:]."""
+    o = yo + 12 * b
+    out = ko + 12 * b
+    a = ao + _N_ATT * b
+    vx, vy, vz = w[o + L.VX], w[o + L.VY], w[o + L.VZ]
+    r, q, p = w[o + L.R], w[o + L.Q], w[o + L.P]
+    inv_m = 1.0 / cx[_CX_MASS + b]
+    # eq (4)
+    w[out + 0] = p * vy - q * vz + fx * inv_m
+    w[out + 1] = r * vz - p * vx + fy * inv_m
+    w[out + 2] = q * vx - r * vy + fz * inv_m
+    # dr_CBI/dt = T^T v
+    c = a + _AT_CB
+    w[out + 3] = w[c + 0] * vx + w[c + 3] * vy + w[c + 6] * vz
+    w[out + 4] = w[c + 1] * vx + w[c + 4] * vy + w[c + 7] * vz
+    w[out + 5] = w[c + 2] * vx + w[c + 5] * vy + w[c + 8] * vz
+    # eq (5)
+    i = _CX_I + 9 * b
+    lx = cx[i + 0] * r + cx[i + 1] * q + cx[i + 2] * p
+    ly = cx[i + 3] * r + cx[i + 4] * q + cx[i + 5] * p
+    lz = cx[i + 6] * r + cx[i + 7] * q + cx[i + 8] * p
+    bx = p * ly - q * lz + mx
+    by = r * lz - p * lx + my
+    bz = q * lx - r * ly + mz
+    v = _CX_IINV + 9 * b
+    w[out + 6] = cx[v + 0] * bx + cx[v + 1] * by + cx[v + 2] * bz
+    w[out + 7] = cx[v + 3] * bx + cx[v + 4] * by + cx[v + 5] * bz
+    w[out + 8] = cx[v + 6] * bx + cx[v + 7] * by + cx[v + 8] * bz
+    # eq (6), frames._euler_rates
+    cp, sp, cf, sf = w[a + _AT_CP], w[a + _AT_SP], w[a + _AT_CF], w[a + _AT_SF]
+    sec = 1.0 / cp
+    ww = sf * r + cf * q
+    w[out + 9] = cf * r - sf * q
+    w[out + 10] = ww * sec
+    w[out + 11] = ww * (sp / cp) + p
+
+
+@njit(cache=True, error_model='numpy')
+def _rhs_w(t: float, w: np.ndarray, yo: int, ao: int, ko: int, cx: np.ndarray) -> None:
+    """dy/dt of the 24-state at w[yo:] into w[ko:], given its attitude record at w[ao:] (the kernel's
+    right-hand side: forces and moments of eqs 16-17, bodies by eqs 4-6)."""
+    s = _CX_SC
+    f0x = f0y = f0z = m0x = m0y = m0z = 0.0
+    f1x = f1y = f1z = m1x = m1y = m1z = 0.0
+    if cx[s + _SC_GRAV] > 0.5:
+        f0x, f0y, f0z, m0x, m0y, m0z = _gravity_w(t, w, yo, ao, 0, cx)
+        f1x, f1y, f1z, m1x, m1y, m1z = _gravity_w(t, w, yo, ao, 1, cx)
+    if cx[s + _SC_MODEL] < 0.5:
+        # eqs (14)-(15): the prescribed force, on until the quarter period
+        if t <= cx[s + _SC_TQ] and cx[s + _SC_PHASE] < 0.5:
+            c = math.cos(cx[s + _SC_W] * t)
+            f0z += cx[_CX_FCOEF] * c
+            m0x += cx[_CX_MCOEF + 0] * c
+            m0y += cx[_CX_MCOEF + 1] * c
+            m0z += cx[_CX_MCOEF + 2] * c
+            f1z += cx[_CX_FCOEF + 1] * c
+            m1x += cx[_CX_MCOEF + 3] * c
+            m1y += cx[_CX_MCOEF + 4] * c
+            m1z += cx[_CX_MCOEF + 5] * c
+    else:
+        ns = int(cx[_CX_NS])
+        c0 = ao + _AT_CB
+        c1 = ao + _N_ATT + _AT_CB
+        for j in range(ns):
+            if cx[_CX_ARMS + 8 * ns + j] < 0.5:
+                continue
+            ra = _CX_ARMS + 3 * j
+            rb = _CX_ARMS + 3 * ns + 3 * j
+            r00, r01, r02 = cx[ra], cx[ra + 1], cx[ra + 2]
+            r10, r11, r12 = cx[rb], cx[rb + 1], cx[rb + 2]
+            ax, ay, az = _seat_w(w, yo, ao, 0, r00, r01, r02)
+            bx, by, bz = _seat_w(w, yo, ao, 1, r10, r11, r12)
+            dx, dy, dz = ax - bx, ay - by, az - bz
+            ln = math.sqrt(dx * dx + dy * dy + dz * dz)
+            f = cx[_CX_ARMS + 6 * ns + j] * (cx[_CX_ARMS + 7 * ns + j] - ln) / ln
+            fx, fy, fz = f * dx, f * dy, f * dz  # CBI force on the ongoing seat
+            bfx = w[c0 + 0] * fx + w[c0 + 1] * fy + w[c0 + 2] * fz
+            bfy = w[c0 + 3] * fx + w[c0 + 4] * fy + w[c0 + 5] * fz
+            bfz = w[c0 + 6] * fx + w[c0 + 7] * fy + w[c0 + 8] * fz
+            f0x += bfx
+            f0y += bfy
+            f0z += bfz
+            m0x += r01 * bfz - r02 * bfy
+            m0y += r02 * bfx - r00 * bfz
+            m0z += r00 * bfy - r01 * bfx
+            bfx = -(w[c1 + 0] * fx + w[c1 + 1] * fy + w[c1 + 2] * fz)
+            bfy = -(w[c1 + 3] * fx + w[c1 + 4] * fy + w[c1 + 5] * fz)
+            bfz = -(w[c1 + 6] * fx + w[c1 + 7] * fy + w[c1 + 8] * fz)
+            f1x += bfx
+            f1y += bfy
+            f1z += bfz
+            m1x += r11 * bfz - r12 * bfy
+            m1y += r12 * bfx - r10 * bfz
+            m1z += r10 * bfy - r11 * bfx
+    _body_w(w, yo, ao, ko, 0, f0x, f0y, f0z, m0x, m0y, m0z, cx)
+    _body_w(w, yo, ao, ko, 1, f1x, f1y, f1z, m1x, m1y, m1z, cx)
+
+
+_B0, _B1, _B2, _B3 = float(_B[0]), float(_B[1]), float(_B[2]), float(_B[3])
+assert np.array_equal(_A, np.array([[0, 0, 0, 0], [0.5, 0, 0, 0], [0, 0.5, 0, 0], [0, 0, 1.0, 0]])) and np.array_equal(
+    _C, np.array([0, 0.5, 0.5, 1.0])), "the unrolled step below is the classical RK4 tableau"
+
+
+@njit(cache=True, error_model='numpy')
+def _rk4_w(t: float, h: float, w: np.ndarray, cx: np.ndarray, reuse_k0: bool) -> None:
+    """One classical RK4 step (integrator.RK4, unrolled; same summation order as the generic tableau
+    loop) from (t, w[_W_Y]) with its attitude record w[_W_ATY] to w[_W_YN].  ``reuse_k0`` keeps
+    k1 = f(t, y) from a previous call from the same (t, y) (the event-location trial steps)."""
+    k0, k1, k2, k3 = _W_K, _W_K + 24, _W_K + 48, _W_K + 72
+    if not reuse_k0:
+        _rhs_w(t, w, _W_Y, _W_ATY, k0, cx)
+    hh = h * 0.5
+    for i in range(24):
+        w[_W_YT + i] = w[_W_Y + i] + hh * w[k0 + i]
+    _att(w, _W_YT, _W_ATS, cx)
+    _rhs_w(t + 0.5 * h, w, _W_YT, _W_ATS, k1, cx)
+    for i in range(24):
+        w[_W_YT + i] = w[_W_Y + i] + hh * w[k1 + i]
+    _att(w, _W_YT, _W_ATS, cx)
+    _rhs_w(t + 0.5 * h, w, _W_YT, _W_ATS, k2, cx)
+    for i in range(24):
+        w[_W_YT + i] = w[_W_Y + i] + h * w[k2 + i]
+    _att(w, _W_YT, _W_ATS, cx)
+    _rhs_w(t + h, w, _W_YT, _W_ATS, k3, cx)
+    for i in range(24):
+        w[_W_YN + i] = w[_W_Y + i] + h * (_B0 * w[k0 + i] + _B1 * w[k1 + i] + _B2 * w[k2 + i] + _B3 * w[k3 + i])
+
+
+# ----------------------------------------------------------------------------- the batch kernel
+
+
+@njit(cache=True, error_model='numpy')
+def _ok_w(w: np.ndarray) -> int:
+    for i in range(24):
+        if not math.isfinite(w[_W_Y + i]):
             return L.STATUS_NONFINITE
-    if abs(math.cos(y[L.PSI])) < 1e-9 or abs(math.cos(y[12 + L.PSI])) < 1e-9:
+    if abs(w[_W_ATY + _AT_CP]) < 1e-9 or abs(w[_W_ATY + _N_ATT + _AT_CP]) < 1e-9:
         return L.STATUS_GIMBAL
     return L.STATUS_OK
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
+def _accept(w: np.ndarray) -> None:
+    """y <- ynew with its attitude record."""
+    for i in range(24):
+        w[_W_Y + i] = w[_W_YN + i]
+    for i in range(2 * _N_ATT):
+        w[_W_ATY + i] = w[_W_ATN + i]
+
+
+@njit(cache=True, error_model='numpy')
 def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, status_out, pair_out,
               gap_out, flags_out, hist, hist_n) -> None:
     ns = spr.shape[0]
     npts = pts.shape[0]
-    y = np.empty(24)
-    ynew = np.empty(24)
-    ytmp = np.empty(24)
-    k = np.empty((_S, 24))
     mass = np.empty(2)
     inertia = np.zeros((2, 3, 3))
     inv_inertia = np.empty((2, 3, 3))
@@ -349,15 +561,16 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
     mcoef = np.empty((2, 3))
     sc = np.empty(_N_SC)
     pt_arms = np.empty((max(npts, 1), 2, 3))
-    tlb = np.empty((2, 3, 3))
-    tcb = np.empty((2, 3, 3))
-    tg = np.empty((3, 3))
-    force = np.empty((2, 3))
-    moment = np.empty((2, 3))
     g_old = np.empty(ns)
     g_new = np.empty(ns)
+    w = np.empty(_N_W)
+    y = w[_W_Y:_W_Y + 24]  # views for the bookkeeping outside the step
+    ynew = w[_W_YN:_W_YN + 24]
     _setup(p, spr, pts, y, mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged,
            fcoef, mcoef, sc, pt_arms)
+    cx = np.empty(_n_cx(ns))
+    _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged, fcoef, mcoef, sc, cx)
+    eng = _CX_ARMS + 8 * ns  # engaged flags live in cx
     contact = sc[_SC_MODEL] > 0.5
     tq = sc[_SC_TQ]
     h = step * tq
@@ -373,9 +586,9 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
     n_events = 0
     max_events = 8 * ns + 64
     nsteps = 0
-    _attitude(y, t_lb0, tlb, tcb)
+    _att(w, _W_Y, _W_ATY, cx)
     for kk in range(npts):
-        d = _pair_distance(y, tcb, pt_arms, kk)
+        d = _pair_distance_w(w, _W_Y, _W_ATY, pt_arms, kk)
         pair_out[kk, 0] = d
         pair_out[kk, 2] = d
         pair_out[kk, 3] = 0.0
@@ -385,7 +598,7 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
         hist[0, 0] = 0.0
         hist[0, 1:] = y
         nh = 1
-    _compressions(y, t_lb0, tlb, tcb, arms, lfree, g_old)
+    _compressions_w(w, _W_Y, _W_ATY, cx, g_old)
     while True:
         if not released:
             h_try = min(h, (tq if not contact else t_max) - t)
@@ -393,10 +606,14 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
             h_try = min(h, t_final - t)
         if h_try <= 0.0:
             h_try = h
-        _rk_step(t, y, h_try, ynew, k, ytmp, mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap,
-                 lfree, engaged, fcoef, mcoef, sc, tlb, tcb, tg, force, moment)
+        _rk4_w(t, h_try, w, cx, False)
         h_done = h_try
-        _compressions(ynew, t_lb0, tlb, tcb, arms, lfree, g_new)
+        _att(w, _W_YN, _W_ATN, cx)
+        # The spring compressions are needed for the contact model's events and, after release, for
+        # the recontact check; the paper model before release needs them only at release.
+        need_g = contact or released
+        if need_g:
+            _compressions_w(w, _W_YN, _W_ATN, cx, g_new)
         event = False
         if contact:
             # phi(h) = min over crossing springs of s_j g_j(h): >= 0 at 0, < 0 at h_try
@@ -404,9 +621,9 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
             for j in range(ns):
                 if spr[j, L.S_ENABLED] < 0.5:
                     continue
-                if engaged[j] > 0.5 and g_new[j] < 0.0:
+                if cx[eng + j] > 0.5 and g_new[j] < 0.0:
                     phi_b = min(phi_b, g_new[j])
-                elif engaged[j] < 0.5 and g_old[j] <= 0.0 and g_new[j] > 0.0:
+                elif cx[eng + j] < 0.5 and g_old[j] <= 0.0 and g_new[j] > 0.0:
                     phi_b = min(phi_b, -g_new[j])
             if phi_b < 0.0:
                 event = True
@@ -416,9 +633,9 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
                 for j in range(ns):
                     if spr[j, L.S_ENABLED] < 0.5:
                         continue
-                    if engaged[j] > 0.5 and g_new[j] < 0.0:
+                    if cx[eng + j] > 0.5 and g_new[j] < 0.0:
                         fa = min(fa, g_old[j])
-                    elif engaged[j] < 0.5 and g_old[j] <= 0.0 and g_new[j] > 0.0:
+                    elif cx[eng + j] < 0.5 and g_old[j] <= 0.0 and g_new[j] > 0.0:
                         fa = min(fa, -g_old[j])
                 b_h, fb = h_try, phi_b
                 side = 0
@@ -432,16 +649,16 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
                     hm = (a_h * fb - b_h * fa) / (fb - fa)
                     if not (a_h < hm < b_h):
                         hm = 0.5 * (a_h + b_h)
-                    _rk_step(t, y, hm, ynew, k, ytmp, mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci,
-                             arms, kap, lfree, engaged, fcoef, mcoef, sc, tlb, tcb, tg, force, moment)
-                    _compressions(ynew, t_lb0, tlb, tcb, arms, lfree, g_new)
+                    _rk4_w(t, hm, w, cx, True)  # k1 = f(t, y) is the same for every trial
+                    _att(w, _W_YN, _W_ATN, cx)
+                    _compressions_w(w, _W_YN, _W_ATN, cx, g_new)
                     fm = np.inf
                     for j in range(ns):
                         if spr[j, L.S_ENABLED] < 0.5:
                             continue
-                        if engaged[j] > 0.5 and g_old[j] >= 0.0:
+                        if cx[eng + j] > 0.5 and g_old[j] >= 0.0:
                             fm = min(fm, g_new[j])
-                        elif engaged[j] < 0.5 and g_old[j] <= 0.0:
+                        elif cx[eng + j] < 0.5 and g_old[j] <= 0.0:
                             fm = min(fm, -g_new[j])
                     if abs(fm) <= _EVENT_TOL_M or (b_h - a_h) <= 1e-15 * tq:
                         found = True
@@ -461,34 +678,35 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
                     break
                 if hm == 0.0:
                     ynew[:] = y
-                    _compressions(ynew, t_lb0, tlb, tcb, arms, lfree, g_new)
+                    w[_W_ATN:_W_ATN + 2 * _N_ATT] = w[_W_ATY:_W_ATY + 2 * _N_ATT]
+                    _compressions_w(w, _W_YN, _W_ATN, cx, g_new)
                 h_done = hm
                 for j in range(ns):
                     if spr[j, L.S_ENABLED] < 0.5:
                         continue
-                    if engaged[j] > 0.5 and g_new[j] <= _TOGGLE_TOL_M:
-                        engaged[j] = 0.0
-                    elif engaged[j] < 0.5 and g_new[j] >= -_TOGGLE_TOL_M and g_old[j] <= 0.0:
-                        engaged[j] = 1.0
+                    if cx[eng + j] > 0.5 and g_new[j] <= _TOGGLE_TOL_M:
+                        cx[eng + j] = 0.0
+                    elif cx[eng + j] < 0.5 and g_new[j] >= -_TOGGLE_TOL_M and g_old[j] <= 0.0:
+                        cx[eng + j] = 1.0
                         if released:
                             recontact = 1
                 if n_events > max_events:
                     status = L.STATUS_EVENT
                     break
         t = t + h_done
-        y[:] = ynew
-        g_old[:] = g_new
+        _accept(w)
+        if need_g:
+            g_old[:] = g_new
         nsteps += 1
-        status = _ok(y)
+        status = _ok_w(w)
         if status != L.STATUS_OK:
             break
         if released and not contact:
             for j in range(ns):
                 if spr[j, L.S_ENABLED] > 0.5 and g_new[j] > _TOGGLE_TOL_M:
                     recontact = 1
-        _attitude(y, t_lb0, tlb, tcb)
         for kk in range(npts):
-            d = _pair_distance(y, tcb, pt_arms, kk)
+            d = _pair_distance_w(w, _W_Y, _W_ATY, pt_arms, kk)
             if d < pair_out[kk, 2]:
                 pair_out[kk, 2] = d
                 pair_out[kk, 3] = t
@@ -501,7 +719,7 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
             else:
                 anyon = False
                 for j in range(ns):
-                    if engaged[j] > 0.5:
+                    if cx[eng + j] > 0.5:
                         anyon = True
                 if not anyon:
                     just_released = True
@@ -510,9 +728,13 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
                 t_release = t
                 t_final = t + coast
                 sc[_SC_PHASE] = 1.0
+                cx[_CX_SC + _SC_PHASE] = 1.0
                 y_rel[:] = y
                 for kk in range(npts):
-                    pair_out[kk, 1] = _pair_distance(y, tcb, pt_arms, kk)
+                    pair_out[kk, 1] = _pair_distance_w(w, _W_Y, _W_ATY, pt_arms, kk)
+                if not need_g:
+                    _compressions_w(w, _W_Y, _W_ATY, cx, g_new)
+                    g_old[:] = g_new
                 for j in range(ns):
                     gap_out[j] = lfree[j] - spr[j, L.S_XI] - g_new[j]
             elif t >= t_max:
@@ -633,8 +855,8 @@ def rhs(t_s: float, y: np.ndarray, params: np.ndarray, springs: np.ndarray) -> n
 
 @njit(cache=True)
 def _rhs_batch(t, y, params, springs, out) -> None:
+    ns = springs.shape[1]
     for i in range(y.shape[0]):
-        ns = springs.shape[1]
         y0 = np.empty(24)
         mass = np.empty(2)
         inertia = np.zeros((2, 3, 3))
@@ -652,6 +874,10 @@ def _rhs_batch(t, y, params, springs, out) -> None:
         pt_arms = np.empty((1, 2, 3))
         _setup(params[i], springs[i], np.empty((0, 6)), y0, mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci,
                arms, kap, lfree, engaged, fcoef, mcoef, sc, pt_arms)
-        _rhs(t, y[i], out[i], mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged,
-             fcoef, mcoef, sc, np.empty((2, 3, 3)), np.empty((2, 3, 3)), np.empty((3, 3)), np.empty((2, 3)),
-             np.empty((2, 3)))
+        cx = np.empty(_n_cx(ns))
+        _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged, fcoef, mcoef, sc, cx)
+        w = np.empty(_N_W)
+        w[_W_Y:_W_Y + 24] = y[i]
+        _att(w, _W_Y, _W_ATY, cx)
+        _rhs_w(t, w, _W_Y, _W_ATY, _W_K, cx)
+        out[i] = w[_W_K:_W_K + 24]

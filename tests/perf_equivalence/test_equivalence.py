@@ -95,3 +95,16 @@ def test_batch_order_and_chunking_do_not_matter():
     one = simulate(p[5:6], s[5:6], pts[5:6], step, every, rows)
     np.testing.assert_array_equal(one.y_final[0], full.y_final[5])
     np.testing.assert_array_equal(one.history[0, :one.history_len[0]], full.history[5, :full.history_len[5]])
+
+
+def test_inlined_gravity_is_gravity_acceleration():
+    """separation._accel is a copy of gravity._acceleration (so numba inlines it); they must agree
+    bit for bit, or the copy has gone stale."""
+    from sepengine import separation as S
+    from sepengine.gravity import _acceleration
+
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        x, y, z = rng.normal(size=3) * 7e6
+        args = (x, y, z, 3.986e14, 6378165.6, 1.0827e-3, -2.3e-6, -1.8e-6)
+        assert S._accel(*args) == _acceleration(*args)
