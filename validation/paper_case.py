@@ -322,8 +322,8 @@ def main() -> None:
         ("d_R at release, m", TEXT["expected_relative_distance_m"], m["relative_distance_m"], me["relative_distance_m"]),
         ("gap = d_R - d_0, m", TEXT["gap_m"], m["gap_m"], me["gap_axial_m"]),
         ("v_R, m/s", TEXT["expected_relative_velocity_m_s"], m["relative_velocity_m_s"], me["relative_velocity_m_s"]),
-        ("|omega| ongoing, deg/s", TEXT["expected_body_rate_ongoing_deg_s"], m["body_rate_ongoing_deg_s"], me["body_rate_ongoing_deg_s"]),
-        ("|omega| spent, deg/s", TEXT["expected_body_rate_spent_deg_s"], m["body_rate_spent_deg_s"], me["body_rate_spent_deg_s"]),
+        ("norm(omega) ongoing, deg/s", TEXT["expected_body_rate_ongoing_deg_s"], m["body_rate_ongoing_deg_s"], me["body_rate_ongoing_deg_s"]),
+        ("norm(omega) spent, deg/s", TEXT["expected_body_rate_spent_deg_s"], m["body_rate_spent_deg_s"], me["body_rate_spent_deg_s"]),
     ]
     for label, p, o, e in pairs:
         print(f"| {label} | {p} | {o:.5f} | {rel(o, p):+.2%} | {verdict(o, p)} | {e:.5f} | {rel(e, p):+.2%} |")
@@ -413,7 +413,7 @@ def main() -> None:
     # ---- contact model on the paper's case --------------------------------------------------------------
     print("\n## Contact vs paper spring model on the paper's case (disturbance 0, engine physics)\n")
     print("| model | radius m | compressed length m | release t/t_q | ongoing r | ongoing q | spent r | spent q | "
-          "v_R m/s | gap m | |omega| ongoing |")
+          "v_R m/s | gap m | norm(omega) ongoing |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     sens = []
     configs = [("paper", 0.5, 0.1)] + [("contact", rad, lc) for rad in (0.3, 0.5, 0.7) for lc in (0.05, 0.1, 0.2)]
