@@ -73,6 +73,7 @@ def _baseline(case, n_cases: int) -> tuple[float, float]:
     arrays = dispersion.apply(plan.base, plan.params, values[ok])
     res = separation.simulate(arrays.params, arrays.springs, arrays.points, case.integration.step)
     worst = 0.0
+    separation.rhs(0.0, res.y0[:1], arrays.params[:1], arrays.springs[:1])  # compile rhs outside the timing
     t0 = time.perf_counter()
     for i in range(arrays.size):
         p, s = arrays.params[i:i + 1], arrays.springs[i:i + 1]
