@@ -575,7 +575,8 @@ def analyze(case: SeparationCase, spec: AnalysisSpec, progress: Progress | None 
 
     ``statistics`` holds, per output, mean, std, lower, upper: +-3 sigma of eqs (21)-(22) for
     ``fosm`` (derived outputs by the direct route), the 0.135 % / 99.865 % points for
-    ``montecarlo``.  A Monte Carlo result also holds the FOSM (``fosm``) and their ``comparison``."""
+    ``montecarlo``.  A Monte Carlo result also holds the FOSM (``fosm``), their ``comparison``
+    and ``comparison_postprocessed`` (the paper's post-processed derived outputs vs the MC)."""
     if spec.method not in ("fosm", "montecarlo"):
         raise ValueError(f"statistics.analyze does not run method {spec.method!r}")
     if should_cancel is not None and should_cancel():
@@ -614,6 +615,10 @@ def analyze(case: SeparationCase, spec: AnalysisSpec, progress: Progress | None 
     out["statistics"] = mc["statistics"]
     out["fosm"] = {"statistics": rep["statistics"], "statistics_postprocessed": rep["statistics_postprocessed"]}
     out["comparison"] = compare(rep["statistics"], mc["statistics"]) if f.ok else None
+    # the paper's route for |omega|, v_R, d_R against the same Monte Carlo
+    out["comparison_postprocessed"] = compare(
+        rep["statistics_postprocessed"], {n: mc["statistics"][n] for n in rep["statistics_postprocessed"]}
+    ) if f.ok else None
     if mc["valid_samples"] == 0 or all(s["n"] == 0 for s in mc["statistics"].values()):
         out.update(status="failed", reason="Monte Carlo: no sample could be integrated")
     return out

@@ -51,6 +51,8 @@ def test_montecarlo_result(paper_case) -> None:
     assert row["flag"] is False
     # the FOSM band of the spent |omega| (near zero, far from linear) disagrees with the MC points
     assert r["comparison"]["body_rate_deg_s.spent"]["flag"] is True
+    assert set(r["comparison_postprocessed"]) == set(r["fosm"]["statistics_postprocessed"])
+    assert r["comparison_postprocessed"]["body_rate_deg_s.spent"]["flag"] is True
 
 
 def test_seedless_run_stores_its_seed(paper_case) -> None:
