@@ -16,7 +16,7 @@ from ..services import MAX_PAGE
 router = APIRouter(prefix="/v1/cases", tags=["cases"])
 
 
-@router.post("", status_code=status.HTTP_201_CREATED, response_model=CaseOut, responses=responses(413, 422))
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=CaseOut, responses=responses(400, 413, 422))
 def create_case(
     case: SeparationCase,
     response: Response,

@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, Header, Query, Response, status
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field
 
 from ..dependencies import Services, services
 from ..problems import responses
@@ -22,7 +22,7 @@ router = APIRouter(tags=["runs"])
 
 @router.post("/v1/runs", status_code=status.HTTP_202_ACCEPTED, response_model=RunOut,
              responses={200: {"model": RunOut, "description": "Idempotent replay: the run created earlier "
-                              "with this Idempotency-Key"}, **responses(413, 422)})
+                              "with this Idempotency-Key"}, **responses(400, 413, 422)})
 def submit_run(
     req: RunCreate,
     response: Response,
@@ -39,6 +39,29 @@ def submit_run(
     return out
 
 
+def _iso_instant(value: object) -> object:
+    """Only ISO 8601 text is an instant here (pydantic would also read ``0.5`` as a Unix time)."""
+    if isinstance(value, (int, float)) or (isinstance(value, str) and _is_number(value)):
+        raise ValueError("expected an ISO 8601 date-time, e.g. 2026-12-14T10:00:00Z")
+    return value
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _utc(value: dt.datetime) -> dt.datetime:
+    """An instant without an offset is read as UTC, the service's only time zone."""
+    return value.replace(tzinfo=dt.UTC) if value.tzinfo is None else value
+
+
+Instant = Annotated[dt.datetime, BeforeValidator(_iso_instant), AfterValidator(_utc)]
+
+
 class RunListQuery(BaseModel):
     """Filters, order and page of ``GET /v1/runs``."""
 
@@ -47,8 +70,8 @@ class RunListQuery(BaseModel):
     case_id: str | None = None
     status: RunStatus | None = None
     method: Method | None = None
-    created_after: dt.datetime | None = Field(None, description="only runs created after this instant (ISO 8601)")
-    created_before: dt.datetime | None = Field(None, description="only runs created before this instant (ISO 8601)")
+    created_after: Instant | None = Field(None, description="only runs created after this instant (ISO 8601; UTC if no offset)")
+    created_before: Instant | None = Field(None, description="only runs created before this instant (ISO 8601; UTC if no offset)")
     max_body_rate_deg_s_gt: float | None = Field(None, description="larger final body rate above this, deg/s")
     max_body_rate_deg_s_lt: float | None = Field(None, description="larger final body rate below this, deg/s")
     relative_velocity_m_s_gt: float | None = Field(None, description="final relative velocity above this, m/s")
