@@ -34,6 +34,10 @@ MAX_CRITICAL_PAIRS = 32
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
+#: Default RK4 step (quarter periods) per spring model: the largest steps meeting 1e-8 relative
+#: accuracy on the reported quantities (convergence study, docs/validation.md).
+DEFAULT_STEP = {"paper": 0.02, "contact": 0.0025}
+
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_default=True, allow_inf_nan=False)
@@ -339,10 +343,11 @@ class Integration(_Model):
     """How the equations are integrated (Sec. 4): fixed-step RK4 on time normalised by the
     spring quarter period."""
 
-    step: Finite = Field(
-        0.02, gt=1e-5, le=0.5,
-        description="RK4 step in units of the spring quarter period (the paper uses 0.001); "
-        "the default comes from the convergence study in docs/validation.md",
+    step: Finite | None = Field(
+        None, gt=1e-5, le=0.5,
+        description="RK4 step in units of the spring quarter period (the paper uses 0.001). Omitted: "
+        "0.02 for the paper spring model, 0.0025 for the contact model - the largest steps that give "
+        "1e-8 relative accuracy in the convergence study of docs/validation.md",
     )
     coast_duration_s: Finite = Field(0.0, ge=0.0, le=600.0, description="coast after spring release (springs off, gravity on), s")
     output_every: int = Field(1, ge=1, le=100000, description="keep every n-th step in the time histories")
@@ -372,6 +377,14 @@ class SeparationCase(_Model):
         description="shared: one stiffness/stroke draw for all springs (the paper's reading); "
         "independent: each spring dispersed on its own",
     )
+
+    @model_validator(mode="after")
+    def _default_step(self) -> SeparationCase:
+        # The converged step depends on the spring model: the contact model's force follows the
+        # bodies' own motion and needs a finer step for the same accuracy (docs/validation.md).
+        if self.integration.step is None:
+            self.integration.step = DEFAULT_STEP[self.springs.model]
+        return self
 
     @model_validator(mode="after")
     def _unique_pairs(self) -> SeparationCase:

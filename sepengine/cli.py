@@ -139,23 +139,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_converge(args: argparse.Namespace) -> int:
+    from . import layout as L
     from .convergence import convergence_study
 
     case = load_case(args.case)
-    steps = tuple(args.steps) if args.steps else None
-    study = convergence_study(case, steps=steps) if steps else convergence_study(case)
+    study = convergence_study(case, tuple(args.steps)) if args.steps else convergence_study(case)
     if args.json:
         print(_json(study))
         return EXIT_OK
-    rows = study.get("rows", [])
-    if rows:
-        cols = [c for c in rows[0] if c != "step"]
-        print("step      " + " ".join(f"{c:>12s}" for c in cols))
-        for r in rows:
-            print(f"{r['step']:<9g} " + " ".join(f"{_fmt(r[c], 7):>12s}" for c in cols))
-    for k, v in study.items():
-        if k != "rows":
-            print(f"{k}: {v}")
+    print(f"case {study['case']}   spring model {study['spring_model']}   reference step {study['reference_step']:g}")
+    names = [f"ongoing.{d}" for d in L.DOF_NAMES]
+    short = [d.rsplit("_", 2)[0] if d.endswith("_m_s") or d.endswith("_deg_s") else d.rsplit("_", 1)[0]
+             for d in L.DOF_NAMES]
+    print("ongoing body at release (the paper's Table 3)")
+    print(f"{'step':>8s} {'steps':>6s} " + " ".join(f"{c:>10s}" for c in short) + f" {'max error':>10s}")
+    for row in study["steps"]:
+        q = row["quantities"]
+        vals = " ".join(f"{_fmt(q.get(n), 6):>10s}" for n in names)
+        print(f"{row['step']:>8g} {row['n_steps']:>6d} {vals} {_fmt(row.get('max_error'), 2):>10s}")
+    print(f"observed order: {study.get('observed_order')}")
+    print(f"largest step meeting {study['target']:g}: {study.get('largest_step_meeting_target')}")
     return EXIT_OK
 
 

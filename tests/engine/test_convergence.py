@@ -7,7 +7,7 @@ import json
 import pytest
 
 from sepengine import layout as L
-from sepengine.case import Integration
+from sepengine.case import DEFAULT_STEP
 from sepengine.convergence import convergence_study, table3_rows
 from sepengine.examples import jeyakumar2006
 
@@ -37,7 +37,8 @@ def test_default_step_meets_1e8_for_the_paper_model():
     1.5e-9; <= 5.4e-9 over 16 draws dispersing the masses, CG offsets, products of inertia and
     disturbance within their tolerances, validation/convergence_table.py).  If someone raises the
     default, this fails."""
-    h = Integration().step
+    h = DEFAULT_STEP["paper"]
+    assert jeyakumar2006().integration.step == h
     s = convergence_study(jeyakumar2006(), (2 * h, h), reference_step=h / 32)
     assert s["steps"][1]["max_error"] <= 1e-8
     assert s["largest_step_meeting_target"] == h
@@ -73,3 +74,19 @@ def test_seat_opening_at_release_equals_stroke_in_the_symmetric_case(model):
     """Symmetric case: every seat distance grows by exactly the stroke (0.0938 m) by release."""
     _, res = run(make_case(model))
     assert res.seat_opening_m[0] == pytest.approx(0.0938, rel=1e-9)
+
+
+def test_the_contact_model_gets_its_own_converged_default_step():
+    """A case that omits the step gets DEFAULT_STEP for its spring model; for the contact model
+    that step meets 1e-8 on the paper's case (the margin covers the worst dispersed draw of
+    validation/convergence_table.py, which needed 0.0025)."""
+    doc = jeyakumar2006().model_dump(mode="json")
+    doc["springs"]["model"] = "contact"
+    doc["integration"]["step"] = None
+    from sepengine.case import SeparationCase
+
+    case = SeparationCase.model_validate(doc)
+    h = case.integration.step
+    assert h == DEFAULT_STEP["contact"]
+    s = convergence_study(case, (h,), reference_step=h / 8)
+    assert s["steps"][0]["max_error"] <= 1e-8
