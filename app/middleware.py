@@ -11,7 +11,7 @@ import json
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from .problems import PROBLEM_JSON, PayloadTooLarge, ProblemDetail, TYPE_BASE
+from .problems import PROBLEM_JSON, TYPE_BASE, PayloadTooLarge, ProblemDetail
 
 
 class BodySizeLimit:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -80,7 +80,7 @@ class PayloadTooLarge(Problem):
     status, type_name, title = 413, "payload-too-large", "Request body too large"
 
 
-def field_errors(errors: Iterable[dict[str, Any]], prefix: Sequence[str | int] = ()) -> list[FieldError]:
+def field_errors(errors: Iterable[Mapping[str, Any]], prefix: Sequence[str | int] = ()) -> list[FieldError]:
     """Pydantic error dicts -> ``FieldError`` with dotted paths (``prefix`` is prepended)."""
     out: list[FieldError] = []
     for e in errors:
@@ -152,7 +152,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        title = {400: "Bad request", 404: "Resource not found", 405: "Method not allowed"}.get(exc.status_code, "HTTP error")
+        title = _HTTP_TITLES.get(exc.status_code, "HTTP error")
         headers = dict(getattr(exc, "headers", None) or {})
         if exc.status_code == 405:
             # Starlette names only the first route matching the path; list every method it has.
@@ -168,9 +168,18 @@ def install(app: FastAPI) -> None:
                                 instance=request.url.path)
 
 
+_HTTP_TITLES = {400: "Bad request", 404: "Resource not found", 405: "Method not allowed"}
+
+_RESPONSE_DESCRIPTIONS = {
+    400: "Malformed request (e.g. a body that cannot be parsed)",
+    404: "Not found",
+    409: "Conflict",
+    413: "Body too large",
+    422: "Invalid request (problem with field errors)",
+}
+
+
 def responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI ``responses`` entries documenting problem bodies for the given statuses."""
     return {s: {"model": ProblemDetail, "content": {PROBLEM_JSON: {}},
-                "description": {400: "Malformed request (e.g. a body that cannot be parsed)", 404: "Not found", 409: "Conflict", 413: "Body too large",
-                                422: "Invalid request (problem with field errors)",
-                                503: "Not ready"}.get(s, "Error")} for s in statuses}
+                "description": _RESPONSE_DESCRIPTIONS.get(s, "Error")} for s in statuses}

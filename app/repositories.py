@@ -10,14 +10,19 @@ never both win a run; every later write by a worker is conditional on its lease 
 from __future__ import annotations
 
 import datetime as dt
-from collections.abc import Sequence
+from collections.abc import Collection
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import ColumnElement, and_, func, or_, select, update
+from sqlalchemy import ColumnElement, CursorResult, Result, and_, func, or_, select, update
 from sqlalchemy.orm import InstrumentedAttribute, Session
 
 from .models import Case, Run, RunExecution, RunTimeseries, Worker
+
+
+def _rowcount(result: Result[Any]) -> int:
+    """Rows matched by an UPDATE (a CursorResult at run time; typed as the general Result)."""
+    return cast(CursorResult[Any], result).rowcount
 
 
 @dataclass(frozen=True)
@@ -49,7 +54,7 @@ class CaseRepository:
     def get(self, case_id: str) -> Case | None:
         return self.s.get(Case, case_id)
 
-    def get_many(self, ids: Sequence[str]) -> dict[str, Case]:
+    def get_many(self, ids: Collection[str]) -> dict[str, Case]:
         rows = self.s.scalars(select(Case).where(Case.id.in_(list(ids))))
         return {c.id: c for c in rows}
 
@@ -98,7 +103,7 @@ class RunRepository:
     def get(self, run_id: str) -> Run | None:
         return self.s.get(Run, run_id)
 
-    def get_many(self, ids: Sequence[str]) -> dict[str, Run]:
+    def get_many(self, ids: Collection[str]) -> dict[str, Run]:
         return {r.id: r for r in self.s.scalars(select(Run).where(Run.id.in_(list(ids))))}
 
     def by_idempotency_key(self, key: str) -> Run | None:
@@ -148,13 +153,13 @@ class RunRepository:
             update(Run).where(Run.id == run_id, Run.status == "queued")
             .values(status="cancelled", cancel_requested=True, finished_at=now)
         )
-        return res.rowcount == 1
+        return _rowcount(res) == 1
 
     def request_cancel_running(self, run_id: str) -> bool:
         res = self.s.execute(
             update(Run).where(Run.id == run_id, Run.status == "running").values(cancel_requested=True)
         )
-        return res.rowcount == 1
+        return _rowcount(res) == 1
 
     # -- queue -----------------------------------------------------------------------------------
     def claim(self, worker_id: str, token: str, now: dt.datetime, lease_expires_at: dt.datetime) -> Claim | None:
@@ -173,7 +178,7 @@ class RunRepository:
                     started_at=func.coalesce(Run.started_at, now),
                 )
             )
-            if res.rowcount == 1:
+            if _rowcount(res) == 1:
                 break
         else:
             return None
@@ -195,7 +200,7 @@ class RunRepository:
         res = self.s.execute(
             update(Run).where(Run.id == run_id, Run.lease_token == token, Run.status == "running").values(**values)
         )
-        if res.rowcount != 1:
+        if _rowcount(res) != 1:
             return None
         return bool(self.s.scalar(select(Run.cancel_requested).where(Run.id == run_id)))
 
@@ -206,7 +211,7 @@ class RunRepository:
             update(Run).where(Run.id == run_id, Run.lease_token == token, Run.status == "running").values(
                 status=status, finished_at=now, lease_token=None, lease_expires_at=None, **values)
         )
-        return res.rowcount == 1
+        return _rowcount(res) == 1
 
     def release(self, run_id: str, token: str) -> bool:
         """Give a claimed run back to the queue (worker shutting down); the claim does not count."""
@@ -215,7 +220,7 @@ class RunRepository:
                 status="queued", lease_token=None, lease_expires_at=None, worker_id=None,
                 attempts=Run.attempts - 1)
         )
-        return res.rowcount == 1
+        return _rowcount(res) == 1
 
     def add_timeseries(self, run_id: str, columns: dict[str, Any]) -> None:
         self.s.add(RunTimeseries(run_id=run_id, columns=columns))
@@ -249,9 +254,10 @@ class RunRepository:
                 values = {"status": "queued", "worker_id": None}
                 bucket = report.requeued
             res = self.s.execute(update(Run).where(*cond).values(lease_token=None, lease_expires_at=None, **values))
-            if res.rowcount == 1:
+            if _rowcount(res) == 1:
                 bucket.append(run_id)
-                self.close_execution(token, now, "lost", "lease expired without a heartbeat")
+                if token is not None:
+                    self.close_execution(token, now, "lost", "lease expired without a heartbeat")
         return report
 
 

@@ -37,8 +37,8 @@ from .schemas import (
     CaseOut,
     CasePage,
     CaseSummary,
-    Comparison,
     CompareRun,
+    Comparison,
     MetricComparison,
     ParameterDifference,
     Readiness,
@@ -305,7 +305,7 @@ def compare_runs(runs: list[CompareRun], results: list[dict[str, Any] | None],
         values = [_number(f.get(p)) for f in flat]
         base = values[0]
         absd = [None if base is None or v is None else v - base for v in values]
-        reld = [None if a is None or base == 0.0 else a / abs(base) for a in absd]  # type: ignore[operator]
+        reld = [None if a is None or base is None or base == 0.0 else a / abs(base) for a in absd]
         metrics.append(MetricComparison(path=p, values=values, abs_diff=absd, rel_diff=reld))
     flat_cases = [flatten(c) for c in cases]
     keys: dict[str, None] = {}

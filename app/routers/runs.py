@@ -70,8 +70,10 @@ class RunListQuery(BaseModel):
     case_id: str | None = None
     status: RunStatus | None = None
     method: Method | None = None
-    created_after: Instant | None = Field(None, description="only runs created after this instant (ISO 8601; UTC if no offset)")
-    created_before: Instant | None = Field(None, description="only runs created before this instant (ISO 8601; UTC if no offset)")
+    created_after: Instant | None = Field(
+        None, description="only runs created after this instant (ISO 8601; UTC if no offset)")
+    created_before: Instant | None = Field(
+        None, description="only runs created before this instant (ISO 8601; UTC if no offset)")
     max_body_rate_deg_s_gt: float | None = Field(None, description="larger final body rate above this, deg/s")
     max_body_rate_deg_s_lt: float | None = Field(None, description="larger final body rate below this, deg/s")
     relative_velocity_m_s_gt: float | None = Field(None, description="final relative velocity above this, m/s")
@@ -126,7 +128,7 @@ def get_timeseries(
     w = csv.writer(buf, lineterminator="\n")
     names = list(cols)
     w.writerow(names)
-    w.writerows(zip(*(cols[n] for n in names)))
+    w.writerows(zip(*(cols[n] for n in names), strict=True))
     return Response(buf.getvalue(), media_type="text/csv",
                     headers={"Content-Disposition": f'attachment; filename="{run_id}.csv"'})
 

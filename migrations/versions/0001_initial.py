@@ -3,7 +3,7 @@
 DateTime columns are timezone-aware; the ORM's UTCDateTime decorator stores UTC on every backend.
 
 Revision ID: 0001
-Revises: 
+Revises:
 Create Date: 2026-12-14 16:47:14.481906
 """
 from __future__ import annotations
@@ -12,7 +12,6 @@ from collections.abc import Sequence
 
 import sqlalchemy as sa
 from alembic import op
-
 
 revision: str = '0001'
 down_revision: str | None = None

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 import schemathesis
-from schemathesis.checks import not_a_server_error, positive_data_acceptance
 from fastapi import FastAPI
 from hypothesis import HealthCheck, settings
+from schemathesis.checks import not_a_server_error, positive_data_acceptance
 
 from app.db import Database, upgrade_to_head
 from app.main import create_app

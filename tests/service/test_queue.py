@@ -17,7 +17,7 @@ from app.schemas import RunCreate
 from app.services import LeaseLost, QueueService, RunService
 from app.settings import Settings
 from app.worker import execute, run_worker
-from sepengine.analysis import AnalysisSpec, Cancelled
+from sepengine.analysis import AnalysisSpec
 from sepengine.case import SeparationCase
 
 from .helpers import work_one

@@ -12,7 +12,7 @@ import pytest
 from sqlalchemy import func, select
 
 from app.db import Database
-from app.models import Run, RunExecution
+from app.models import Run
 from app.repositories import RunRepository
 from app.schemas import RunCreate
 from app.services import RunService
