@@ -208,3 +208,45 @@ def test_run_worker_loop_drains_the_queue(database: Database, settings: Settings
     with database.read() as s:
         workers = WorkerRepository(s).all()
     assert len(workers) == 1 and workers[0].stopped_at is not None
+
+
+def test_concurrent_submits_with_one_idempotency_key_make_one_run(database: Database, settings: Settings,
+                                                                   cheap_case: dict) -> None:
+    """Racing requests with the same key: one creates the run, the others get it back (on
+    PostgreSQL the losers hit the unique constraint and re-read)."""
+    svc = RunService(database, settings)
+    req = RunCreate(case=SeparationCase.model_validate(cheap_case))
+    barrier = threading.Barrier(4)
+    results: list[tuple[str, bool]] = []
+    errors: list[BaseException] = []
+
+    def submit() -> None:
+        barrier.wait()
+        try:
+            out, created = svc.submit(req, "same-key")
+            results.append((out.id, created))
+        except BaseException as e:  # noqa: BLE001 - collected for the assertion below
+            errors.append(e)
+
+    threads = [threading.Thread(target=submit) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert errors == []
+    assert len({rid for rid, _ in results}) == 1
+    assert sorted(created for _, created in results) == [False, False, False, True]
+
+
+def test_readiness_reports_an_unreachable_database(tmp_path) -> None:
+    from app.services import HealthService
+
+    url = f"sqlite:///{tmp_path / 'missing-dir' / 'x.db'}"
+    settings = Settings(database_url=url)
+    db = Database.connect(url)
+    (tmp_path / "missing-dir").rmdir()  # make_engine created it; without it SQLite cannot open the file
+    try:
+        r = HealthService(db, settings).readiness()
+    finally:
+        db.dispose()
+    assert r.status == "not ready" and r.checks["database"].startswith("unreachable")
