@@ -772,6 +772,16 @@ def _run_batch(params, springs, points, step, output_every, y0, y_rel, y_fin, ti
                   status[i], pairs[i], gaps[i], flags[i], hist[i], hist_n[i])
 
 
+@njit(cache=True)
+def _run_batch_serial(params, springs, points, step, output_every, y0, y_rel, y_fin, times, status, pairs, gaps,
+                      flags, hist, hist_n) -> None:
+    """_run_batch on the calling thread: for a handful of cases, waking the worker threads costs
+    more than it saves (on a busy machine, milliseconds per call)."""
+    for i in range(params.shape[0]):
+        _run_case(params[i], springs[i], points[i], step, output_every, y0[i], y_rel[i], y_fin[i], times[i],
+                  status[i], pairs[i], gaps[i], flags[i], hist[i], hist_n[i])
+
+
 # ----------------------------------------------------------------------------- Python driver
 
 
@@ -806,14 +816,17 @@ def history_capacity(step: float, coast_over_tq: float, output_every: int, n_spr
     return steps // output_every + 8 + 4 * n_springs
 
 
-def simulate(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: float,
-             output_every: int = 1, history_rows: int = 0) -> BatchResult:
-    """Integrate a batch of cases.  params (B, N_PARAMS), springs (B, n, N_SPRING), points (B, m, 6).
+#: Batches smaller than this run on the calling thread (no thread launch).
+SERIAL_BELOW = 8
 
-    ``history_rows`` > 0 keeps up to that many decimated rows (t, 24 states) per case."""
-    params = np.ascontiguousarray(params, dtype=np.float64)
-    springs = np.ascontiguousarray(springs, dtype=np.float64)
-    points = np.ascontiguousarray(points, dtype=np.float64)
+#: Cases per kernel call.  Inputs are converted to contiguous float64 one chunk at a time and the
+#: kernel writes straight into the caller's output arrays, so the memory of a run is its outputs
+#: plus one chunk of inputs (~20 MB); use :func:`iter_simulate` to bound the outputs too.
+CHUNK_CASES = 16384
+
+
+def _checked(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: float):
+    params, springs, points = np.asarray(params), np.asarray(springs), np.asarray(points)
     if params.ndim != 2 or params.shape[1] != L.N_PARAMS:
         raise ValueError(f"params must have shape (B, {L.N_PARAMS})")
     nb = params.shape[0]
@@ -823,7 +836,11 @@ def simulate(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: 
         raise ValueError("points must have shape (B, m, 6)")
     if not (0.0 < step <= 0.5):
         raise ValueError("step must be in (0, 0.5] quarter periods")
-    ns, npt = springs.shape[1], points.shape[1]
+    return params, springs, points
+
+
+def _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases) -> BatchResult:
+    nb, ns, npt = params.shape[0], springs.shape[1], points.shape[1]
     y0 = np.empty((nb, 24))
     y_rel = np.empty((nb, 24))
     y_fin = np.empty((nb, 24))
@@ -834,14 +851,42 @@ def simulate(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: 
     flags = np.zeros((nb, 3), dtype=np.int64)
     hist = np.empty((nb, history_rows, 25))
     hist_n = np.zeros((nb, 1), dtype=np.int64)
-    _run_batch(params, springs, points, float(step), int(output_every), y0, y_rel, y_fin, times, status, pairs,
-               gaps, flags, hist, hist_n)
+    chunk = max(1, int(chunk_cases))
+    for a in range(0, nb, chunk):
+        sl = slice(a, min(nb, a + chunk))
+        run = _run_batch_serial if sl.stop - sl.start < SERIAL_BELOW else _run_batch
+        run(np.ascontiguousarray(params[sl], dtype=np.float64), np.ascontiguousarray(springs[sl], dtype=np.float64),
+            np.ascontiguousarray(points[sl], dtype=np.float64), float(step), int(output_every), y0[sl], y_rel[sl],
+            y_fin[sl], times[sl], status[sl], pairs[sl], gaps[sl], flags[sl], hist[sl], hist_n[sl])
     return BatchResult(
         y0=y0, y_release=y_rel, y_final=y_fin, quarter_period_s=times[:, 0], release_time_s=times[:, 1],
         final_time_s=times[:, 2], status=status[:, 0], pairs=pairs, seat_opening_m=gaps,
         recontact=flags[:, 0].astype(bool), events=flags[:, 1], steps=flags[:, 2],
         history=hist if history_rows > 0 else None, history_len=hist_n[:, 0] if history_rows > 0 else None,
     )
+
+
+def simulate(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: float,
+             output_every: int = 1, history_rows: int = 0, chunk_cases: int = CHUNK_CASES) -> BatchResult:
+    """Integrate a batch of cases.  params (B, N_PARAMS), springs (B, n, N_SPRING), points (B, m, 6).
+
+    ``history_rows`` > 0 keeps up to that many decimated rows (t, 24 states) per case.  The batch is
+    run ``chunk_cases`` cases per kernel call (the results do not depend on it)."""
+    params, springs, points = _checked(params, springs, points, step)
+    return _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases)
+
+
+def iter_simulate(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: float,
+                  output_every: int = 1, history_rows: int = 0, chunk_cases: int = CHUNK_CASES):
+    """``simulate`` one chunk at a time: yields ``(start, stop, BatchResult)`` for cases
+    [start, stop), so a caller that reduces each chunk (statistics of a large Monte Carlo) holds
+    one chunk of outputs at a time whatever the batch size."""
+    params, springs, points = _checked(params, springs, points, step)
+    nb = params.shape[0]
+    chunk = max(1, int(chunk_cases))
+    for a in range(0, nb, chunk):
+        b = min(nb, a + chunk)
+        yield a, b, _run_chunked(params[a:b], springs[a:b], points[a:b], step, output_every, history_rows, chunk)
 
 
 def rhs(t_s: float, y: np.ndarray, params: np.ndarray, springs: np.ndarray) -> np.ndarray:

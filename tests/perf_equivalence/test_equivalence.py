@@ -108,3 +108,28 @@ def test_inlined_gravity_is_gravity_acceleration():
         x, y, z = rng.normal(size=3) * 7e6
         args = (x, y, z, 3.986e14, 6378165.6, 1.0827e-3, -2.3e-6, -1.8e-6)
         assert S._accel(*args) == _acceleration(*args)
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 64, 1000])
+def test_chunk_size_does_not_matter(results, chunk):
+    from sepengine.separation import iter_simulate
+
+    p, s, pts, step, every, rows = _inputs("batch64")
+    ref = results["batch64"]
+    r = simulate(p, s, pts, step, every, rows, chunk_cases=chunk)
+    for f in FLOAT_FIELDS + INT_FIELDS + ("history_len",):
+        np.testing.assert_array_equal(getattr(r, f), getattr(ref, f), err_msg=f)
+    parts = list(iter_simulate(p, s, pts, step, every, rows, chunk_cases=chunk))
+    assert parts[0][0] == 0 and parts[-1][1] == p.shape[0]
+    np.testing.assert_array_equal(np.concatenate([c.y_final for _, _, c in parts]), ref.y_final)
+    np.testing.assert_array_equal(np.concatenate([c.steps for _, _, c in parts]), ref.steps)
+
+
+def test_non_contiguous_and_empty_inputs():
+    p, s, pts, step, every, rows = _inputs("batch64")
+    pf, sf, ptf = np.asfortranarray(p), np.asfortranarray(s), np.asfortranarray(pts)
+    a = simulate(pf[::2], sf[::2], ptf[::2], step)
+    b = simulate(p[::2].copy(), s[::2].copy(), pts[::2].copy(), step)
+    np.testing.assert_array_equal(a.y_final, b.y_final)
+    e = simulate(p[:0], s[:0], pts[:0], step)
+    assert e.y_final.shape == (0, 24)

@@ -1,0 +1,255 @@
+"""Throughput, memory, compile time and accuracy of the separation kernel, against a SciPy baseline.
+
+    .venv/bin/python bench/engine.py            # full run (a few minutes)
+    .venv/bin/python bench/engine.py --quick    # smaller batches (well under a minute)
+    .venv/bin/python bench/engine.py --json out.json
+
+What it measures, all in one run:
+
+* JIT: cold compile (empty numba cache) and cached load, each in a fresh subprocess with its own
+  NUMBA_CACHE_DIR (so the project's cache is not touched);
+* baseline: a per-case loop over scipy.integrate.solve_ivp (RK45, rtol 1e-9, atol 1e-12) on the
+  kernel's own right-hand side (``separation.rhs`` with a batch of one) to the quarter period;
+* cases/s of ``simulate`` for batches of 1, 1,000 and 100,000 copies of the paper case
+  (examples.jeyakumar2006, paper spring model, gravity on) at ``Integration().step`` and at 0.001,
+  best and median of repeated runs, each as a ratio to the baseline;
+* peak memory: tracemalloc peak of one 100,000-case ``simulate`` (NumPy-side allocations) and the
+  process's max RSS;
+* accuracy of each step: |difference| of v_R, d_R and |omega| at spring release against a
+  fine-step (1e-4) reference, paper and contact models, and the baseline's own difference.
+
+The machine is shared: timings are best-of-n wall time; the median is printed beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+# --root PATH benchmarks the sepengine package of another tree (e.g. an older commit, unpacked with
+# `git archive <commit> sepengine | tar -x -C PATH`) with this script; read before the imports.
+if "--root" in sys.argv:
+    ROOT = Path(sys.argv[sys.argv.index("--root") + 1]).resolve()
+sys.path.insert(0, str(ROOT))
+
+from sepengine import layout as L  # noqa: E402
+from sepengine.batch import pack, tile  # noqa: E402
+from sepengine.case import Integration  # noqa: E402
+from sepengine.examples import jeyakumar2006  # noqa: E402
+from sepengine.results import release_outputs  # noqa: E402
+from sepengine.separation import rhs, simulate  # noqa: E402
+
+_FIRST_CALL = """
+import time, sys
+sys.path.insert(0, {root!r})
+t0 = time.perf_counter()
+from sepengine.batch import pack
+from sepengine.examples import jeyakumar2006
+from sepengine.separation import simulate
+t1 = time.perf_counter()
+a = pack(jeyakumar2006())
+simulate(a.params, a.springs, a.points, 0.02)
+a.params[:, {model}] = 1.0
+simulate(a.params, a.springs, a.points, 0.02)
+t2 = time.perf_counter()
+print(t1 - t0, t2 - t1)
+"""
+
+
+def jit_times() -> dict[str, float]:
+    """Cold compile and cached load of the kernel (first simulate calls), fresh processes."""
+    code = _FIRST_CALL.format(root=str(ROOT), model=L.SPRING_MODEL)
+    out = {}
+    with tempfile.TemporaryDirectory() as d:
+        env = dict(os.environ, NUMBA_CACHE_DIR=d)
+        for label in ("cold_compile_s", "cached_load_s"):
+            r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+            imp, first = map(float, r.stdout.split())
+            out[label] = first
+            out["import_s"] = imp
+    return out
+
+
+def nominal(model: float = L.SPRING_MODEL_PAPER):
+    a = pack(jeyakumar2006())
+    a.params[:, L.SPRING_MODEL] = model
+    return a
+
+
+def time_batch(a, step: float, reps: int) -> tuple[float, float, float]:
+    """(best, median) wall-clock cases/s of simulate on batch a, and cases per CPU-second (all
+    threads; the per-core cost, which a busy machine distorts much less than wall time)."""
+    n = a.size
+    ts, cs = [], []
+    for _ in range(reps):
+        c0 = time.process_time()
+        t0 = time.perf_counter()
+        simulate(a.params, a.springs, a.points, step)
+        ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    return n / min(ts), n / float(np.median(ts)), n / min(cs)
+
+
+def baseline_solve_ivp(n_cases: int, model: float = L.SPRING_MODEL_PAPER) -> tuple[float, np.ndarray]:
+    """cases/s of a per-case solve_ivp loop on the kernel's rhs, and the final state of the case."""
+    from scipy.integrate import solve_ivp
+
+    a = nominal(model)
+    r = simulate(a.params, a.springs, a.points, 0.02)
+    tq = float(r.quarter_period_s[0])
+    y0 = r.y0[0].copy()
+    p, s = a.params, a.springs
+
+    def f(t, y):
+        return rhs(t, y[None, :], p, s)[0]
+
+    f(0.0, y0)  # compile
+    t0 = time.perf_counter()
+    for _ in range(n_cases):
+        sol = solve_ivp(f, (0.0, tq), y0, method="RK45", rtol=1e-9, atol=1e-12)
+    dt = time.perf_counter() - t0
+    return n_cases / dt, sol.y[:, -1]  # best-effort wall clock, single thread
+
+
+def metrics(a, y: np.ndarray, like) -> dict[str, float]:
+    """v_R, d_R, |omega| of both bodies for state(s) y taken as the release state."""
+    res = dataclasses.replace(like, y_release=np.atleast_2d(y))
+    o = release_outputs(a.params, res)
+    return {
+        "v_R_m_s": float(o["relative_velocity_m_s"][0]),
+        "d_R_m": float(o["relative_distance_m"][0]),
+        "omega_ongoing_deg_s": float(o["body_rate_deg_s.ongoing"][0]),
+        "omega_spent_deg_s": float(o["body_rate_deg_s.spent"][0]),
+    }
+
+
+def accuracy(steps: list[float], ivp_final: np.ndarray) -> dict:
+    """|metric(step) - metric(1e-4)| at release, paper and contact models."""
+    out = {}
+    for model, name in ((L.SPRING_MODEL_PAPER, "paper"), (L.SPRING_MODEL_CONTACT, "contact")):
+        a = nominal(model)
+        ref_res = simulate(a.params, a.springs, a.points, 1e-4)
+        ref = metrics(a, ref_res.y_release, ref_res)
+        rows = {"reference_step_1e-4": ref}
+        for st in steps:
+            r = simulate(a.params, a.springs, a.points, st)
+            m = metrics(a, r.y_release, r)
+            rows[f"{st:g}"] = {k: abs(m[k] - ref[k]) for k in ref} | {"rk4_steps": int(r.steps[0])}
+        if model == L.SPRING_MODEL_PAPER:
+            m = metrics(a, ivp_final, ref_res)
+            rows["solve_ivp_RK45_1e-9"] = {k: abs(m[k] - ref[k]) for k in ref}
+        out[name] = rows
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="smaller batches and fewer repetitions")
+    ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    ap.add_argument("--root", type=Path, help="benchmark the sepengine package under this directory")
+    ap.add_argument("--no-jit", action="store_true", help="skip the cold-compile / cached-load subprocesses")
+    args = ap.parse_args(argv)
+
+    import numba
+
+    default_step = float(Integration().step)
+    steps = [default_step] + ([0.001] if default_step != 0.001 else [])
+    sizes = [1, 1000, 20000] if args.quick else [1, 1000, 100000]
+    report: dict = {
+        "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
+        "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+                    "numba": numba.__version__, "numba_threads": numba.get_num_threads(),
+                    "python": platform.python_version()},
+        "default_step": default_step,
+    }
+    import sepengine
+
+    report["package"] = str(Path(sepengine.__file__).parent)
+    print(f"sepengine kernel benchmark  {report['date_utc']} UTC  {os.cpu_count()} cores, numba {numba.__version__} "
+          f"({numba.get_num_threads()} threads), package {report['package']}")
+
+    if not args.no_jit:
+        jt = jit_times()
+        report["jit"] = jt
+        print(f"JIT: cold compile {jt['cold_compile_s']:.1f} s, cached load {jt['cached_load_s']:.2f} s "
+              f"(first simulate calls, paper + contact; package import {jt['import_s']:.2f} s)")
+
+    a1 = nominal()
+    simulate(a1.params, a1.springs, a1.points, default_step)  # load / compile here
+    print(f"threading layer: {numba.threading_layer()}")
+    report["machine"]["threading_layer"] = numba.threading_layer()
+
+    n_ivp = 5 if args.quick else 15
+    base, ivp_final = baseline_solve_ivp(n_ivp)
+    report["baseline_solve_ivp_cases_s"] = base
+    print(f"baseline: solve_ivp RK45 rtol 1e-9 atol 1e-12 on separation.rhs, per-case loop: {base:.1f} cases/s "
+          f"({n_ivp} cases)")
+
+    print(f"\n{'step':>7} {'batch':>8} {'best cases/s':>13} {'median':>10} {'x baseline':>11} {'cases/CPU-s':>12}")
+    thr = {}
+    for st in steps:
+        for n in sizes:
+            work = n / st  # RK4 steps in the batch, roughly
+            reps = max(1, min(7, int(2e6 / max(work, 1.0))))
+            if n == 1:
+                reps = 50 if st >= 0.01 else 20
+            a = tile(a1, n)
+            best, med, cpu = time_batch(a, st, reps)
+            thr[f"{st:g}/{n}"] = {"best_cases_s": best, "median_cases_s": med, "reps": reps, "x_baseline": best / base,
+                                  "cases_per_cpu_s": cpu}
+            print(f"{st:>7g} {n:>8,} {best:>13,.0f} {med:>10,.0f} {best / base:>10,.1f}x {cpu:>12,.0f}")
+    report["throughput"] = thr
+    ac = tile(nominal(L.SPRING_MODEL_CONTACT), 1000)
+    best, med, cpu = time_batch(ac, default_step, 3)
+    thr[f"contact/{default_step:g}/1000"] = {"best_cases_s": best, "median_cases_s": med, "x_baseline": best / base,
+                                             "cases_per_cpu_s": cpu}
+    print(f"contact model, step {default_step:g}, 1,000 cases: {best:,.0f} cases/s (median {med:,.0f}, "
+          f"{cpu:,.0f} per CPU-s)")
+
+    n_mem = sizes[-1]
+    a = tile(a1, n_mem)
+    tracemalloc.start()
+    r = simulate(a.params, a.springs, a.points, default_step)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    out_bytes = sum(v.nbytes for v in vars(r).values() if isinstance(v, np.ndarray))
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    report["memory"] = {"cases": n_mem, "tracemalloc_peak_mib": peak / 2**20, "outputs_mib": out_bytes / 2**20,
+                        "inputs_mib": (a.params.nbytes + a.springs.nbytes + a.points.nbytes) / 2**20,
+                        "max_rss_mib": rss}
+    print(f"\nmemory, {n_mem:,} cases: simulate peak (tracemalloc) {peak / 2**20:.1f} MiB, of which outputs "
+          f"{out_bytes / 2**20:.1f} MiB; inputs {report['memory']['inputs_mib']:.1f} MiB; process max RSS {rss:.0f} MiB")
+
+    acc_steps = sorted({default_step, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001}, reverse=True)
+    acc = accuracy(acc_steps, ivp_final)
+    report["accuracy"] = acc
+    for model, rows in acc.items():
+        ref = rows["reference_step_1e-4"]
+        print(f"\naccuracy at release, {model} model: |x(step) - x(step 1e-4)|;  reference v_R {ref['v_R_m_s']:.9f} m/s, "
+              f"d_R {ref['d_R_m']:.9f} m, |w| {ref['omega_ongoing_deg_s']:.9f} / {ref['omega_spent_deg_s']:.9f} deg/s")
+        print(f"{'step':>20} {'RK4 steps':>9} {'v_R m/s':>10} {'d_R m':>10} {'|w|_M deg/s':>12} {'|w|_S deg/s':>12}")
+        for k, v in rows.items():
+            if k.startswith("reference"):
+                continue
+            print(f"{k:>20} {v.get('rk4_steps', ''):>9} {v['v_R_m_s']:>10.1e} {v['d_R_m']:>10.1e} "
+                  f"{v['omega_ongoing_deg_s']:>12.1e} {v['omega_spent_deg_s']:>12.1e}")
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=2))
+    return report
+
+
+if __name__ == "__main__":
+    main()
