@@ -8,47 +8,18 @@ no server answers, and fails instead when SEP_REQUIRE_POSTGRES=1.
 
 from __future__ import annotations
 
-import os
-import secrets
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy.engine import make_url
 
 from app.db import Database, upgrade_to_head
 from app.main import create_app
 from app.settings import Settings
 from sepengine.examples import jeyakumar2006
 
-PG_DEFAULT = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
-
-
-def _pg_admin_url() -> str:
-    return os.environ.get("SEP_TEST_DATABASE_URL", PG_DEFAULT)
-
-
-def _postgres_database() -> Iterator[str]:
-    import psycopg
-
-    admin = make_url(_pg_admin_url())
-    conninfo = dict(host=admin.host or "127.0.0.1", port=admin.port or 5432, user=admin.username,
-                    password=admin.password, dbname=admin.database or "postgres", connect_timeout=3)
-    try:
-        conn = psycopg.connect(autocommit=True, **{k: v for k, v in conninfo.items() if v is not None})
-    except psycopg.OperationalError as e:
-        msg = f"no PostgreSQL server answers at {admin.host}:{admin.port or 5432} ({e})"
-        if os.environ.get("SEP_REQUIRE_POSTGRES") == "1":
-            pytest.fail(msg + " and SEP_REQUIRE_POSTGRES=1")
-        pytest.skip(msg)
-    name = f"sep_test_{secrets.token_hex(6)}"
-    with conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-        try:
-            yield admin.set(database=name).render_as_string(hide_password=False)
-        finally:
-            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+from .helpers import postgres_database
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
@@ -64,7 +35,7 @@ def db_url(backend: str, tmp_path: Path) -> Iterator[str]:
         upgrade_to_head(url)
         yield url
     else:
-        gen = _postgres_database()
+        gen = postgres_database()
         url = next(gen)
         upgrade_to_head(url)
         yield url

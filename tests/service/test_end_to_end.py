@@ -16,6 +16,7 @@ from app.repositories import WorkerRepository
 from sepengine.analysis import AnalysisSpec, run_analysis
 from sepengine.examples import jeyakumar2006
 
+from .helpers import postgres_database
 from .procs import Server, alive, running_server, wait_until
 
 pytestmark = pytest.mark.slow
@@ -32,11 +33,22 @@ def expected() -> dict:
     return run_analysis(jeyakumar2006(), AnalysisSpec())
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory, expected: dict) -> Iterator[Server]:
+@pytest.fixture(scope="module", params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
+def server(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory,
+           expected: dict) -> Iterator[Server]:
+    """One server with two workers per backend, shared by the tests of this module."""
     tmp = tmp_path_factory.mktemp("e2e")
-    with running_server(_db(tmp), tmp, workers=2) as s:
-        yield s
+    if request.param == "sqlite":
+        with running_server(_db(tmp), tmp, workers=2) as s:
+            yield s
+        return
+    databases = postgres_database()
+    url = next(databases)
+    try:
+        with running_server(url, tmp, workers=2) as s:
+            yield s
+    finally:
+        databases.close()
 
 
 def _wait_final(c: httpx.Client, run_id: str, timeout: float = 120.0) -> dict:
