@@ -24,11 +24,13 @@ from collections.abc import Callable
 from types import FrameType
 from typing import Any
 
+from sqlalchemy.exc import OperationalError
+
 from sepengine import examples
 from sepengine.analysis import AnalysisSpec, Cancelled, run_analysis
 from sepengine.case import SeparationCase
 
-from .db import Database
+from .db import Database, current_revision, head_revision
 from .repositories import Claim
 from .services import LeaseLost, QueueService
 from .settings import Settings
@@ -127,6 +129,26 @@ def warm_up(analyze: Analyze) -> None:
     log.info("engine warm-up took %.1f s", time.monotonic() - t0)
 
 
+def wait_for_schema(db: Database, url: str, stop: threading.Event, interval_s: float = 2.0) -> bool:
+    """Wait until the database is reachable and migrated to the code's head.  A worker started on
+    its own (``sepengine worker``, a separate container) may come up before ``serve`` has applied
+    the migrations; waiting beats crash-looping.  False if stopped first."""
+    head = head_revision(url)
+    while not stop.is_set():
+        try:
+            with db.engine.connect() as conn:
+                rev = current_revision(conn)
+        except OperationalError as e:
+            rev, why = None, f"database unreachable ({e.orig})"
+        else:
+            why = f"database at revision {rev}, code at {head}"
+        if rev == head:
+            return True
+        log.warning("worker waiting for the schema: %s", why)
+        stop.wait(interval_s)
+    return False
+
+
 def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
                analyze: Analyze = run_analysis, parent_pid: int | None = None) -> None:
     """Claim and execute runs until ``stop_event`` is set (or the parent process is gone)."""
@@ -135,6 +157,9 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
     queue = QueueService(db, settings)
     hostname, pid = socket.gethostname(), os.getpid()
     worker_id = f"{hostname}-{pid}-{secrets.token_hex(3)}"
+    if not wait_for_schema(db, settings.database_url, stop):
+        db.dispose()
+        return
     warm_up(analyze)
     queue.worker_beat(worker_id, hostname, pid)
     log.info("worker %s started on %s", worker_id, settings.database_url)

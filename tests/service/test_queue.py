@@ -250,3 +250,28 @@ def test_readiness_reports_an_unreachable_database(tmp_path) -> None:
     finally:
         db.dispose()
     assert r.status == "not ready" and r.checks["database"].startswith("unreachable")
+
+
+def test_worker_waits_for_migrations(tmp_path, cheap_case: dict) -> None:
+    """A worker started before the schema exists waits for it instead of crashing."""
+    from app.db import upgrade_to_head
+
+    url = f"sqlite:///{tmp_path / 'late.db'}"
+    s = Settings(database_url=url, poll_interval_s=0.05)
+    stop = threading.Event()
+    t = threading.Thread(target=run_worker, args=(s, stop))
+    t.start()
+    db = Database.connect(url)
+    try:
+        time.sleep(0.5)
+        assert t.is_alive()
+        upgrade_to_head(url)
+        rid = _submit(db, s, cheap_case, history=False)
+        deadline = time.monotonic() + 30
+        while _run(db, rid).status != "succeeded" and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _run(db, rid).status == "succeeded"
+    finally:
+        stop.set()
+        t.join(30)
+        db.dispose()
