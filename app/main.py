@@ -10,11 +10,11 @@ from fastapi import FastAPI
 
 from sepengine import __version__
 
-from . import problems
+from . import problems, ui
 from .db import Database
 from .dependencies import Services
 from .middleware import BodySizeLimit
-from .routers import cases, health, runs
+from .routers import cases, health, plots, reports, runs
 from .services import CaseService, HealthService, RunService
 from .settings import Settings
 
@@ -45,6 +45,9 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.include_router(health.router)
     app.include_router(cases.router)
     app.include_router(runs.router)
+    app.include_router(plots.router)
+    app.include_router(reports.router)
+    app.include_router(ui.router)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     return app
 

@@ -1,13 +1,17 @@
 """Plots of a run for people (matplotlib, Agg, no pyplot state): an edge module like the CLI.
 
-Each function takes the JSON-ready report of ``run_nominal`` (with its ``timeseries``) and returns a
-``matplotlib.figure.Figure``; ``render`` turns one into PNG or SVG bytes.  Axis labels carry units;
-titles name the case.
+Run plots (``RUN_PLOTS``) take the JSON-ready report of ``run_nominal`` (with its ``timeseries``);
+``sensitivity`` and ``histogram`` take a FOSM / Monte Carlo result of ``statistics.analyze`` and one
+of ``MAIN_OUTPUTS``; ``COMPARE_PLOTS`` overlay the time histories of several runs.  Every function
+returns a ``matplotlib.figure.Figure`` (never pyplot, so no global state is shared between threads
+of a server); ``render`` turns one into PNG or SVG bytes.  Axis labels carry units; titles name the
+case and the run.
 """
 
 from __future__ import annotations
 
 import io
+import itertools
 from collections.abc import Callable
 from typing import Any
 
@@ -119,3 +123,159 @@ def render(fig: Figure, fmt: str = "png") -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format=fmt, dpi=110)
     return buf.getvalue()
+
+
+# -- statistics (FOSM and Monte Carlo results of ``sepengine.statistics.analyze``) -----------------
+
+#: The outputs people read a dispersion study for (the paper's Table 5 quantities); plots of a
+#: FOSM or Monte Carlo run are offered for these, not for all 24+ outputs the engine reports.
+MAIN_OUTPUTS: tuple[str, ...] = (
+    "relative_velocity_m_s",
+    "relative_distance_m",
+    "body_rate_deg_s.ongoing",
+    "body_rate_deg_s.spent",
+    "gap_m",
+)
+
+#: Axis label (with unit) of each main output.
+OUTPUT_LABELS: dict[str, str] = {
+    "relative_velocity_m_s": "relative velocity v_R (m/s)",
+    "relative_distance_m": "relative distance d_R (m)",
+    "body_rate_deg_s.ongoing": "ongoing body rate |omega| (deg/s)",
+    "body_rate_deg_s.spent": "spent body rate |omega| (deg/s)",
+    "gap_m": "gap at spring release (m)",
+}
+
+#: Parameters shown in a tornado chart; the rest are summed into one bar so the shares still add up.
+TORNADO_TOP = 12
+TORNADO_MIN_SHARE = 0.001
+
+
+def output_label(name: str) -> str:
+    return OUTPUT_LABELS.get(name, name)
+
+
+def sensitivity(result: Report, output: str, run_label: str | None = None) -> Figure:
+    """Tornado chart of the variance shares of ``output`` (the summands of eq 22 over Var),
+    largest at the top.  Raises KeyError when the result has no sensitivity for ``output``."""
+    rows = result["sensitivity"][output]
+    if not rows:
+        raise KeyError(f"{output}: no sensitivity (zero or undefined variance)")
+    # Bars below TORNADO_MIN_SHARE would be invisible; they join the "others" bar instead.
+    top = [r for r in rows[:TORNADO_TOP] if (r["variance_share"] or 0.0) >= TORNADO_MIN_SHARE] or rows[:1]
+    rest = sum((r["variance_share"] or 0.0) for r in rows[len(top):])
+    labels = [r["parameter"] for r in top] + ([f"{len(rows) - len(top)} others"] if len(rows) > len(top) else [])
+    shares = [100.0 * (r["variance_share"] or 0.0) for r in top] + ([100.0 * rest] if len(rows) > len(top) else [])
+    fig = Figure(figsize=(8, 0.45 * len(labels) + 1.6), layout="constrained")
+    ax = fig.add_subplot()
+    y = list(range(len(labels)))[::-1]  # largest share at the top
+    ax.barh(y, shares, color="tab:blue")
+    ax.set_yticks(y, labels, fontsize=8)
+    for yi, s in zip(y, shares, strict=True):
+        ax.text(s, yi, f" {s:.1f}", va="center", fontsize=8)
+    ax.set_xlim(0, max(shares) * 1.15 if max(shares) > 0 else 1)
+    ax.set_xlabel("share of Var(output), eq (22) (%)")
+    ax.set_title(_title(result, f"sensitivity of {output_label(output)}", run_label), fontsize=10)
+    ax.grid(axis="x", alpha=0.3)
+    return fig
+
+
+def histogram(result: Report, output: str, run_label: str | None = None) -> Figure:
+    """Monte Carlo histogram of ``output`` (bins fixed from the FOSM before sampling) with the
+    FOSM mean and +-3 sigma band and the Monte Carlo 0.135 %/99.865 % points drawn over it, so a
+    reader sees at once whether the cheap FOSM band holds.  Raises KeyError when absent."""
+    h = result["histograms"][output]
+    edges, counts = h["edges"], h["counts"]
+    fig = Figure(figsize=(7.5, 4.4), layout="constrained")
+    ax = fig.add_subplot()
+    widths = [b - a for a, b in itertools.pairwise(edges)]
+    ax.bar(edges[:-1], counts, width=widths, align="edge", color="0.75", edgecolor="0.45", linewidth=0.5,
+           label=f"Monte Carlo ({result.get('valid_samples', sum(counts))} samples)")
+    fosm = ((result.get("fosm") or {}).get("statistics") or {}).get(output) or {}
+    if fosm.get("lower") is not None and fosm.get("upper") is not None:
+        ax.axvspan(fosm["lower"], fosm["upper"], color="tab:orange", alpha=0.15, label="FOSM E +- 3 sigma")
+        ax.axvline(fosm["lower"], color="tab:orange", linewidth=1.2)
+        ax.axvline(fosm["upper"], color="tab:orange", linewidth=1.2)
+    if fosm.get("mean") is not None:
+        ax.axvline(fosm["mean"], color="tab:orange", linestyle="--", linewidth=1.2, label="FOSM mean (eq 21)")
+    mc = (result.get("statistics") or {}).get(output) or {}
+    for key, lab in (("lower", "MC 0.135 % / 99.865 % points"), ("upper", None)):
+        if mc.get(key) is not None:
+            ax.axvline(mc[key], color="tab:blue", linestyle=":", linewidth=1.5, label=lab)
+    outside = h.get("underflow", 0) + h.get("overflow", 0)
+    if outside:
+        ax.text(0.01, 0.97, f"{outside} sample{'s' if outside != 1 else ''} outside the bins (not drawn)", transform=ax.transAxes, va="top", fontsize=8)
+    ax.set_xlabel(output_label(output))
+    ax.set_ylabel("samples per bin")
+    ax.set_title(_title(result, f"distribution of {output_label(output)}", run_label), fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+# -- several runs overlaid (a comparison) ---------------------------------------------------------
+
+def _overlay_single(runs: list[tuple[str, Report]], column: str, scale: float, ylabel: str, what: str,
+                    relative: bool = False) -> Figure:
+    fig = Figure(figsize=(7.5, 4.4), layout="constrained")
+    ax = fig.add_subplot()
+    for label, ts in runs:
+        ys = ts[column]
+        y0 = ys[0] if relative else 0.0
+        ax.plot(ts["t_s"], [scale * (v - y0) for v in ys], label=label)
+    ax.set_xlabel("time since separation (s)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(f"comparison of {len(runs)} runs: {what}", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def compare_distance(runs: list[tuple[str, Report]]) -> Figure:
+    return _overlay_single(runs, "relative_distance_m", 1e3, "CG distance increase (mm)", "relative distance",
+                           relative=True)
+
+
+def compare_velocity(runs: list[tuple[str, Report]]) -> Figure:
+    return _overlay_single(runs, "relative_velocity_m_s", 1.0, "relative velocity (m/s)", "relative velocity")
+
+
+def compare_body_rates(runs: list[tuple[str, Report]]) -> Figure:
+    fig = Figure(figsize=(8, 5.5), layout="constrained")
+    axes = fig.subplots(2, 1, sharex=True)
+    for ax, body in zip(axes, ("ongoing", "spent"), strict=True):
+        for label, ts in runs:
+            ax.plot(ts["t_s"], ts[f"body_rate_deg_s.{body}"], label=label)
+        ax.set_ylabel(f"{body} |omega| (deg/s)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("time since separation (s)")
+    fig.suptitle(f"comparison of {len(runs)} runs: body rate magnitude (eq 18)", fontsize=10)
+    return fig
+
+
+def compare_clearance(runs: list[tuple[str, Report]]) -> Figure:
+    """Each run's critical-point clearances, one line per (run, pair); pairs are whatever columns
+    ``clearance.<pair>_m`` each run's history has (cases may define different pairs)."""
+    fig = Figure(figsize=(7.5, 4.4), layout="constrained")
+    ax = fig.add_subplot()
+    for label, ts in runs:
+        for col in ts:
+            if col.startswith("clearance.") and col.endswith("_m"):
+                ax.plot(ts["t_s"], [1e3 * v for v in ts[col]], label=f"{label}: {col[10:-2]}")
+    ax.set_xlabel("time since separation (s)")
+    ax.set_ylabel("distance between critical points (mm)")
+    ax.set_title(f"comparison of {len(runs)} runs: critical-point clearance", fontsize=10)
+    if ax.lines:
+        ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+#: Overlay plots of a comparison; each takes ``[(label, timeseries), ...]``.
+COMPARE_PLOTS: dict[str, Callable[[list[tuple[str, Report]]], Figure]] = {
+    "distance": compare_distance,
+    "velocity": compare_velocity,
+    "body_rates": compare_body_rates,
+    "clearance": compare_clearance,
+}

@@ -1,0 +1,37 @@
+"""/v1/runs/{id}/report: one self-contained HTML page of a run (issue 6).
+
+The page's content is built by ``app.ui_service`` and rendered by ``app.ui`` (the same templates
+as /ui); this router only reads the limits from the query."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Query
+from fastapi.responses import HTMLResponse
+
+from ..problems import responses
+from ..ui import render_report
+from ..ui_service import Limits, UiService, ui_service
+
+router = APIRouter(tags=["runs"])
+
+
+@router.get("/v1/runs/{run_id}/report", response_class=HTMLResponse,
+            responses={200: {"description": "the report, HTML with its plots embedded as PNG",
+                             "content": {"text/html": {}}}, **responses(404, 422)})
+def run_report(
+    run_id: str,
+    ui: Annotated[UiService, Depends(ui_service)],
+    max_body_rate_deg_s: Annotated[float | None, Query(
+        allow_inf_nan=False, description="limit on the larger body rate, deg/s (the paper's target is 2)")] = None,
+    min_clearance_m: Annotated[float | None, Query(
+        allow_inf_nan=False, description="limit on the smallest critical-point clearance, m")] = None,
+    min_relative_velocity_m_s: Annotated[float | None, Query(
+        allow_inf_nan=False, description="limit on the final relative velocity, m/s")] = None,
+) -> HTMLResponse:
+    """Inputs, tolerance table, results (with bands), sensitivity, plots and a PASS/FAIL verdict
+    per limit given.  A FOSM or Monte Carlo run is judged on the unfavourable end of its band."""
+    limits = Limits(max_body_rate_deg_s=max_body_rate_deg_s, min_clearance_m=min_clearance_m,
+                    min_relative_velocity_m_s=min_relative_velocity_m_s)
+    return HTMLResponse(render_report(ui, run_id, limits))

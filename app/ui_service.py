@@ -1,0 +1,321 @@
+"""Service layer of the human-facing side (issue 6): plots, the /ui pages and the HTML report.
+
+It only *reads*, through the existing ``RunService``/``CaseService`` (so the same rules - what a
+404 or a 409 is, what a comparison is - hold for the JSON API and for people), and turns their
+answers into figures and table rows.  The drawing itself is ``sepengine.plots`` (no app imports).
+
+Plots are rendered on demand and cached in-process by (run ids, plot name, format): a succeeded
+run's result and time history never change, so a cached figure never goes stale, and only
+succeeded runs have plots.  The cache is per process (each uvicorn worker keeps its own), bounded
+by entries and bytes; nothing is written to the database, so the models stay untouched.
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from fastapi import Request
+from matplotlib.figure import Figure
+
+from sepengine import batch, dispersion, plots
+from sepengine.case import SeparationCase
+
+from .problems import FieldError, InvalidRequest, NotFound
+from .schemas import CaseOut, Comparison, RunOut
+from .services import MAX_COMPARE, CaseService, RunService, flatten
+
+Format = Literal["png", "svg"]
+
+#: Plot-name prefixes of statistical runs: ``sensitivity.<output>`` (FOSM and Monte Carlo, whose
+#: result carries the FOSM sensitivity too) and ``histogram.<output>`` (Monte Carlo only).
+SENSITIVITY, HISTOGRAM = "sensitivity.", "histogram."
+
+
+class PlotCache:
+    """A thread-safe LRU of rendered plot bytes.  Bounded in entries and in bytes because an SVG of
+    a long history can be a few MB; the oldest entries are dropped first."""
+
+    def __init__(self, max_entries: int = 256, max_bytes: int = 64 * 1024 * 1024) -> None:
+        self.max_entries, self.max_bytes = max_entries, max_bytes
+        self._data: OrderedDict[tuple[Any, ...], bytes] = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+        self.hits = self.misses = 0
+
+    def get_or_render(self, key: tuple[Any, ...], render: Callable[[], bytes]) -> bytes:
+        with self._lock:
+            if key in self._data:
+                self._data.move_to_end(key)
+                self.hits += 1
+                return self._data[key]
+            self.misses += 1
+        # Render outside the lock: two threads may render the same plot once each, which is
+        # cheaper than serialising every render in the process behind one lock.
+        data = render()
+        with self._lock:
+            if key not in self._data:
+                self._data[key] = data
+                self._bytes += len(data)
+            while self._data and (len(self._data) > self.max_entries or self._bytes > self.max_bytes):
+                _, old = self._data.popitem(last=False)
+                self._bytes -= len(old)
+        return data
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+
+def run_label(run: RunOut) -> str:
+    """How a run is named in titles and legends: its short id and method."""
+    return f"{run.id[:8]} ({run.method})"
+
+
+def _render(fig: Figure, fmt: Format) -> bytes:
+    if fmt not in ("png", "svg"):
+        raise NotFound(f"no plot format {fmt!r}: png or svg")
+    return plots.render(fig, fmt)
+
+
+def _number(v: Any) -> float | None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        return None
+    return float(v)
+
+
+# -- view models -----------------------------------------------------------------------------------
+@dataclass
+class StatRow:
+    output: str
+    nominal: float | None
+    mean: float | None
+    std: float | None
+    lower: float | None
+    upper: float | None
+    fosm_lower: float | None = None  # Monte Carlo runs: the FOSM band beside the MC one
+    fosm_upper: float | None = None
+    flag: bool | None = None  # statistics.compare's flag: the FOSM band end is materially off
+
+
+@dataclass
+class Verdict:
+    name: str  # the query parameter that set the limit
+    quantity: str  # what was compared, for a person
+    limit: float
+    value: float | None
+    passed: bool | None  # None: the run has no such value (e.g. no critical pairs)
+
+    @property
+    def word(self) -> str:
+        return "N/A" if self.passed is None else ("PASS" if self.passed else "FAIL")
+
+
+@dataclass
+class Limits:
+    """Design limits for the report's verdicts (query parameters of /v1/runs/{id}/report)."""
+
+    max_body_rate_deg_s: float | None = None
+    min_clearance_m: float | None = None
+    min_relative_velocity_m_s: float | None = None
+
+
+@dataclass
+class RunView:
+    run: RunOut
+    case: CaseOut
+    plots: list[str]
+    metrics: list[tuple[str, Any]] = field(default_factory=list)
+    statistics: list[StatRow] = field(default_factory=list)
+    sensitivity: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    parameters: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def title(self) -> str:
+        return f"{self.case.name} - run {run_label(self.run)}"
+
+
+def case_parameters(case: SeparationCase, dispersed_only: bool) -> list[dict[str, Any]]:
+    """The case's parameter table (nominal, tolerance, distribution, unit), the engine's own rows."""
+    return dispersion.table_json(batch.parameters(case, dispersed_only=dispersed_only))
+
+
+# -- the service -----------------------------------------------------------------------------------
+class UiService:
+    def __init__(self, runs: RunService, cases: CaseService, cache: PlotCache | None = None) -> None:
+        self.runs, self.cases = runs, cases
+        self.cache = cache or PlotCache()
+
+    # plots ---------------------------------------------------------------------------------------
+    @staticmethod
+    def plot_names(run: RunOut) -> list[str]:
+        """The plots a run has, from its method and result (empty unless it succeeded)."""
+        res = run.result
+        if run.status != "succeeded" or not res or res.get("status") != "ok":
+            return []
+        if run.method == "nominal":
+            # the run plots need the time history, kept unless analysis.history was false
+            return list(plots.RUN_PLOTS) if run.analysis.history else []
+        names = [SENSITIVITY + o for o in plots.MAIN_OUTPUTS if (res.get("sensitivity") or {}).get(o)]
+        if run.method == "montecarlo":
+            names += [HISTOGRAM + o for o in plots.MAIN_OUTPUTS if o in (res.get("histograms") or {})]
+        return names
+
+    def _succeeded(self, run_id: str) -> RunOut:
+        run = self.runs.get(run_id)  # NotFound for an unknown id
+        if run.status != "succeeded" or not run.result:
+            raise NotFound(f"run {run_id} is {run.status}; plots exist only for a succeeded run")
+        return run
+
+    def _figure(self, run: RunOut, name: str) -> Figure:
+        if name not in self.plot_names(run):
+            avail = ", ".join(self.plot_names(run)) or "none"
+            raise NotFound(f"run {run.id} ({run.method}) has no plot {name!r}; it has: {avail}")
+        assert run.result is not None
+        label = run_label(run)
+        if run.method == "nominal":
+            report = {**run.result, "timeseries": self.runs.timeseries(run.id)}
+            return plots.RUN_PLOTS[name](report, label)
+        if name.startswith(SENSITIVITY):
+            return plots.sensitivity(run.result, name[len(SENSITIVITY):], label)
+        return plots.histogram(run.result, name[len(HISTOGRAM):], label)
+
+    def run_plot(self, run_id: str, name: str, fmt: Format) -> bytes:
+        """PNG/SVG bytes of one plot of a run; NotFound for an unknown run, a run that has not
+        succeeded, or a name the run does not have."""
+        run = self._succeeded(run_id)
+        if fmt not in ("png", "svg"):
+            raise NotFound(f"no plot format {fmt!r}: png or svg")
+        return self.cache.get_or_render(("run", run_id, name, fmt), lambda: _render(self._figure(run, name), fmt))
+
+    def compare_plot(self, run_ids: Sequence[str], name: str, fmt: Format) -> bytes:
+        """The time histories of several nominal runs overlaid (legend: case and run)."""
+        if name not in plots.COMPARE_PLOTS:
+            raise NotFound(f"no comparison plot {name!r}; there are: {', '.join(plots.COMPARE_PLOTS)}")
+        if not 2 <= len(run_ids) <= MAX_COMPARE:
+            raise InvalidRequest(f"run_id: give between 2 and {MAX_COMPARE} run ids",
+                                 errors=[FieldError(field="run_id", reason=f"2 to {MAX_COMPARE} values")])
+        if fmt not in ("png", "svg"):
+            raise NotFound(f"no plot format {fmt!r}: png or svg")
+        runs = [self._succeeded(i) for i in run_ids]
+
+        def draw() -> bytes:
+            series = []
+            for run in runs:
+                if run.method != "nominal":
+                    raise NotFound(f"run {run.id} is a {run.method} run; only nominal runs have time histories")
+                series.append((f"{run.result.get('case', 'case') if run.result else 'case'} / {run_label(run)}",
+                               self.runs.timeseries(run.id)))
+            return _render(plots.COMPARE_PLOTS[name](series), fmt)
+
+        return self.cache.get_or_render(("compare", tuple(run_ids), name, fmt), draw)
+
+    def embedded_plots(self, run: RunOut) -> list[tuple[str, str]]:
+        """(name, data: URI of the PNG) of every plot of a run, for a self-contained report."""
+        out = []
+        for name in self.plot_names(run):
+            png = self.run_plot(run.id, name, "png")
+            out.append((name, "data:image/png;base64," + base64.b64encode(png).decode()))
+        return out
+
+    # pages ---------------------------------------------------------------------------------------
+    def run_view(self, run_id: str) -> RunView:
+        run = self.runs.get(run_id)
+        case = self.cases.get(run.case_id)
+        view = RunView(run=run, case=case, plots=self.plot_names(run))
+        res = run.result or {}
+        if run.method == "nominal":
+            view.metrics = list(flatten(res.get("metrics") or {}).items())
+            view.parameters = case_parameters(case.case, dispersed_only=True)
+        else:
+            view.statistics = self.stat_rows(res)
+            view.sensitivity = {o: rows for o, rows in (res.get("sensitivity") or {}).items()
+                                if o in plots.MAIN_OUTPUTS}
+            view.parameters = res.get("parameters") or case_parameters(case.case, dispersed_only=True)
+        return view
+
+    @staticmethod
+    def stat_rows(res: dict[str, Any]) -> list[StatRow]:
+        """One row per output of a FOSM/MC result, the main outputs first."""
+        stats = res.get("statistics") or {}
+        nominal = res.get("nominal") or {}
+        fosm = (res.get("fosm") or {}).get("statistics") or {}
+        comparison = res.get("comparison") or {}
+        order = [o for o in plots.MAIN_OUTPUTS if o in stats] + [o for o in stats if o not in plots.MAIN_OUTPUTS]
+        rows = []
+        for o in order:
+            s = stats[o]
+            f = fosm.get(o) or {}
+            rows.append(StatRow(output=o, nominal=nominal.get(o), mean=s.get("mean"), std=s.get("std"),
+                                lower=s.get("lower"), upper=s.get("upper"), fosm_lower=f.get("lower"),
+                                fosm_upper=f.get("upper"), flag=(comparison.get(o) or {}).get("flag")))
+        return rows
+
+    def compare_view(self, run_ids: Sequence[str]) -> tuple[Comparison, list[RunOut]]:
+        """The API's own comparison (``RunService.compare``) plus the runs, for the compare page."""
+        comparison = self.runs.compare(run_ids)
+        return comparison, [self.runs.get(i) for i in run_ids]
+
+    # report --------------------------------------------------------------------------------------
+    @staticmethod
+    def verdicts(run: RunOut, limits: Limits) -> list[Verdict]:
+        """Each user-set limit against the run.  A nominal run is judged on its values; a FOSM or
+        Monte Carlo run on the unfavourable end of its band (upper for a maximum, lower for a
+        minimum), because a design limit must hold over the dispersion, not only at the mean."""
+        res = run.result or {}
+        nominal = run.method == "nominal"
+        out: list[Verdict] = []
+        if nominal:
+            m = res.get("metrics") or {}
+            rates = [_number(v) for v in (m.get("body_rate_deg_s") or {}).values()]
+            clear = [_number(cp.get("min_m")) for cp in (m.get("critical_points") or {}).values()]
+            vel = _number(m.get("relative_velocity_m_s"))
+            where = {"max": "nominal run", "min": "nominal run", "clear": "minimum over the run"}
+        else:
+            st = res.get("statistics") or {}
+            rates = [_number((st.get(f"body_rate_deg_s.{b}") or {}).get("upper")) for b in ("ongoing", "spent")]
+            clear = [_number(s.get("lower")) for k, s in st.items()
+                     if k.startswith("clearance.") and k.endswith(".min_m")]
+            vel = _number((st.get("relative_velocity_m_s") or {}).get("lower"))
+            where = {"max": "upper band end", "min": "lower band end", "clear": "lower band end"}
+
+        def worst(values: list[float | None], fn: Callable[[list[float]], float]) -> float | None:
+            ok = [v for v in values if v is not None]
+            return fn(ok) if ok else None
+
+        checks: list[tuple[str, str, float | None, float | None, bool]] = [
+            ("max_body_rate_deg_s", f"larger final body rate |omega| ({where['max']}), deg/s",
+             limits.max_body_rate_deg_s, worst(rates, max), True),
+            ("min_clearance_m", f"smallest critical-point clearance ({where['clear']}), m",
+             limits.min_clearance_m, worst(clear, min), False),
+            ("min_relative_velocity_m_s", f"final relative velocity v_R ({where['min']}), m/s",
+             limits.min_relative_velocity_m_s, vel, False),
+        ]
+        for name, quantity, limit, value, is_max in checks:
+            if limit is None:
+                continue
+            passed = None if value is None else (value <= limit if is_max else value >= limit)
+            out.append(Verdict(name=name, quantity=quantity, limit=limit, value=value, passed=passed))
+        return out
+
+
+_build_lock = threading.Lock()
+
+
+def ui_service(request: Request) -> UiService:
+    """FastAPI dependency: one UiService (and so one plot cache) per app, built on first use from
+    the app's own services, so ``create_app`` needs no change to carry it."""
+    state = request.app.state
+    svc: UiService | None = getattr(state, "ui_service", None)
+    if svc is None:
+        with _build_lock:
+            svc = getattr(state, "ui_service", None)
+            if svc is None:
+                base = state.services
+                svc = UiService(base.runs, base.cases)
+                state.ui_service = svc
+    return svc
