@@ -117,15 +117,27 @@ def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: t
         lease.join()
 
 
+class _Interrupted(BaseException):
+    """Raised by the stop-signal handler to abandon the warm-up: compiling the kernels can take
+    minutes on a loaded machine and cannot check a flag, and no run is held yet."""
+
+
+_warming = threading.Event()
+
+
 def warm_up(analyze: Analyze) -> None:
     """Run a tiny nominal case before reporting alive: the first engine call in a process loads
-    (or, after an engine change, compiles) the Numba kernels, which can take from a second to a
-    minute or more; done here, /readyz only counts a worker once it can compute, and that time is
+    (or, after an engine change, compiles) the Numba kernels, which can take from a second to
+    several minutes; done here, /readyz only counts a worker once it can compute, and that time is
     not charged to a user's run."""
     case = examples.jeyakumar2006().model_copy(deep=True)
     case.integration.step = 0.5
     t0 = time.monotonic()
-    analyze(case, AnalysisSpec(history=False))
+    _warming.set()
+    try:
+        analyze(case, AnalysisSpec(history=False))
+    finally:
+        _warming.clear()
     log.info("engine warm-up took %.1f s", time.monotonic() - t0)
 
 
@@ -157,10 +169,16 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
     queue = QueueService(db, settings)
     hostname, pid = socket.gethostname(), os.getpid()
     worker_id = f"{hostname}-{pid}-{secrets.token_hex(3)}"
-    if not wait_for_schema(db, settings.database_url, stop):
+    try:
+        ready = wait_for_schema(db, settings.database_url, stop)
+        if ready:
+            warm_up(analyze)
+    except _Interrupted:
+        ready = False
+    if not ready:
         db.dispose()
+        log.info("worker %s stopped before it started work", worker_id)
         return
-    warm_up(analyze)
     queue.worker_beat(worker_id, hostname, pid)
     log.info("worker %s started on %s", worker_id, settings.database_url)
     last_beat = last_reap = time.monotonic()
@@ -199,6 +217,8 @@ def install_stop_signals(stop: threading.Event) -> None:
     def _handler(signum: int, _frame: FrameType | None) -> None:
         log.info("worker: signal %d, stopping", signum)
         stop.set()
+        if _warming.is_set():
+            raise _Interrupted
 
     signal.signal(signal.SIGTERM, _handler)
     signal.signal(signal.SIGINT, _handler)

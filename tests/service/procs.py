@@ -61,7 +61,7 @@ def wait_until(predicate, timeout: float, interval: float = 0.2, what: str = "co
 
 
 @contextmanager
-def running_server(db_url: str, tmp: Path, workers: int, ready_timeout: float = 120.0,
+def running_server(db_url: str, tmp: Path, workers: int, ready_timeout: float = 300.0,
                    extra_env: dict[str, str] | None = None) -> Iterator[Server]:
     """``python -m app.serve`` on a free port; waits for /readyz (or /healthz with no workers)."""
     port = free_port()
@@ -84,10 +84,19 @@ def running_server(db_url: str, tmp: Path, workers: int, ready_timeout: float = 
         wait_until(ready, ready_timeout, what="/readyz")
         yield server
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_processes([proc])
+
+
+def stop_processes(procs: list[subprocess.Popen[bytes]], grace_s: float = 30.0) -> None:
+    """SIGTERM each process, wait up to ``grace_s`` in total, SIGKILL the rest: a test never leaves
+    a worker behind, even when it fails."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            p.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()

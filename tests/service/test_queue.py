@@ -275,3 +275,36 @@ def test_worker_waits_for_migrations(tmp_path, cheap_case: dict) -> None:
         stop.set()
         t.join(30)
         db.dispose()
+
+
+def test_stop_signal_abandons_a_slow_warm_up(database: Database, settings: Settings) -> None:
+    """SIGTERM while the kernels compile (no run held) stops the worker at once instead of after
+    the compilation, which can take minutes on a loaded machine."""
+    import os
+    import signal
+
+    from app.worker import install_stop_signals
+
+    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    stop = threading.Event()
+    install_stop_signals(stop)
+
+    def slow_compile(*_a: Any, **_k: Any) -> dict:
+        time.sleep(30)
+        raise AssertionError("the warm-up was not interrupted")
+
+    timer = threading.Timer(0.3, os.kill, args=(os.getpid(), signal.SIGTERM))
+    t0 = time.monotonic()
+    timer.start()
+    try:
+        run_worker(settings, stop, analyze=slow_compile)
+    finally:
+        timer.cancel()
+        for s, h in previous.items():
+            signal.signal(s, h)
+    assert stop.is_set() and time.monotonic() - t0 < 10
+    from app.repositories import WorkerRepository
+
+    with database.read() as s:
+        assert WorkerRepository(s).all() == []  # it never reported alive
+

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 from collections import Counter
@@ -17,10 +16,10 @@ from app.repositories import RunRepository
 from app.schemas import RunCreate
 from app.services import RunService
 from app.settings import Settings
-from sepengine.analysis import AnalysisSpec
+from sepengine.analysis import AnalysisSpec, run_analysis
 from sepengine.case import SeparationCase
 
-from .procs import REPO, service_env, wait_until
+from .procs import REPO, service_env, stop_processes, wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -32,6 +31,9 @@ def test_four_workers_execute_each_of_200_runs_exactly_once(database: Database, 
                                                             cheap_case: dict, tmp_path: Path) -> None:
     svc = RunService(database, settings)
     case = SeparationCase.model_validate(cheap_case)
+    # Compile (or load) the engine here first, once: four processes compiling at the same time on
+    # a loaded 2-core machine can take minutes; with the on-disk cache filled they start at once.
+    run_analysis(case, AnalysisSpec(history=False))
     ids = {svc.submit(RunCreate(case=case, analysis=AnalysisSpec(history=False)))[0].id for _ in range(RUNS)}
     assert len(ids) == RUNS
 
@@ -46,12 +48,9 @@ def test_four_workers_execute_each_of_200_runs_exactly_once(database: Database, 
                 s.scalar(select(func.count()).select_from(Run).where(Run.status == "running")) == 0
 
     try:
-        wait_until(done, 180, interval=0.5, what="the queue to drain")
+        wait_until(done, 300, interval=0.5, what="the queue to drain")
     finally:
-        for p in procs:
-            p.send_signal(signal.SIGTERM)
-        for p in procs:
-            p.wait(30)
+        stop_processes(procs)
         for f in logs:
             f.close()
     assert [p.returncode for p in procs] == [0] * WORKERS
