@@ -11,8 +11,10 @@ What it measures, all in one run:
 * baseline: a per-case loop over scipy.integrate.solve_ivp (RK45, rtol 1e-9, atol 1e-12) on the
   kernel's own right-hand side (``separation.rhs`` with a batch of one) to the quarter period;
 * cases/s of ``simulate`` for batches of 1, 1,000 and 100,000 copies of the paper case
-  (examples.jeyakumar2006, paper spring model, gravity on) at ``Integration().step`` and at 0.001,
-  best and median of repeated runs, each as a ratio to the baseline;
+  (examples.jeyakumar2006, paper spring model, gravity on) at the paper model's default step
+  (case.DEFAULT_STEP, or Integration().step) and at 0.001, best and median of repeated runs, each
+  as a ratio to the baseline, plus cases per CPU-second; the contact model on 1,000 cases at its
+  own default step;
 * peak memory: tracemalloc peak of one 100,000-case ``simulate`` (NumPy-side allocations) and the
   process's max RSS;
 * accuracy of each step: |difference| of v_R, d_R and |omega| at spring release against a
@@ -81,6 +83,18 @@ def jit_times() -> dict[str, float]:
             out[label] = first
             out["import_s"] = imp
     return out
+
+
+def default_steps() -> dict[str, float]:
+    """The converged default step of each spring model (case.DEFAULT_STEP when the case schema has
+    one, else Integration().step for both)."""
+    try:
+        from sepengine.case import DEFAULT_STEP
+
+        return {"paper": float(DEFAULT_STEP["paper"]), "contact": float(DEFAULT_STEP["contact"])}
+    except ImportError:
+        s = float(Integration().step)
+        return {"paper": s, "contact": s}
 
 
 def nominal(model: float = L.SPRING_MODEL_PAPER):
@@ -165,7 +179,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     import numba
 
-    default_step = float(Integration().step)
+    defaults = default_steps()
+    default_step = defaults["paper"]
     steps = [default_step] + ([0.001] if default_step != 0.001 else [])
     sizes = [1, 1000, 20000] if args.quick else [1, 1000, 100000]
     report: dict = {
@@ -173,7 +188,7 @@ def main(argv: list[str] | None = None) -> dict:
         "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                     "numba": numba.__version__, "numba_threads": numba.get_num_threads(),
                     "python": platform.python_version()},
-        "default_step": default_step,
+        "default_steps": defaults,
     }
     import sepengine
 
@@ -213,11 +228,13 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"{st:>7g} {n:>8,} {best:>13,.0f} {med:>10,.0f} {best / base:>10,.1f}x {cpu:>12,.0f}")
     report["throughput"] = thr
     ac = tile(nominal(L.SPRING_MODEL_CONTACT), 1000)
-    best, med, cpu = time_batch(ac, default_step, 3)
-    thr[f"contact/{default_step:g}/1000"] = {"best_cases_s": best, "median_cases_s": med, "x_baseline": best / base,
-                                             "cases_per_cpu_s": cpu}
-    print(f"contact model, step {default_step:g}, 1,000 cases: {best:,.0f} cases/s (median {med:,.0f}, "
-          f"{cpu:,.0f} per CPU-s)")
+    for st in sorted({defaults["contact"], default_step, 0.001}, reverse=True):
+        best, med, cpu = time_batch(ac, st, 3)
+        thr[f"contact/{st:g}/1000"] = {"best_cases_s": best, "median_cases_s": med, "x_baseline": best / base,
+                                       "cases_per_cpu_s": cpu}
+        tag = " (contact default)" if st == defaults["contact"] else ""
+        print(f"contact model, step {st:g}{tag}, 1,000 cases: {best:,.0f} cases/s (median {med:,.0f}, "
+              f"{cpu:,.0f} per CPU-s, {best / base:,.1f}x baseline)")
 
     n_mem = sizes[-1]
     a = tile(a1, n_mem)
@@ -233,7 +250,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"\nmemory, {n_mem:,} cases: simulate peak (tracemalloc) {peak / 2**20:.1f} MiB, of which outputs "
           f"{out_bytes / 2**20:.1f} MiB; inputs {report['memory']['inputs_mib']:.1f} MiB; process max RSS {rss:.0f} MiB")
 
-    acc_steps = sorted({default_step, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001}, reverse=True)
+    acc_steps = sorted({default_step, defaults["contact"], 0.05, 0.02, 0.01, 0.005, 0.0025, 0.002, 0.001}, reverse=True)
     acc = accuracy(acc_steps, ivp_final)
     report["accuracy"] = acc
     for model, rows in acc.items():

@@ -202,17 +202,19 @@ def _setup(p: np.ndarray, spr: np.ndarray, pts: np.ndarray, y0: np.ndarray, mass
 # work vector holding the state, the RK stages and the attitude records.  Offsets below.
 #
 # Attitude record (_N_ATT floats per body): T_LPI->body (row-major, 9), T_CBI->body = T_LB T_LB0^T
-# (9), T_LB T_EL (9), cos/sin psi, cos/sin phi.  It is computed once per state (6 libm calls per
-# body, which LLVM pairs into sincos) and shared by the right-hand side, the Euler kinematics, the
-# spring seats, the critical pairs and the gimbal check; the record of the state a step ends on is
-# the one the next step's first stage needs, so one RK4 step evaluates the trigonometry 4 times
-# (the original kernel: 4 x 8 in the RHS + 12 for seats and pairs).  Every expression keeps the
-# operand order of the reference functions (frames.py, gravity.py, rigidbody.py), so rounding is
-# the same; the one departure is tan(psi) taken as sin(psi)/cos(psi) (an ulp, see
-# tests/perf_equivalence).
+# (9), T_LB T_EL (9), cos/sin of psi, phi, theta.  It is computed once per state and shared by the
+# right-hand side, the Euler kinematics (tan psi = sin/cos), the spring seats, the critical pairs
+# and the gimbal check.  The record of the state a step ends on (libm cos/sin, which LLVM pairs
+# into sincos) is the one the next step's first stage needs; the three other RK stages take
+# cos/sin of their angles from the step's start by the addition formulas (increments < 0.01 rad;
+# series for the increment), so one step makes 6 libm sincos calls (the original kernel: ~106
+# separate sin/cos/tan calls).
+# Every other expression keeps the operand order of the reference functions (frames.py, gravity.py,
+# rigidbody.py); the trig departures are an ulp or two, which the equivalence tests bound
+# (tests/perf_equivalence, docs/performance.md).
 
-_AT_LB, _AT_CB, _AT_TG, _AT_CP, _AT_SP, _AT_CF, _AT_SF = 0, 9, 18, 27, 28, 29, 30
-_N_ATT = 31
+_AT_LB, _AT_CB, _AT_TG, _AT_CP, _AT_SP, _AT_CF, _AT_SF, _AT_CT, _AT_ST = 0, 9, 18, 27, 28, 29, 30, 31, 32
+_N_ATT = 33
 
 # constants cx: fixed part, then per-spring arrays (ns = cx[_CX_NS])
 _CX_MASS, _CX_I, _CX_IINV, _CX_TEL, _CX_TLB0, _CX_TCE, _CX_FCOEF, _CX_MCOEF, _CX_SC, _CX_NS = (
@@ -259,38 +261,77 @@ def _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfre
         cx[_CX_ARMS + 8 * ns + j] = engaged[j]
 
 
+@njit(cache=True, inline='always', error_model='numpy')
+def _att_fill(w: np.ndarray, a: int, cp: float, sp: float, ct: float, st: float, cf: float, sf: float,
+              cx: np.ndarray) -> None:
+    """One body's attitude record at w[a:] from the cosines and sines of psi, theta, phi."""
+    # eq (10), as frames._t_lpi_to_body_into
+    w[a + 0] = cf * ct + sf * sp * st
+    w[a + 1] = sf * cp
+    w[a + 2] = -cf * st + sf * sp * ct
+    w[a + 3] = -sf * ct + cf * sp * st
+    w[a + 4] = cf * cp
+    w[a + 5] = sf * st + cf * sp * ct
+    w[a + 6] = cp * st
+    w[a + 7] = -sp
+    w[a + 8] = cp * ct
+    # T_CBI->body = T_LB T_LB0^T (frames._matmul3t_into), T_LB T_EL (frames._matmul3_into)
+    for i in range(3):
+        r0, r1, r2 = w[a + 3 * i], w[a + 3 * i + 1], w[a + 3 * i + 2]
+        for j in range(3):
+            w[a + _AT_CB + 3 * i + j] = (r0 * cx[_CX_TLB0 + 3 * j] + r1 * cx[_CX_TLB0 + 3 * j + 1]
+                                         + r2 * cx[_CX_TLB0 + 3 * j + 2])
+            w[a + _AT_TG + 3 * i + j] = r0 * cx[_CX_TEL + j] + r1 * cx[_CX_TEL + 3 + j] + r2 * cx[_CX_TEL + 6 + j]
+    w[a + _AT_CP] = cp
+    w[a + _AT_SP] = sp
+    w[a + _AT_CF] = cf
+    w[a + _AT_SF] = sf
+    w[a + _AT_CT] = ct
+    w[a + _AT_ST] = st
+
+
 @njit(cache=True, error_model='numpy')
 def _att(w: np.ndarray, yo: int, ao: int, cx: np.ndarray) -> None:
     """Attitude records of both bodies of the state at w[yo:yo+24] into w[ao:ao+2*_N_ATT]."""
     for b in range(2):
         o = yo + 12 * b
-        a = ao + _N_ATT * b
         psi, theta, phi = w[o + L.PSI], w[o + L.THETA], w[o + L.PHI]
-        cp, sp = math.cos(psi), math.sin(psi)
-        ct, st = math.cos(theta), math.sin(theta)
-        cf, sf = math.cos(phi), math.sin(phi)
-        # eq (10), as frames._t_lpi_to_body_into
-        w[a + 0] = cf * ct + sf * sp * st
-        w[a + 1] = sf * cp
-        w[a + 2] = -cf * st + sf * sp * ct
-        w[a + 3] = -sf * ct + cf * sp * st
-        w[a + 4] = cf * cp
-        w[a + 5] = sf * st + cf * sp * ct
-        w[a + 6] = cp * st
-        w[a + 7] = -sp
-        w[a + 8] = cp * ct
-        # T_CBI->body = T_LB T_LB0^T (frames._matmul3t_into), T_LB T_EL (frames._matmul3_into)
-        for i in range(3):
-            r0, r1, r2 = w[a + 3 * i], w[a + 3 * i + 1], w[a + 3 * i + 2]
-            for j in range(3):
-                w[a + _AT_CB + 3 * i + j] = (r0 * cx[_CX_TLB0 + 3 * j] + r1 * cx[_CX_TLB0 + 3 * j + 1]
-                                             + r2 * cx[_CX_TLB0 + 3 * j + 2])
-                w[a + _AT_TG + 3 * i + j] = (r0 * cx[_CX_TEL + j] + r1 * cx[_CX_TEL + 3 + j]
-                                             + r2 * cx[_CX_TEL + 6 + j])
-        w[a + _AT_CP] = cp
-        w[a + _AT_SP] = sp
-        w[a + _AT_CF] = cf
-        w[a + _AT_SF] = sf
+        _att_fill(w, ao + _N_ATT * b, math.cos(psi), math.sin(psi), math.cos(theta), math.sin(theta), math.cos(phi),
+                  math.sin(phi), cx)
+
+
+#: RK-stage angle increments below this use the addition formulas, rad.
+_NEAR_RAD = 0.01
+_I6, _I20, _I42, _I72, _I12, _I30, _I56, _I90 = (1.0 / 6.0, 1.0 / 20.0, 1.0 / 42.0, 1.0 / 72.0, 1.0 / 12.0, 1.0 / 30.0,
+                                                  1.0 / 56.0, 1.0 / 90.0)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _cos_sin_near(x: float, x0: float, c0: float, s0: float) -> tuple[float, float]:
+    """(cos x, sin x) from c0 = cos x0, s0 = sin x0 by the addition formulas when d = x - x0 is
+    small: sin d and cos d - 1 by their Taylor series (truncation < 1e-24 for |d| < 0.01), so the
+    result is within an ulp or two of libm's; libm otherwise."""
+    d = x - x0
+    if abs(d) >= _NEAR_RAD:
+        return math.cos(x), math.sin(x)
+    d2 = d * d
+    sd = d * (1.0 - d2 * _I6 * (1.0 - d2 * _I20 * (1.0 - d2 * _I42 * (1.0 - d2 * _I72))))
+    cm1 = -0.5 * d2 * (1.0 - d2 * _I12 * (1.0 - d2 * _I30 * (1.0 - d2 * _I56 * (1.0 - d2 * _I90))))
+    return c0 + (c0 * cm1 - s0 * sd), s0 + (s0 * cm1 + c0 * sd)
+
+
+@njit(cache=True, error_model='numpy')
+def _att_near(w: np.ndarray, yo: int, ao: int, byo: int, bao: int, cx: np.ndarray) -> None:
+    """As _att for a state close to the base state w[byo:] whose record is w[bao:] (an RK stage
+    from the step's start state): no libm call for small angle increments."""
+    for b in range(2):
+        o = yo + 12 * b
+        bo = byo + 12 * b
+        ba = bao + _N_ATT * b
+        cp, sp = _cos_sin_near(w[o + L.PSI], w[bo + L.PSI], w[ba + _AT_CP], w[ba + _AT_SP])
+        ct, st = _cos_sin_near(w[o + L.THETA], w[bo + L.THETA], w[ba + _AT_CT], w[ba + _AT_ST])
+        cf, sf = _cos_sin_near(w[o + L.PHI], w[bo + L.PHI], w[ba + _AT_CF], w[ba + _AT_SF])
+        _att_fill(w, ao + _N_ATT * b, cp, sp, ct, st, cf, sf, cx)
 
 
 @njit(cache=True, inline='always', error_model='numpy')
@@ -506,15 +547,15 @@ def _rk4_w(t: float, h: float, w: np.ndarray, cx: np.ndarray, reuse_k0: bool) ->
     hh = h * 0.5
     for i in range(24):
         w[_W_YT + i] = w[_W_Y + i] + hh * w[k0 + i]
-    _att(w, _W_YT, _W_ATS, cx)
+    _att_near(w, _W_YT, _W_ATS, _W_Y, _W_ATY, cx)
     _rhs_w(t + 0.5 * h, w, _W_YT, _W_ATS, k1, cx)
     for i in range(24):
         w[_W_YT + i] = w[_W_Y + i] + hh * w[k1 + i]
-    _att(w, _W_YT, _W_ATS, cx)
+    _att_near(w, _W_YT, _W_ATS, _W_Y, _W_ATY, cx)
     _rhs_w(t + 0.5 * h, w, _W_YT, _W_ATS, k2, cx)
     for i in range(24):
         w[_W_YT + i] = w[_W_Y + i] + h * w[k2 + i]
-    _att(w, _W_YT, _W_ATS, cx)
+    _att_near(w, _W_YT, _W_ATS, _W_Y, _W_ATY, cx)
     _rhs_w(t + h, w, _W_YT, _W_ATS, k3, cx)
     for i in range(24):
         w[_W_YN + i] = w[_W_Y + i] + h * (_B0 * w[k0 + i] + _B1 * w[k1 + i] + _B2 * w[k2 + i] + _B3 * w[k3 + i])

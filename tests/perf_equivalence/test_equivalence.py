@@ -133,3 +133,20 @@ def test_non_contiguous_and_empty_inputs():
     np.testing.assert_array_equal(a.y_final, b.y_final)
     e = simulate(p[:0], s[:0], pts[:0], step)
     assert e.y_final.shape == (0, 24)
+
+
+def test_stage_trig_by_addition_formulas():
+    """_cos_sin_near (RK-stage attitude from the step's start) is within a few ulp of libm, on
+    both sides of its series/libm switch."""
+    import math
+
+    from sepengine import separation as S
+
+    rng = np.random.default_rng(2)
+    worst = 0.0
+    for _ in range(2000):
+        x0 = rng.uniform(-7.0, 7.0)
+        d = rng.choice([1e-9, 1e-5, 1e-3, 9e-3, 2e-2]) * rng.uniform(-1.0, 1.0)
+        c, s = S._cos_sin_near(x0 + d, x0, math.cos(x0), math.sin(x0))
+        worst = max(worst, abs(c - math.cos(x0 + d)), abs(s - math.sin(x0 + d)))
+    assert worst <= 4.5e-16
