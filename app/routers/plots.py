@@ -4,7 +4,7 @@ Thin: the plot names a run has, the rendering and the cache are ``app.ui_service
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Response
 
@@ -15,7 +15,7 @@ from ..ui_service import UiService, ui_service
 router = APIRouter(tags=["plots"])
 
 MEDIA = {"png": "image/png", "svg": "image/svg+xml"}
-_IMAGE = {200: {"description": "the figure", "content": {"image/png": {}, "image/svg+xml": {}}}}
+_IMAGE: dict[int | str, dict[str, Any]] = {200: {"description": "the figure", "content": {"image/png": {}, "image/svg+xml": {}}}}
 # Succeeded runs never change, so a browser may keep a figure; a day bounds the damage if a
 # renderer change alters a figure under the same URL.
 _CACHE_CONTROL = "private, max-age=86400"

@@ -59,8 +59,8 @@ def seeded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Seeded]:
                 return str(r.json()["id"])
 
             ids = {"nominal": submit(case_id), "nominal_stiff": submit(stiff_id),
-                       "nominal_nohistory": submit(case_id, history=False), "fosm": submit(case_id, method="fosm"),
-                       "montecarlo": submit(case_id, method="montecarlo", samples=400, seed=7)}
+                   "nominal_nohistory": submit(case_id, history=False), "fosm": submit(case_id, method="fosm"),
+                   "montecarlo": submit(case_id, method="montecarlo", samples=400, seed=7)}
             done = dict(work_all(db, settings))
             assert all(done[i] == "succeeded" for i in ids.values()), done
             queued = submit(case_id)  # submitted after the queue was drained: stays queued

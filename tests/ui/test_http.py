@@ -173,8 +173,15 @@ def test_report_errors(client: TestClient, seeded: Seeded) -> None:
 
 def test_samples_csv_is_not_offered(client: TestClient, seeded: Seeded) -> None:
     """The Monte Carlo result keeps moments, tails and histograms, not samples: no samples.csv."""
-    assert "samples" not in {k for k in client.get(f"/v1/runs/{seeded.montecarlo}").json()["result"]
-                             if k not in ("samples", "valid_samples", "invalid_samples", "failed_samples")}
+    result = client.get(f"/v1/runs/{seeded.montecarlo}").json()["result"]
+    n = result["samples"]
+
+    def per_sample(v: object) -> bool:  # any list as long as the sample count, at any depth
+        if isinstance(v, list):
+            return len(v) == n or any(per_sample(x) for x in v)
+        return isinstance(v, dict) and any(per_sample(x) for x in v.values())
+
+    assert n == 400 and not per_sample(result)
     _problem(client.get(f"/v1/runs/{seeded.montecarlo}/samples.csv"), 404)
 
 
