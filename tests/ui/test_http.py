@@ -206,6 +206,13 @@ def test_runs_list_and_filters(client: TestClient, seeded: Seeded) -> None:
     assert seeded.nominal_stiff[:8] in r.text and f'href="/ui/runs/{seeded.nominal}"' not in r.text
 
 
+def test_runs_list_filters_by_creation_time(client: TestClient, seeded: Seeded) -> None:
+    created = client.get(f"/v1/runs/{seeded.queued}").json()["created_at"]  # the newest run
+    r = client.get("/ui/runs", params={"created_before": created})
+    assert r.status_code == 200 and seeded.nominal[:8] in r.text and f"/ui/runs/{seeded.queued}" not in r.text
+    assert client.get("/ui/runs", params={"created_after": "yesterday"}).status_code == 422
+
+
 def test_runs_list_shows_validation_errors(client: TestClient) -> None:
     r = client.get("/ui/runs", params={"gap_m_gt": "wide"})
     assert r.status_code == 422 and "gap_m_gt" in r.text and 'role="alert"' in r.text
