@@ -10,7 +10,7 @@ RUN python -m build --wheel --outdir /dist
 FROM python:3.11-slim AS runtime
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
     SEP_HOST=0.0.0.0 SEP_PORT=8000 SEP_DATABASE_URL=sqlite:////data/sepengine.db \
-    NUMBA_CACHE_DIR=/tmp/numba-cache
+    NUMBA_CACHE_DIR=/tmp/numba-cache SEP_MIGRATIONS_DIR=/opt/sepengine/migrations
 RUN useradd --create-home --uid 10001 sep && mkdir -p /data && chown sep /data
 COPY --from=build /dist/*.whl /tmp/
 RUN pip install --no-cache-dir "$(ls /tmp/*.whl)[service]" && rm /tmp/*.whl

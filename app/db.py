@@ -12,6 +12,7 @@ queue behind the write lock.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -26,8 +27,9 @@ from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import Connection, make_url
 from sqlalchemy.orm import Session, sessionmaker
 
-#: The Alembic scripts live at the repository root, next to alembic.ini.
-MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
+#: The Alembic scripts live at the repository root, next to alembic.ini; an installed package (the
+#: container image) has no repository around it and names their folder in SEP_MIGRATIONS_DIR.
+MIGRATIONS_DIR = Path(os.environ.get("SEP_MIGRATIONS_DIR") or Path(__file__).resolve().parent.parent / "migrations")
 
 _READ_ONLY = "sep_read_only"
 

@@ -36,6 +36,9 @@ def test_multi_stage_slim_non_root_with_healthcheck_and_volume() -> None:
     assert volumes and "/data" in volumes[0]
     env = " ".join(rest for word, rest in ins if word == "ENV")
     assert "SEP_DATABASE_URL=sqlite:////data/" in env
+    # the installed package has no repository around it: the image names its migrations folder
+    migrations = re.search(r"SEP_MIGRATIONS_DIR=(\S+)", env)
+    assert migrations and any(word == "COPY" and rest.split()[-1] == migrations.group(1) for word, rest in ins)
     assert ("ENTRYPOINT", '["sepengine"]') in ins and ("CMD", '["serve"]') in ins
 
 
