@@ -1,11 +1,13 @@
 """The /ui pages in a real browser: headless Chromium (Debian's ``chromium``) driven by Playwright,
 against the real service (``python -m app.serve``, no workers) on the seeded database.
 
-Skips with the reason when Playwright or /usr/bin/chromium is missing; Playwright's own browser
-download is never used (``executable_path``)."""
+Skips with the reason when Playwright or /usr/bin/chromium is missing (fails instead when
+SEP_REQUIRE_BROWSER=1, as in CI); Playwright's own browser download is never used
+(``executable_path``)."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -14,9 +16,17 @@ from service.procs import running_server
 
 from .conftest import Seeded
 
-sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
-
 CHROMIUM = Path("/usr/bin/chromium")
+
+# CI sets SEP_REQUIRE_BROWSER=1 (.ci/run installs Chromium): there a missing browser is a failure,
+# not a skip, so the browser tests can never silently stop running.
+if os.environ.get("SEP_REQUIRE_BROWSER") == "1":
+    import playwright.sync_api as sync_api
+
+    if not CHROMIUM.exists():
+        raise RuntimeError(f"SEP_REQUIRE_BROWSER=1 but {CHROMIUM} is missing (apt-get install chromium)")
+else:
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
         "--disable-component-update", "--disable-sync"]
 
