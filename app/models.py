@@ -19,6 +19,7 @@ from sqlalchemy import (
     String,
     Text,
     TypeDecorator,
+    UniqueConstraint,
 )
 from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
@@ -60,6 +61,20 @@ class Base(DeclarativeBase):
     type_annotation_map = {dt.datetime: UTCDateTime, dict[str, Any]: JSON}
 
 
+class ApiKey(Base):
+    """A bearer API key.  Only a SHA-256 hash of the key is stored: keys are 256-bit random, so the
+    hash cannot be inverted by guessing and a fast hash keeps each request's lookup cheap."""
+
+    __tablename__ = "api_keys"
+
+    id: Mapped[str] = mapped_column(String(36), primary_key=True)
+    name: Mapped[str] = mapped_column(String(200))
+    key_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    is_admin: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[dt.datetime]
+    revoked_at: Mapped[dt.datetime | None]
+
+
 class Case(Base):
     """A stored, immutable separation case (the validated SeparationCase as JSON)."""
 
@@ -71,6 +86,8 @@ class Case(Base):
     content_hash: Mapped[str] = mapped_column(String(64), index=True)
     body: Mapped[dict[str, Any]]
     created_at: Mapped[dt.datetime]
+    #: The API key that stored the case; NULL when it was stored while authentication was off.
+    owner_id: Mapped[str | None] = mapped_column(ForeignKey("api_keys.id"), index=True)
 
     __table_args__ = (Index("ix_cases_created_at_id", "created_at", "id"),)
 
@@ -96,17 +113,23 @@ class Run(Base):
     finished_at: Mapped[dt.datetime | None]
     error: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     result: Mapped[dict[str, Any] | None] = mapped_column(JSON)
-    idempotency_key: Mapped[str | None] = mapped_column(String(200), unique=True)
+    idempotency_key: Mapped[str | None] = mapped_column(String(200))
     request_hash: Mapped[str | None] = mapped_column(String(64))
     # Denormalised from ``result`` so list filters and sorts are plain indexed SQL.
     max_body_rate_deg_s: Mapped[float | None] = mapped_column(Float)
     relative_velocity_m_s: Mapped[float | None] = mapped_column(Float)
     relative_distance_m: Mapped[float | None] = mapped_column(Float)
     gap_m: Mapped[float | None] = mapped_column(Float)
+    #: The API key that submitted the run; NULL when it was submitted while authentication was off.
+    owner_id: Mapped[str | None] = mapped_column(ForeignKey("api_keys.id"), index=True)
+    #: The owner id, or '' for keyless runs: the Idempotency-Key is unique per owner, and a NULL
+    #: here would make every keyless row distinct in the UNIQUE constraint (on both backends).
+    idempotency_scope: Mapped[str] = mapped_column(String(36), default="", server_default="")
 
     __table_args__ = (
         Index("ix_runs_status_created_at", "status", "created_at"),
         Index("ix_runs_created_at_id", "created_at", "id"),
+        UniqueConstraint("idempotency_scope", "idempotency_key"),
     )
 
 
