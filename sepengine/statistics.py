@@ -66,6 +66,7 @@ from . import layout as L
 from .analysis import AnalysisSpec, Cancelled, Progress, ShouldCancel
 from .batch import CaseArrays, Parameter
 from .case import SeparationCase
+from .nominal import run_nominal
 from .results import outputs
 from .separation import simulate
 
@@ -597,6 +598,10 @@ def analyze(case: SeparationCase, spec: AnalysisSpec, progress: Progress | None 
         "derived_default": "direct",
         "sensitivity": rep["sensitivity"],
     }
+    # The nominal run's report, so that every analysis answers with the same metrics/final_state
+    # as ``sepengine run --json`` (one more case: negligible beside the 2n+1).
+    nominal_run = run_nominal(case, history=False)
+    out.update({k: nominal_run[k] for k in ("metrics", "final_state", "release_state")})
     if not f.ok:
         bad = {L.STATUS_NAMES[int(c)]: int(np.count_nonzero(f.status == c)) for c in np.unique(f.status) if c != 0}
         reason = "FOSM: " + ", ".join(

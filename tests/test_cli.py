@@ -120,3 +120,27 @@ def test_svg_render_names_the_case(paper_case) -> None:
     report = run_nominal(paper_case)
     svg = render(RUN_PLOTS["clearance"](report), "svg").decode()
     assert "jeyakumar2006" in svg and "mm" in svg
+
+
+@pytest.mark.parametrize("method", ["fosm", "montecarlo"])
+def test_analyze_json_has_the_documented_shape(case_file: Path, method: str) -> None:
+    args = ["analyze", str(case_file), "--method", method, "--json"]
+    if method == "montecarlo":
+        args += ["--samples", "2000", "--seed", "11"]
+    out = _cli(*args)
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    names = ["relative_velocity_m_s", "relative_distance_m", "gap_m", "body_rate_deg_s.ongoing",
+             "body_rate_deg_s.spent"] + [f"{b}.{d}" for b in L.BODY_NAMES for d in L.DOF_NAMES]
+    for name in names:
+        s = doc["statistics"][name]
+        assert set(s) >= {"mean", "std", "lower", "upper"}, name
+        assert s["lower"] <= s["mean"] <= s["upper"], name
+    ranked = doc["sensitivity"]["relative_velocity_m_s"]
+    shares = [r["variance_share"] for r in ranked]
+    assert shares == sorted(shares, reverse=True) and ranked[0]["parameter"] == "springs.stroke_m"
+    # every analysis also answers with the nominal run's metrics, as `run --json` does
+    assert doc["metrics"]["relative_velocity_m_s"] == pytest.approx(0.96601, rel=1e-4)
+    assert list(doc["final_state"]) == ["ongoing", "spent"]
+    if method == "montecarlo":
+        assert doc["seed"] == 11 and doc["samples"] == 2000
