@@ -9,6 +9,7 @@ from typing import Any
 
 from sqlalchemy import (
     JSON,
+    BigInteger,
     Boolean,
     DateTime,
     Float,
@@ -155,8 +156,11 @@ class RunExecution(Base):
     claimed_at: Mapped[dt.datetime]
     finished_at: Mapped[dt.datetime | None]
     # succeeded | failed | cancelled | released | lost | stale (a result refused: token no longer current)
+    # | sharded (the claim planned a Monte Carlo run and split it into shards)
     outcome: Mapped[str | None] = mapped_column(String(16))
     detail: Mapped[str | None] = mapped_column(Text)
+    #: The Monte Carlo shard this claim executed (its ``mc_shards.index``); NULL for a claim of the run.
+    shard: Mapped[int | None] = mapped_column(Integer)
 
 
 class Worker(Base):
@@ -170,3 +174,50 @@ class Worker(Base):
     started_at: Mapped[dt.datetime]
     heartbeat_at: Mapped[dt.datetime] = mapped_column(index=True)
     stopped_at: Mapped[dt.datetime | None]
+
+
+class McPlan(Base):
+    """The planning of a sharded Monte Carlo run, written once when a worker splits the run: the
+    result's FOSM part (computed once, not per shard) and what rebuilds the sampling plan."""
+
+    __tablename__ = "mc_plans"
+
+    run_id: Mapped[str] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True)
+    seed: Mapped[int] = mapped_column(BigInteger)
+    block_size: Mapped[int] = mapped_column(Integer)
+    shards: Mapped[int] = mapped_column(Integer)
+    #: Histogram edges fixed before sampling (``statistics.array_to_json``: exact bytes).
+    edges: Mapped[dict[str, Any]]
+    #: ``statistics.MonteCarloSetup.head``: the result without its sampling part.
+    head: Mapped[dict[str, Any]]
+    fosm_ok: Mapped[bool] = mapped_column(Boolean)
+    created_at: Mapped[dt.datetime]
+
+
+class McShard(Base):
+    """Blocks [block_start, block_stop) of a sharded Monte Carlo run: a queue item with the same
+    lease/token discipline as ``runs``, holding its reduction (``partial``) once it succeeded."""
+
+    __tablename__ = "mc_shards"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    run_id: Mapped[str] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    index: Mapped[int] = mapped_column(Integer)
+    block_start: Mapped[int] = mapped_column(Integer)
+    block_stop: Mapped[int] = mapped_column(Integer)
+    # queued | running | succeeded | failed | cancelled
+    status: Mapped[str] = mapped_column(String(16))
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    lease_token: Mapped[str | None] = mapped_column(String(64))
+    lease_expires_at: Mapped[dt.datetime | None]
+    worker_id: Mapped[str | None] = mapped_column(String(100))
+    started_at: Mapped[dt.datetime | None]
+    finished_at: Mapped[dt.datetime | None]
+    #: ``statistics.partial_to_json`` of the shard's blocks (succeeded shards only).
+    partial: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    error: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+
+    __table_args__ = (
+        UniqueConstraint("run_id", "index", name="uq_mc_shards_run_id_index"),
+        Index("ix_mc_shards_status_run_id", "status", "run_id"),
+    )

@@ -53,6 +53,7 @@ Quantiles are numpy's default ("linear") definition on the valid samples: the va
 
 from __future__ import annotations
 
+import base64
 import math
 import secrets
 from collections.abc import Callable, Sequence
@@ -387,6 +388,45 @@ def reduce_block(plan: MonteCarloPlan, k: int, psi: np.ndarray, status: np.ndarr
     acc.high = -np.sort(-np.concatenate([acc.high, high], axis=1), axis=1)[:, :tail]
 
 
+#: The outputs ``sample_table`` lists beside the sampled inputs.
+SAMPLE_OUTPUTS = ("relative_velocity_m_s", "relative_distance_m", "gap_m", "body_rate_deg_s.ongoing",
+                  "body_rate_deg_s.spent")
+
+
+def sample_table(plan: MonteCarloPlan, start: int, count: int,
+                 outputs_: Sequence[str] = SAMPLE_OUTPUTS) -> dict[str, list[Any]]:
+    """Samples [start, start + count) of a Monte Carlo plan, regenerated from the plan's seed:
+    each sample's index, its parameter values (case units, by path), whether it was a physically
+    possible body (``valid``; rejected samples are not integrated), the kernel status and the
+    outputs.  Nothing is stored per sample: the blocks' own streams make any sample reproducible,
+    so an export of a million-sample run costs only the integration of what is exported."""
+    if start < 0 or count < 0 or start + count > plan.samples:
+        raise ValueError(f"samples [{start}, {start + count}) outside [0, {plan.samples})")
+    cols: dict[str, list[Any]] = {"sample": [], **{p.path: [] for p in plan.params}, "valid": [], "status": [],
+                                  **{n: [] for n in outputs_}}
+    k = start // plan.block_size
+    while count > 0 and k < plan.blocks:
+        lo, hi = plan.block_range(k)
+        a, b = max(start, lo), min(start + count, hi)
+        values = block_values(plan, k)[a - lo:b - lo]
+        ok, _ = dispersion.validity(plan.case, plan.params, values)
+        psi = np.full((b - a, len(outputs_)), np.nan)
+        status = np.full(b - a, -1, dtype=np.int64)
+        if ok.any():
+            psi[ok], status[ok] = engine_outputs(plan.case, plan.params, values[ok], outputs_, plan.base)
+        cols["sample"].extend(range(a, b))
+        for j, p in enumerate(plan.params):
+            cols[p.path].extend(float(v) for v in values[:, j])
+        cols["valid"].extend(bool(v) for v in ok)
+        cols["status"].extend(L.STATUS_NAMES.get(int(c), "rejected") if c >= 0 else "rejected" for c in status)
+        for j, n in enumerate(outputs_):
+            cols[n].extend(_f(v) for v in psi[:, j])
+        count -= b - a
+        start = b
+        k += 1
+    return cols
+
+
 def run_blocks(plan: MonteCarloPlan, a: int, b: int, *, progress: Progress | None = None,
                should_cancel: ShouldCancel | None = None, progress_span: tuple[float, float] = (0.0, 1.0)) -> Partial:
     """Integrate and reduce blocks [a, b) of the plan, one engine call per block.
@@ -421,6 +461,48 @@ def merge(plan: MonteCarloPlan, partials: Sequence[Partial]) -> Partial:
         _add_counts(acc.invalid, p.invalid)
         _add_counts(acc.failed, p.failed)
     return acc
+
+
+def array_to_json(a: np.ndarray) -> dict[str, Any]:
+    """An array as JSON-ready data that loads back bit for bit: dtype, shape and the raw
+    little-endian bytes in base64 (decimal text would lose the exactness of NaN payloads and
+    cost a float formatting per value; +-inf padding needs no special case)."""
+    a = np.ascontiguousarray(a)
+    dtype = a.dtype.newbyteorder("<")
+    return {"dtype": dtype.str, "shape": list(a.shape), "data": base64.b64encode(a.astype(dtype).tobytes()).decode()}
+
+
+def array_from_json(d: dict[str, Any]) -> np.ndarray:
+    """The inverse of ``array_to_json`` (a writable native-order copy)."""
+    raw = base64.b64decode(d["data"])
+    return np.frombuffer(raw, dtype=np.dtype(d["dtype"])).reshape(d["shape"]).astype(np.dtype(d["dtype"]).newbyteorder("="))
+
+
+def partial_to_json(p: Partial) -> dict[str, Any]:
+    """A partial as JSON-ready data (``partial_from_json`` restores it exactly), so a shard's
+    reduction can be stored by one process and merged by another."""
+    blocks = sorted(p.moments)
+    moments = np.stack([p.moments[k] for k in blocks]) if blocks else np.zeros((0, 5, p.low.shape[0]))
+    return {"blocks": blocks, "moments": array_to_json(moments), "low": array_to_json(p.low),
+            "high": array_to_json(p.high), "hist": array_to_json(p.hist),
+            "invalid": dict(p.invalid), "failed": dict(p.failed)}
+
+
+def partial_from_json(d: dict[str, Any]) -> Partial:
+    """The inverse of ``partial_to_json``."""
+    moments = array_from_json(d["moments"])
+    return Partial({int(k): moments[i] for i, k in enumerate(d["blocks"])}, array_from_json(d["low"]),
+                   array_from_json(d["high"]), array_from_json(d["hist"]),
+                   {str(k): int(v) for k, v in d["invalid"].items()}, {str(k): int(v) for k, v in d["failed"].items()})
+
+
+def restore_plan(case: SeparationCase, samples: int, seed: int, sampling: str, edges: np.ndarray,
+                 block_size: int = BLOCK_SIZE) -> MonteCarloPlan:
+    """The plan ``plan_montecarlo`` made, rebuilt from its stored seed and histogram edges without
+    the FOSM (the table and output names follow from the case alone), so every shard of a run
+    samples and bins exactly as the process that planned it."""
+    return MonteCarloPlan(case, tuple(dispersion.table(case)), tuple(output_names(case)), int(seed), int(samples),
+                          sampling, int(block_size), np.asarray(edges, dtype=float), batch.pack(case))
 
 
 def _quantile(low: np.ndarray, high: np.ndarray, n: int, p: float) -> tuple[float, float]:
@@ -570,22 +652,10 @@ def _fosm_report(f: EngineFosm) -> dict[str, Any]:
     return {"statistics": stats, "statistics_postprocessed": post, "sensitivity": sens}
 
 
-def analyze(case: SeparationCase, spec: AnalysisSpec, progress: Progress | None = None,
-            should_cancel: ShouldCancel | None = None) -> dict[str, Any]:
-    """FOSM (eqs 21-22) or Monte Carlo of ``case``; the JSON-ready result (module doc).
-
-    ``statistics`` holds, per output, mean, std, lower, upper: +-3 sigma of eqs (21)-(22) for
-    ``fosm`` (derived outputs by the direct route), the 0.135 % / 99.865 % points for
-    ``montecarlo``.  A Monte Carlo result also holds the FOSM (``fosm``), their ``comparison``
-    and ``comparison_postprocessed`` (the paper's post-processed derived outputs vs the MC)."""
-    if spec.method not in ("fosm", "montecarlo"):
-        raise ValueError(f"statistics.analyze does not run method {spec.method!r}")
-    if should_cancel is not None and should_cancel():
-        raise Cancelled("cancelled")
+def _analysis_head(case: SeparationCase, spec: AnalysisSpec) -> tuple[dict[str, Any], EngineFosm, dict[str, Any]]:
+    """FOSM, the nominal run and the part of the result both methods share; (head, FOSM, report)."""
     f = engine_fosm(case)
     rep = _fosm_report(f)
-    if progress is not None:
-        progress(0.02 if spec.method == "montecarlo" else 1.0)
     out: dict[str, Any] = {
         "case": case.name,
         "method": spec.method,
@@ -608,22 +678,70 @@ def analyze(case: SeparationCase, spec: AnalysisSpec, progress: Progress | None 
             [f"{n} of the 2n+1 cases {s}" for s, n in bad.items()] +
             [f"{n} difference points are unphysical ({r})" for r, n in f.invalid_points.items() if r != "rejected"])
         out.update(status="failed", reason=reason)
+    return out, f, rep
+
+
+@dataclass
+class MonteCarloSetup:
+    """What a Monte Carlo analysis computes once, before sampling: the JSON-ready ``head`` of the
+    result (FOSM under ``fosm``, nominal run, parameters), whether the FOSM's 2n+1 cases all
+    succeeded (the comparison needs it) and the plan.  A sharded run stores ``head``, ``fosm_ok``
+    and the plan's edges and seed, so the FOSM is not recomputed per shard."""
+
+    head: dict[str, Any]
+    fosm_ok: bool
+    plan: MonteCarloPlan
+
+
+def prepare_montecarlo(case: SeparationCase, spec: AnalysisSpec) -> MonteCarloSetup:
+    """The FOSM part of a Monte Carlo analysis and its plan (``spec.seed`` None draws one)."""
+    head, f, rep = _analysis_head(case, spec)
+    head["fosm"] = {"statistics": rep["statistics"], "statistics_postprocessed": rep["statistics_postprocessed"]}
+    return MonteCarloSetup(head, f.ok, plan_montecarlo(case, spec.samples, spec.seed, spec.sampling, f))
+
+
+def montecarlo_result(head: dict[str, Any], fosm_ok: bool, mc: dict[str, Any]) -> dict[str, Any]:
+    """The Monte Carlo analysis result from its ``head`` (``MonteCarloSetup``) and ``finalize``'s
+    output ``mc``: sampling statistics, histograms and the FOSM-vs-Monte-Carlo comparisons."""
+    fosm_part = head["fosm"]
+    out = {k: v for k, v in head.items() if k != "fosm"}
+    out.update({k: mc[k] for k in ("seed", "samples", "sampling", "block_size", "valid_samples", "invalid_samples",
+                                   "invalid_reasons", "failed_samples", "histograms")})
+    out["statistics"] = mc["statistics"]
+    out["fosm"] = fosm_part
+    out["comparison"] = compare(fosm_part["statistics"], mc["statistics"]) if fosm_ok else None
+    # the paper's route for |omega|, v_R, d_R against the same Monte Carlo
+    out["comparison_postprocessed"] = compare(
+        fosm_part["statistics_postprocessed"],
+        {n: mc["statistics"][n] for n in fosm_part["statistics_postprocessed"]},
+    ) if fosm_ok else None
+    if mc["valid_samples"] == 0 or all(s["n"] == 0 for s in mc["statistics"].values()):
+        out.update(status="failed", reason="Monte Carlo: no sample could be integrated")
+    return out
+
+
+def analyze(case: SeparationCase, spec: AnalysisSpec, progress: Progress | None = None,
+            should_cancel: ShouldCancel | None = None) -> dict[str, Any]:
+    """FOSM (eqs 21-22) or Monte Carlo of ``case``; the JSON-ready result (module doc).
+
+    ``statistics`` holds, per output, mean, std, lower, upper: +-3 sigma of eqs (21)-(22) for
+    ``fosm`` (derived outputs by the direct route), the 0.135 % / 99.865 % points for
+    ``montecarlo``.  A Monte Carlo result also holds the FOSM (``fosm``), their ``comparison``
+    and ``comparison_postprocessed`` (the paper's post-processed derived outputs vs the MC)."""
+    if spec.method not in ("fosm", "montecarlo"):
+        raise ValueError(f"statistics.analyze does not run method {spec.method!r}")
+    if should_cancel is not None and should_cancel():
+        raise Cancelled("cancelled")
     if spec.method == "fosm":
+        out, _, rep = _analysis_head(case, spec)
+        if progress is not None:
+            progress(1.0)
         out["statistics"] = rep["statistics"]
         out["statistics_postprocessed"] = rep["statistics_postprocessed"]
         out["comparison"] = None
         return out
-    plan = plan_montecarlo(case, spec.samples, spec.seed, spec.sampling, f)
-    mc = run_montecarlo(plan, progress=progress, should_cancel=should_cancel, progress_span=(0.02, 1.0))
-    out.update({k: mc[k] for k in ("seed", "samples", "sampling", "block_size", "valid_samples", "invalid_samples",
-                                   "invalid_reasons", "failed_samples", "histograms")})
-    out["statistics"] = mc["statistics"]
-    out["fosm"] = {"statistics": rep["statistics"], "statistics_postprocessed": rep["statistics_postprocessed"]}
-    out["comparison"] = compare(rep["statistics"], mc["statistics"]) if f.ok else None
-    # the paper's route for |omega|, v_R, d_R against the same Monte Carlo
-    out["comparison_postprocessed"] = compare(
-        rep["statistics_postprocessed"], {n: mc["statistics"][n] for n in rep["statistics_postprocessed"]}
-    ) if f.ok else None
-    if mc["valid_samples"] == 0 or all(s["n"] == 0 for s in mc["statistics"].values()):
-        out.update(status="failed", reason="Monte Carlo: no sample could be integrated")
-    return out
+    setup = prepare_montecarlo(case, spec)
+    if progress is not None:
+        progress(0.02)
+    mc = run_montecarlo(setup.plan, progress=progress, should_cancel=should_cancel, progress_span=(0.02, 1.0))
+    return montecarlo_result(setup.head, setup.fosm_ok, mc)
