@@ -13,6 +13,8 @@ by entries and bytes; nothing is written to the database, so the models stay unt
 from __future__ import annotations
 
 import base64
+import csv
+import io
 import math
 import threading
 from collections import OrderedDict
@@ -23,7 +25,7 @@ from typing import Any, Literal
 from fastapi import Request
 from matplotlib.figure import Figure
 
-from sepengine import batch, dispersion, plots
+from sepengine import batch, dispersion, plots, statistics
 from sepengine.case import SeparationCase
 
 from .problems import FieldError, InvalidRequest, NotFound
@@ -213,6 +215,28 @@ class UiService:
             return _render(plots.COMPARE_PLOTS[name](series), fmt)
 
         return self.cache.get_or_render(("compare", tuple(run_ids), name, fmt), draw)
+
+    # Monte Carlo samples ----------------------------------------------------------------------
+    def samples_csv(self, run_id: str, offset: int, limit: int) -> str:
+        """Samples [offset, offset + limit) of a succeeded Monte Carlo run as CSV, regenerated
+        from the stored case and seed (the engine's block streams make every sample reproducible,
+        so the service stores none)."""
+        run = self._succeeded(run_id)
+        if run.method != "montecarlo":
+            raise NotFound(f"run {run_id} is a {run.method} run; only Monte Carlo runs have samples")
+        assert run.result is not None
+        samples = int(run.result.get("samples") or run.analysis.samples)
+        if offset >= samples:
+            raise InvalidRequest(f"offset: the run has {samples} samples",
+                                 errors=[FieldError(field="offset", reason=f"must be below {samples}")])
+        case = self.cases.get(run.case_id).case
+        plan = statistics.plan_montecarlo(case, samples, int(run.result["seed"]), run.analysis.sampling)
+        cols = statistics.sample_table(plan, offset, min(limit, samples - offset))
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(list(cols))
+        w.writerows(zip(*cols.values()))
+        return buf.getvalue()
 
     def embedded_plots(self, run: RunOut) -> list[tuple[str, str]]:
         """(name, data: URI of the PNG) of every plot of a run, for a self-contained report."""

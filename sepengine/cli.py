@@ -193,6 +193,10 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         result = run_analysis(case, spec, progress=bar)
     finally:
         bar.close()
+    if args.samples_csv:
+        if spec.method != "montecarlo":
+            raise BadInput("--samples-csv: only a Monte Carlo analysis has samples")
+        _write_samples(args.samples_csv, case, result)
     if args.json:
         print(_json(result))
     else:
@@ -316,6 +320,24 @@ def _add_remote(p: argparse.ArgumentParser) -> None:
     p.add_argument("--api-key", default=os.environ.get("SEP_API_KEY"), help="API key (default $SEP_API_KEY)")
 
 
+def _write_samples(path: str, case: Any, result: dict[str, Any]) -> None:
+    """Every sample of a Monte Carlo result, regenerated block by block from its seed (bounded
+    memory), as CSV."""
+    import csv
+
+    from . import statistics
+
+    plan = statistics.plan_montecarlo(case, int(result["samples"]), int(result["seed"]), result["sampling"])
+    with open(path, "w", encoding="utf-8", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        for k in range(plan.blocks):
+            lo, hi = plan.block_range(k)
+            cols = statistics.sample_table(plan, lo, hi - lo)
+            if k == 0:
+                w.writerow(list(cols))
+            w.writerows(zip(*cols.values()))
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message}\n")
@@ -349,6 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--samples", type=int, default=10_000)
     s.add_argument("--seed", type=int, default=None)
     s.add_argument("--sampling", choices=("random", "lhs"), default="random")
+    s.add_argument("--samples-csv", metavar="CSV", help="write every Monte Carlo sample (inputs and outputs) to CSV")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_analyze)
 

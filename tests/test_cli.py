@@ -144,3 +144,20 @@ def test_analyze_json_has_the_documented_shape(case_file: Path, method: str) -> 
     assert list(doc["final_state"]) == ["ongoing", "spent"]
     if method == "montecarlo":
         assert doc["seed"] == 11 and doc["samples"] == 2000
+
+
+def test_samples_csv_holds_the_samples_the_statistics_came_from(case_file: Path, tmp_path: Path) -> None:
+    import csv
+    import math
+
+    path = tmp_path / "samples.csv"
+    out = _cli("analyze", str(case_file), "--method", "montecarlo", "--samples", "5000", "--seed", "3",
+               "--samples-csv", str(path), "--json")
+    assert out.returncode == 0, out.stderr
+    stats = json.loads(out.stdout)["statistics"]["relative_distance_m"]
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 5000  # two blocks of the plan, one header
+    d = [float(r["relative_distance_m"]) for r in rows if r["status"] == "ok"]
+    assert math.fsum(d) / len(d) == pytest.approx(stats["mean"], rel=1e-12)
+    assert _cli("analyze", str(case_file), "--method", "fosm", "--samples-csv", str(path)).returncode == 2

@@ -8,7 +8,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Query
-from fastapi.responses import HTMLResponse
+from fastapi.responses import HTMLResponse, PlainTextResponse
 
 from ..problems import responses
 from ..ui import render_report
@@ -35,3 +35,23 @@ def run_report(
     limits = Limits(max_body_rate_deg_s=max_body_rate_deg_s, min_clearance_m=min_clearance_m,
                     min_relative_velocity_m_s=min_relative_velocity_m_s)
     return HTMLResponse(render_report(ui, run_id, limits))
+
+
+#: Most samples one request regenerates (each is an engine integration).
+MAX_SAMPLE_ROWS = 100_000
+
+
+@router.get("/v1/runs/{run_id}/samples.csv", response_class=PlainTextResponse,
+            responses={200: {"description": "one row per sample: index, every dispersed parameter (case units, "
+                             "by path), valid, kernel status, the main outputs", "content": {"text/csv": {}}},
+                       **responses(404, 422)})
+def run_samples(
+    run_id: str,
+    ui: Annotated[UiService, Depends(ui_service)],
+    offset: Annotated[int, Query(ge=0, description="first sample")] = 0,
+    limit: Annotated[int, Query(ge=1, le=MAX_SAMPLE_ROWS, description="how many samples")] = 10_000,
+) -> PlainTextResponse:
+    """Samples of a succeeded Monte Carlo run, regenerated from its stored seed: the same values
+    the run integrated, bit for bit."""
+    return PlainTextResponse(ui.samples_csv(run_id, offset, limit), media_type="text/csv",
+                             headers={"Content-Disposition": f'attachment; filename="{run_id}-samples.csv"'})

@@ -171,8 +171,14 @@ def test_report_errors(client: TestClient, seeded: Seeded) -> None:
     assert r.status_code == 200 and "data:image" not in r.text and "N/A" in r.text
 
 
-def test_samples_csv_is_not_offered(client: TestClient, seeded: Seeded) -> None:
-    """The Monte Carlo result keeps moments, tails and histograms, not samples: no samples.csv."""
+def test_samples_csv_regenerates_the_runs_own_samples(client: TestClient, seeded: Seeded) -> None:
+    """The result stores no samples (moments, tails, histograms only); samples.csv regenerates them
+    from the stored seed, and they are the ones the run integrated: their mean, extremes and
+    rejections reproduce the stored statistics exactly."""
+    import csv
+    import io
+    import math
+
     result = client.get(f"/v1/runs/{seeded.montecarlo}").json()["result"]
     n = result["samples"]
 
@@ -182,7 +188,20 @@ def test_samples_csv_is_not_offered(client: TestClient, seeded: Seeded) -> None:
         return isinstance(v, dict) and any(per_sample(x) for x in v.values())
 
     assert n == 400 and not per_sample(result)
-    _problem(client.get(f"/v1/runs/{seeded.montecarlo}/samples.csv"), 404)
+    r = client.get(f"/v1/runs/{seeded.montecarlo}/samples.csv", params={"limit": n})
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    rows = list(csv.DictReader(io.StringIO(r.text)))
+    assert [int(x["sample"]) for x in rows] == list(range(n))
+    v_r = [float(x["relative_velocity_m_s"]) for x in rows if x["valid"] == "True" and x["status"] == "ok"]
+    stats = result["statistics"]["relative_velocity_m_s"]
+    assert math.fsum(v_r) / len(v_r) == pytest.approx(stats["mean"], rel=1e-12)
+    assert min(v_r) == stats["min"] and max(v_r) == stats["max"]
+    assert sum(x["valid"] == "False" for x in rows) == result["invalid_samples"]
+    part = list(csv.DictReader(io.StringIO(client.get(
+        f"/v1/runs/{seeded.montecarlo}/samples.csv", params={"offset": 390, "limit": 50}).text)))
+    assert [x["sample"] for x in part] == [x["sample"] for x in rows[390:]] and part == rows[390:]
+    _problem(client.get(f"/v1/runs/{seeded.montecarlo}/samples.csv", params={"offset": n}), 422)
+    _problem(client.get(f"/v1/runs/{seeded.fosm}/samples.csv"), 404)
 
 
 # -- /ui pages -------------------------------------------------------------------------------------
