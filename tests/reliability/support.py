@@ -91,6 +91,12 @@ def audit(db: Database, expected_ids: set[str] | None = None) -> Audit:
             a.problems.append(f"{len(missing)} accepted run(s) missing, e.g. {sorted(missing)[:3]}")
         if extra := ids - expected_ids:
             a.problems.append(f"{len(extra)} run(s) nobody submitted, e.g. {sorted(extra)[:3]}")
+    # Sharded Monte Carlo (runs of more than SEP_SHARD_SAMPLES samples) publishes through shard
+    # executions, which these invariants do not describe; the crash tests keep every run below
+    # that size, and this check makes the audit fail loudly rather than pass vacuously if a run
+    # is ever split.
+    if sharded := [e for e in execs if getattr(e, "shard", None) is not None or e.outcome == "sharded"]:
+        a.problems.append(f"{len(sharded)} shard execution(s): the audit covers unsharded runs only")
     if len({e.token for e in execs}) != len(execs):
         a.problems.append("a lease token was issued twice")
     for r in runs:
