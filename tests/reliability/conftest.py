@@ -7,11 +7,11 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
+from service.conftest import backend, db_url  # noqa: F401 - fixtures re-exported for this directory
 
 from app.db import Database
 from sepengine.analysis import AnalysisSpec, run_analysis
 from sepengine.examples import jeyakumar2006
-from service.conftest import backend, db_url  # noqa: F401 - fixtures re-exported for this directory
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -9,12 +9,11 @@ from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from service.procs import alive
 from sqlalchemy import func, select
 
 from app.db import Database
 from app.models import TERMINAL_STATUSES, Case, Run, RunExecution, RunTimeseries, Worker
-
-from service.procs import alive
 
 
 def children(pid: int, needle: str = "app.worker") -> list[int]:

@@ -18,13 +18,12 @@ from pathlib import Path
 
 import httpx
 import pytest
+from service.procs import alive, running_server, wait_until
 from sqlalchemy import func, select, text
 
 from app.db import Database
 from app.models import Case, Run
 from sepengine.examples import jeyakumar2006
-
-from service.procs import alive, running_server, wait_until
 
 from .support import audit
 

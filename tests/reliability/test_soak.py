@@ -17,14 +17,13 @@ import time
 from pathlib import Path
 
 import pytest
+from service.procs import running_server, wait_until
 
 from app.db import Database
 from app.repositories import RunRepository
 from sepengine.analysis import AnalysisSpec, run_analysis
 from sepengine.case import SeparationCase
 from sepengine.examples import jeyakumar2006
-
-from service.procs import running_server, wait_until
 
 from .support import audit, children, holders, scan_log, sigkill
 

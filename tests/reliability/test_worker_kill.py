@@ -14,13 +14,12 @@ from pathlib import Path
 
 import httpx
 import pytest
+from service.procs import alive, running_server, wait_until
 
 from app.db import Database
 from app.repositories import RunRepository, WorkerRepository
 from sepengine.analysis import AnalysisSpec, run_analysis
 from sepengine.examples import jeyakumar2006
-
-from service.procs import alive, running_server, wait_until
 
 from .support import audit, children, holders, sigkill
 
