@@ -1,0 +1,245 @@
+"""Bounded HTTP load test of the service: N concurrent clients submit and poll runs for D seconds.
+
+Starts ``python -m app.serve`` itself on 127.0.0.1 (a free port), on a fresh SQLite file in a
+temporary directory unless ``--database-url`` is given (PostgreSQL: pass the URL of an empty
+database; it is migrated at start).  Each client, independently, loops until the deadline:
+
+    POST /v1/runs (a cheap nominal run, a fresh Idempotency-Key) -> 202
+    GET  /v1/runs/{id} every --poll-interval s until the run is final (or the deadline)
+
+and every request's latency and outcome is recorded.  Requests still in flight at the deadline are
+awaited (bounded by the request timeout) and counted.  The report gives throughput, p50/p90/p99/max
+latency of submits and polls, the submit-to-final turnaround, and errors (non-2xx answers,
+transport errors, timeouts), plus any "database is locked" lines in the server's log.
+
+    python bench/load.py                      # 50 clients, 60 s, SQLite, 1 worker, polls every 0.5 s
+    python bench/load.py --clients 100 --duration 30 --workers 2
+    python bench/load.py --database-url postgresql+psycopg://postgres@127.0.0.1:5432/sep_load
+
+``--check`` exits 1 unless there were no errors and p99 submit latency < ``--p99-submit-ms``
+(default 100).  The load generator shares the machine with the server: on a 2-core machine its
+own CPU use is part of what is measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+FINAL = ("succeeded", "failed", "cancelled")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def percentile(values: list[float], q: float) -> float:
+    """Nearest-rank percentile (q in [0, 100]); nan for no values."""
+    if not values:
+        return float("nan")
+    s = sorted(values)
+    k = max(0, min(len(s) - 1, int(-(-q * len(s) // 100)) - 1))
+    return s[k]
+
+
+@dataclass
+class Stats:
+    submit_ms: list[float] = field(default_factory=list)
+    poll_ms: list[float] = field(default_factory=list)
+    turnaround_s: list[float] = field(default_factory=list)
+    errors: Counter[str] = field(default_factory=Counter)
+    error_samples: list[str] = field(default_factory=list)
+    submitted: int = 0
+    finished: Counter[str] = field(default_factory=Counter)
+
+    def error(self, kind: str, detail: str) -> None:
+        self.errors[kind] += 1
+        if len(self.error_samples) < 10:
+            self.error_samples.append(f"{kind}: {detail[:200]}")
+
+
+def run_body() -> dict:
+    from sepengine.examples import jeyakumar2006
+
+    case = jeyakumar2006().model_dump(mode="json")
+    case["integration"]["step"] = 0.1
+    return {"case": case, "analysis": {"method": "nominal", "history": False}}
+
+
+async def one_client(base_url: str, body: dict, deadline: float, poll_interval: float, timeout: float,
+                     stats: Stats) -> None:
+    async with httpx.AsyncClient(base_url=base_url, timeout=timeout) as c:
+        while time.monotonic() < deadline:
+            key = str(uuid.uuid4())
+            t0 = time.monotonic()
+            try:
+                r = await c.post("/v1/runs", json=body, headers={"Idempotency-Key": key})
+            except httpx.TimeoutException as e:
+                stats.error("submit timeout", repr(e))
+                continue
+            except httpx.HTTPError as e:
+                stats.error("submit transport", repr(e))
+                await asyncio.sleep(poll_interval)
+                continue
+            stats.submit_ms.append((time.monotonic() - t0) * 1000.0)
+            if r.status_code != 202:
+                stats.error(f"submit HTTP {r.status_code}", r.text)
+                continue
+            stats.submitted += 1
+            run_id = r.json()["id"]
+            while time.monotonic() < deadline:
+                await asyncio.sleep(poll_interval)
+                t1 = time.monotonic()
+                try:
+                    g = await c.get(f"/v1/runs/{run_id}")
+                except httpx.TimeoutException as e:
+                    stats.error("poll timeout", repr(e))
+                    continue
+                except httpx.HTTPError as e:
+                    stats.error("poll transport", repr(e))
+                    continue
+                stats.poll_ms.append((time.monotonic() - t1) * 1000.0)
+                if g.status_code != 200:
+                    stats.error(f"poll HTTP {g.status_code}", g.text)
+                    continue
+                status = g.json()["status"]
+                if status in FINAL:
+                    stats.finished[status] += 1
+                    stats.turnaround_s.append(time.monotonic() - t0)
+                    break
+
+
+async def load(base_url: str, clients: int, duration: float, poll_interval: float, timeout: float) -> tuple[Stats, float]:
+    stats = Stats()
+    body = run_body()
+    t0 = time.monotonic()
+    deadline = t0 + duration
+    # Clients start spread over one poll interval, so the first second is not one burst of N POSTs.
+    async def staggered(i: int) -> None:
+        await asyncio.sleep(poll_interval * i / clients)
+        await one_client(base_url, body, deadline, poll_interval, timeout, stats)
+
+    await asyncio.gather(*(staggered(i) for i in range(clients)))
+    return stats, time.monotonic() - t0
+
+
+def start_server(db_url: str, workers: int, log: Path, ready_timeout: float) -> tuple[subprocess.Popen[bytes], str]:
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SEP_")}
+    env.update(SEP_DATABASE_URL=db_url, SEP_HOST="127.0.0.1", SEP_PORT=str(port), SEP_WORKERS=str(workers),
+               SEP_READY_REQUIRES_WORKER="true" if workers else "false", SEP_POLL_INTERVAL_S="0.1")
+    with log.open("wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "app.serve"], cwd=REPO, env=env, stdout=out,
+                                stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + ready_timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"server exited with {proc.returncode}; log: {log}")
+        try:
+            if httpx.get(base + "/readyz", timeout=2).status_code == 200:
+                return proc, base
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.3)
+    stop_server(proc)
+    raise SystemExit(f"server not ready after {ready_timeout:.0f} s; log: {log}")
+
+
+def stop_server(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def summarise(stats: Stats, wall: float, args: argparse.Namespace, db_url: str, locked: int) -> dict:
+    requests = len(stats.submit_ms) + len(stats.poll_ms)
+
+    def dist(v: list[float]) -> dict:
+        return {"n": len(v), "p50": percentile(v, 50), "p90": percentile(v, 90), "p99": percentile(v, 99),
+                "max": max(v) if v else float("nan")}
+
+    return {
+        "database": db_url.split("://")[0], "clients": args.clients, "duration_s": args.duration,
+        "workers": args.workers, "poll_interval_s": args.poll_interval, "wall_s": wall,
+        "requests": requests, "requests_per_s": requests / wall,
+        "submits_accepted": stats.submitted, "submits_per_s": stats.submitted / wall,
+        "runs_finished": dict(stats.finished), "submit_ms": dist(stats.submit_ms), "poll_ms": dist(stats.poll_ms),
+        "turnaround_s": dist(stats.turnaround_s), "errors": dict(stats.errors),
+        "error_samples": stats.error_samples, "log_database_is_locked": locked,
+        "cpus": os.cpu_count(), "loadavg_at_end": os.getloadavg(),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--duration", type=float, default=60.0, help="seconds of load (default 60)")
+    p.add_argument("--clients", type=int, default=50, help="concurrent clients (default 50)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes of the server (default 1)")
+    p.add_argument("--poll-interval", type=float, default=0.5, help="each client's pause between polls, s (default 0.5)")
+    p.add_argument("--timeout", type=float, default=30.0, help="per-request timeout, s")
+    p.add_argument("--database-url", help="SQLAlchemy URL (default: a fresh SQLite file in a temp dir)")
+    p.add_argument("--ready-timeout", type=float, default=300.0, help="how long to wait for /readyz, s")
+    p.add_argument("--json", type=Path, help="also write the report here")
+    p.add_argument("--check", action="store_true", help="exit 1 unless no errors and p99 submit < --p99-submit-ms")
+    p.add_argument("--p99-submit-ms", type=float, default=100.0)
+    args = p.parse_args(argv)
+    if not (0 < args.duration <= 3600 and 0 < args.clients <= 1000):
+        p.error("--duration must be in (0, 3600] s and --clients in (0, 1000]")
+
+    with tempfile.TemporaryDirectory(prefix="sep-load-") as tmp:
+        db_url = args.database_url or f"sqlite:///{Path(tmp) / 'load.db'}"
+        log = Path(tmp) / "serve.log"
+        proc, base = start_server(db_url, args.workers, log, args.ready_timeout)
+        try:
+            stats, wall = asyncio.run(load(base, args.clients, args.duration, args.poll_interval, args.timeout))
+        finally:
+            stop_server(proc)
+        text = log.read_text(errors="replace")
+        locked = text.lower().count("database is locked")
+        if "Traceback" in text:
+            stats.error("server traceback", text[text.index("Traceback"):][:500])
+    report = summarise(stats, wall, args, db_url, locked)
+    s, g, t = report["submit_ms"], report["poll_ms"], report["turnaround_s"]
+    print(f"{report['database']}: {args.clients} clients x {wall:.1f} s, {args.workers} worker(s), "
+          f"poll every {args.poll_interval} s, {report['cpus']} CPUs, load {report['loadavg_at_end'][0]:.1f}")
+    print(f"  throughput: {report['requests_per_s']:.1f} req/s ({report['requests']} requests), "
+          f"{report['submits_per_s']:.1f} runs submitted/s, finished {report['runs_finished']}")
+    print(f"  submit ms : p50 {s['p50']:.1f}  p90 {s['p90']:.1f}  p99 {s['p99']:.1f}  max {s['max']:.1f}  (n={s['n']})")
+    print(f"  poll ms   : p50 {g['p50']:.1f}  p90 {g['p90']:.1f}  p99 {g['p99']:.1f}  max {g['max']:.1f}  (n={g['n']})")
+    print(f"  submit->final s: p50 {t['p50']:.2f}  p99 {t['p99']:.2f}")
+    print(f"  errors: {report['errors'] or 'none'}; 'database is locked' in server log: {locked}")
+    for e in report["error_samples"]:
+        print("   ", e)
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=2))
+    ok = not report["errors"] and locked == 0 and s["p99"] < args.p99_submit_ms
+    print(f"  target (no errors, p99 submit < {args.p99_submit_ms:.0f} ms): {'met' if ok else 'NOT met'}")
+    return 0 if ok or not args.check else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
