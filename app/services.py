@@ -48,6 +48,7 @@ from .schemas import (
     RunSummary,
 )
 from .settings import Settings
+from .shard_repository import ShardRepository
 
 MAX_PAGE = 100
 MAX_COMPARE = 20
@@ -215,8 +216,8 @@ class RunService:
     def cancel(self, run_id: str) -> RunOut:
         with self.db.write() as s:
             repo = RunRepository(s)
-            if not repo.cancel_queued(run_id, utcnow()):
-                repo.request_cancel_running(run_id)
+            if not repo.cancel_queued(run_id, utcnow()) and repo.request_cancel_running(run_id):
+                ShardRepository(s).cancel_split(run_id, utcnow())  # a split Monte Carlo run: its shards
             run = repo.get(run_id)
             if run is None:
                 raise NotFound(f"no run {run_id}")

@@ -29,6 +29,8 @@ class Settings(BaseSettings):
 
     max_body_bytes: int = Field(1_048_576, ge=1024, description="largest request body accepted, bytes")
     max_samples: int = Field(1_000_000, ge=2, description="most Monte Carlo samples one run may ask for")
+    shard_samples: int = Field(65_536, ge=1, description="Monte Carlo samples per shard job, rounded up to "
+                               "whole 4096-sample blocks; a run of more than one shard is split across workers")
     lease_seconds: float = Field(30.0, gt=0.0, description="how long a claim stays valid without a heartbeat, s")
     max_attempts: int = Field(3, ge=1, description="claims of one run before a lost run is failed")
     poll_interval_s: float = Field(0.5, gt=0.0, description="idle worker's pause between claim attempts, s")

@@ -6,6 +6,9 @@ is current).  A background thread renews the lease every ``lease_seconds / 3`` s
 between the engine's progress checkpoints (or the first call's JIT compilation) does not lose it;
 the progress callback itself records progress, reads the cancel flag and raises ``Cancelled``.
 
+A Monte Carlo run of more than one shard (``SEP_SHARD_SAMPLES``) is planned by the worker that
+claims it and split into shard jobs (``app.shard_service``); workers claim shards before runs.
+
 ``python -m app.worker`` runs one worker with settings from SEP_* (and ``--database-url``).
 """
 
@@ -26,7 +29,7 @@ from typing import Any
 
 from sqlalchemy.exc import OperationalError
 
-from sepengine import examples
+from sepengine import examples, statistics
 from sepengine.analysis import AnalysisSpec, Cancelled, run_analysis
 from sepengine.case import SeparationCase
 
@@ -34,6 +37,8 @@ from .db import Database, current_revision, head_revision
 from .repositories import Claim
 from .services import LeaseLost, QueueService
 from .settings import Settings
+from .shard_repository import ShardClaim
+from .shard_service import ShardQueue, is_sharded
 
 log = logging.getLogger("app.worker")
 
@@ -44,11 +49,14 @@ PROGRESS_WRITE_INTERVAL_S = 0.25
 
 
 class _Execution:
-    """The flags shared by the engine thread (progress/should_cancel) and the lease thread."""
+    """The flags shared by the engine thread (progress/should_cancel) and the lease thread.
 
-    def __init__(self, queue: QueueService, claim: Claim, stop_event: threading.Event) -> None:
-        self.queue = queue
-        self.claim = claim
+    ``heartbeat(progress)`` renews the claim's lease (a run's or a shard's), returns whether the
+    work should stop (cancelled) and raises ``LeaseLost``."""
+
+    def __init__(self, heartbeat: Callable[[float | None], bool], label: str, stop_event: threading.Event) -> None:
+        self.heartbeat = heartbeat
+        self.label = label
         self.stop_event = stop_event
         self.cancel = threading.Event()
         self.lost = threading.Event()
@@ -57,7 +65,7 @@ class _Execution:
 
     def _beat(self, progress: float | None) -> None:
         try:
-            if self.queue.heartbeat(self.claim, progress):
+            if self.heartbeat(progress):
                 self.cancel.set()
         except LeaseLost:
             self.lost.set()
@@ -72,7 +80,7 @@ class _Execution:
             self._last_write = now
             self._beat(min(max(float(fraction), 0.0), 1.0))
         if self.should_cancel():
-            raise Cancelled(self.claim.run_id)
+            raise Cancelled(self.label)
 
     def keep_lease(self, interval_s: float) -> None:
         while not self.done.wait(interval_s):
@@ -83,8 +91,10 @@ class _Execution:
 
 def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: threading.Event,
             analyze: Analyze = run_analysis) -> str:
-    """Run one claimed run to a published outcome; returns the outcome's name."""
-    ex = _Execution(queue, claim, stop_event)
+    """Run one claimed run to a published outcome; returns the outcome's name.  A Monte Carlo
+    run of more than one shard is only planned here (FOSM and plan, once) and split into shard
+    jobs (outcome ``sharded``); ``execute_shard`` runs those."""
+    ex = _Execution(lambda progress: queue.heartbeat(claim, progress), claim.run_id, stop_event)
     lease = threading.Thread(target=ex.keep_lease, args=(settings.heartbeat_interval_s,),
                              name=f"lease-{claim.run_id[:8]}", daemon=True)
     lease.start()
@@ -92,6 +102,11 @@ def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: t
         try:
             case = SeparationCase.model_validate(claim.case)
             spec = AnalysisSpec.model_validate(claim.analysis)
+            if is_sharded(spec, settings):
+                if ex.should_cancel():
+                    raise Cancelled(claim.run_id)
+                setup = statistics.prepare_montecarlo(case, spec)
+                return "lost" if ex.lost.is_set() else ShardQueue(queue.db, settings).split(claim, setup)
             result = analyze(case, spec, progress=ex.progress, should_cancel=ex.should_cancel)
         except Cancelled:
             if ex.lost.is_set():
@@ -112,6 +127,41 @@ def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: t
         if ex.lost.is_set():
             return "lost"
         return "succeeded" if queue.succeed(claim, result) else "lost"
+    finally:
+        ex.done.set()
+        lease.join()
+
+
+def execute_shard(shards: ShardQueue, claim: ShardClaim, settings: Settings, stop_event: threading.Event) -> str:
+    """Run one claimed shard's blocks and publish its partial (``reduced`` when it was the last
+    shard and its transaction wrote the run's result); returns the outcome's name."""
+    ex = _Execution(lambda _progress: shards.heartbeat(claim), f"{claim.run_id} shard {claim.index}", stop_event)
+    lease = threading.Thread(target=ex.keep_lease, args=(settings.heartbeat_interval_s,),
+                             name=f"lease-{claim.run_id[:8]}-{claim.index}", daemon=True)
+    lease.start()
+    try:
+        try:
+            case = SeparationCase.model_validate(claim.case)
+            spec = AnalysisSpec.model_validate(claim.analysis)
+            plan = statistics.restore_plan(case, spec.samples, claim.seed, spec.sampling,
+                                           statistics.array_from_json(claim.edges), claim.block_size)
+            part = statistics.run_blocks(plan, claim.block_start, claim.block_stop, progress=ex.progress,
+                                         should_cancel=ex.should_cancel)
+        except Cancelled:
+            if ex.lost.is_set():
+                return "lost"
+            if ex.cancel.is_set():
+                shards.cancelled(claim)
+                return "cancelled"
+            shards.release(claim)
+            return "released"
+        except Exception as e:  # noqa: BLE001 - any engine error ends this shard (and its run), not the worker
+            log.exception("run %s shard %d failed", claim.run_id, claim.index)
+            shards.fail(claim, "engine_error", f"{type(e).__name__}: {e}")
+            return "failed"
+        if ex.lost.is_set():
+            return "lost"
+        return shards.succeed(claim, part)
     finally:
         ex.done.set()
         lease.join()
@@ -167,6 +217,7 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
     stop = stop_event or threading.Event()
     db = Database.connect(settings.database_url, sqlite_busy_timeout_ms=settings.sqlite_busy_timeout_ms)
     queue = QueueService(db, settings)
+    shards = ShardQueue(db, settings)
     hostname, pid = socket.gethostname(), os.getpid()
     worker_id = f"{hostname}-{pid}-{secrets.token_hex(3)}"
     try:
@@ -194,15 +245,26 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
                 if report.requeued or report.failed or report.cancelled:
                     log.warning("reaped expired leases: requeued %s, failed %s, cancelled %s",
                                 report.requeued, report.failed, report.cancelled)
+                shard_report = shards.reap()
+                if shard_report.requeued or shard_report.failed or shard_report.cancelled:
+                    log.warning("reaped expired shard leases: requeued %s, failed %s, cancelled %s",
+                                shard_report.requeued, shard_report.failed, shard_report.cancelled)
             if now - last_beat >= settings.heartbeat_interval_s:
                 last_beat = now
                 queue.worker_beat(worker_id, hostname, pid)
-            claim = queue.claim(worker_id)
-            if claim is None:
-                stop.wait(settings.poll_interval_s)
-                continue
-            outcome = execute(queue, claim, settings, stop, analyze)
-            log.info("run %s (attempt %d): %s", claim.run_id, claim.attempt, outcome)
+            # Shards first: they belong to runs already started, which then finish before new ones.
+            shard = shards.claim(worker_id)
+            if shard is not None:
+                outcome = execute_shard(shards, shard, settings, stop)
+                log.info("run %s shard %d/%d (attempt %d): %s", shard.run_id, shard.index + 1, shard.shards,
+                         shard.attempt, outcome)
+            else:
+                claim = queue.claim(worker_id)
+                if claim is None:
+                    stop.wait(settings.poll_interval_s)
+                    continue
+                outcome = execute(queue, claim, settings, stop, analyze)
+                log.info("run %s (attempt %d): %s", claim.run_id, claim.attempt, outcome)
             queue.worker_beat(worker_id, hostname, pid)
             last_beat = time.monotonic()
     finally:

@@ -1,0 +1,237 @@
+"""The sharded Monte Carlo queue's rules: split a run into shard jobs, claim/heartbeat/publish
+shards, reap lost ones, and settle the parent run - one transaction per call, like ``services``.
+
+Lifecycle.  A worker claims a Monte Carlo run as usual; if it has more blocks than one shard
+(``Settings.shard_samples``), the worker computes the FOSM part and the plan once
+(``statistics.prepare_montecarlo``) and ``split`` stores them with one queued shard per range of
+blocks, in the transaction that drops the run's lease.  Any worker then claims shards (lease,
+token, heartbeat and reaper as for runs; every claim is a ``run_executions`` row naming the
+shard) and publishes each shard's ``Partial`` as exact JSON.
+
+Settling.  Every transaction that changes a shard's state first locks the parent run, then
+updates the shard, then ``_settle``s the parent from the shard counts it now reads: all shards
+succeeded -> merge the partials, ``finalize`` and write the result; a shard failed -> fail the run
+and cancel its queued shards; cancel requested -> cancel queued shards and, once none runs,
+cancel the run; otherwise record progress (shards succeeded / shards).  Because the lock
+serialises these transactions per run and each reads the counts after the earlier ones
+committed, exactly one of them - the one that records the last partial - sees every shard
+succeeded: two workers finishing the last two shards at once can neither both reduce nor both
+skip.  The result is also written conditionally on the run still running without a lease.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import secrets
+from dataclasses import dataclass, field
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from sepengine import statistics
+from sepengine.analysis import AnalysisSpec
+from sepengine.case import SeparationCase
+
+from .db import Database
+from .models import McPlan
+from .repositories import CaseRepository, Claim, RunRepository
+from .services import LeaseLost, denormalised, utcnow
+from .settings import Settings
+from .shard_repository import ExpiredShard, ShardClaim, ShardRepository
+
+
+def shard_blocks(settings: Settings) -> int:
+    """Blocks per shard: ``shard_samples`` rounded up to whole blocks (blocks are the unit of
+    random streams and of reduction, so a shard boundary can only fall between blocks)."""
+    return -(-settings.shard_samples // statistics.BLOCK_SIZE)
+
+
+def shard_ranges(samples: int, settings: Settings) -> list[tuple[int, int]]:
+    """The [start, stop) block ranges of a run of ``samples`` samples, in block order."""
+    blocks = -(-samples // statistics.BLOCK_SIZE)
+    size = shard_blocks(settings)
+    return [(a, min(a + size, blocks)) for a in range(0, blocks, size)]
+
+
+def is_sharded(spec: AnalysisSpec, settings: Settings) -> bool:
+    """A Monte Carlo run of more than one shard is split; anything else runs in one claim."""
+    return spec.method == "montecarlo" and len(shard_ranges(spec.samples, settings)) > 1
+
+
+@dataclass(frozen=True)
+class ShardReapReport:
+    requeued: list[int] = field(default_factory=list)
+    failed: list[int] = field(default_factory=list)
+    cancelled: list[int] = field(default_factory=list)
+
+
+class ShardQueue:
+    """What workers do with shards: split a claimed run, claim, heartbeat, publish, release, reap."""
+
+    def __init__(self, db: Database, settings: Settings) -> None:
+        self.db = db
+        self.settings = settings
+
+    def _expiry(self, now: dt.datetime) -> dt.datetime:
+        return now + dt.timedelta(seconds=self.settings.lease_seconds)
+
+    def split(self, claim: Claim, setup: statistics.MonteCarloSetup) -> str:
+        """Store the planned run's FOSM part and plan and queue its shards.  Returns ``sharded``;
+        ``cancelled`` when a cancel arrived while the FOSM was computed (nothing is queued, the
+        run ends cancelled); ``lost`` (nothing stored) when the run's lease was lost meanwhile."""
+        ranges = shard_ranges(setup.plan.samples, self.settings)
+        now = utcnow()
+        plan = McPlan(run_id=claim.run_id, seed=setup.plan.seed, block_size=setup.plan.block_size,
+                      shards=len(ranges), edges=statistics.array_to_json(setup.plan.edges), head=setup.head,
+                      fosm_ok=setup.fosm_ok, created_at=now)
+        with self.db.write() as s:
+            runs = RunRepository(s)
+            parent = ShardRepository(s).lock_run(claim.run_id)
+            if parent is not None and parent.cancel_requested:
+                ok = runs.finish(claim.run_id, claim.token, now, status="cancelled", values={})
+                runs.close_execution(claim.token, now, "cancelled" if ok else "stale")
+                return "cancelled" if ok else "lost"
+            ok = ShardRepository(s).split(claim.run_id, claim.token, plan, ranges)
+            runs.close_execution(
+                claim.token, now, "sharded" if ok else "stale",
+                f"split into {len(ranges)} shards of up to {shard_blocks(self.settings)} blocks" if ok
+                else "the lease had been lost; the plan was discarded")
+        return "sharded" if ok else "lost"
+
+    def claim(self, worker_id: str) -> ShardClaim | None:
+        now = utcnow()
+        with self.db.write() as s:
+            return ShardRepository(s).claim(worker_id, secrets.token_hex(16), now, self._expiry(now))
+
+    def heartbeat(self, claim: ShardClaim) -> bool:
+        """Extend the shard's lease; returns whether the shard should stop; raises LeaseLost."""
+        with self.db.write() as s:
+            stop = ShardRepository(s).extend_lease(claim.shard_id, claim.run_id, claim.token,
+                                                   self._expiry(utcnow()))
+        if stop is None:
+            raise LeaseLost(claim.run_id)
+        return stop
+
+    def succeed(self, claim: ShardClaim, part: statistics.Partial) -> str:
+        """Record the shard's partial and settle the run, in one transaction (module doc).
+        Returns ``reduced`` (this call wrote the run's result), ``succeeded`` or ``lost``."""
+        data = statistics.partial_to_json(part)
+        now = utcnow()
+        with self.db.write() as s:
+            repo = ShardRepository(s)
+            repo.lock_run(claim.run_id)
+            ok = repo.finish(claim.shard_id, claim.token, now, status="succeeded", values={"partial": data})
+            RunRepository(s).close_execution(claim.token, now, "succeeded" if ok else "stale",
+                                             None if ok else "the lease had been lost; the partial was discarded")
+            if not ok:
+                return "lost"
+            return "reduced" if self._settle(s, claim.run_id, now) else "succeeded"
+
+    def fail(self, claim: ShardClaim, code: str, message: str) -> bool:
+        """A shard's permanent failure; it fails the run (``_settle``)."""
+        now = utcnow()
+        with self.db.write() as s:
+            repo = ShardRepository(s)
+            repo.lock_run(claim.run_id)
+            ok = repo.finish(claim.shard_id, claim.token, now, status="failed",
+                             values={"error": {"code": code, "message": message}})
+            RunRepository(s).close_execution(claim.token, now, "failed" if ok else "stale", message)
+            if ok:
+                self._settle(s, claim.run_id, now)
+        return ok
+
+    def cancelled(self, claim: ShardClaim) -> bool:
+        """The shard stopped because its run was cancelled or ended."""
+        now = utcnow()
+        with self.db.write() as s:
+            repo = ShardRepository(s)
+            repo.lock_run(claim.run_id)
+            ok = repo.finish(claim.shard_id, claim.token, now, status="cancelled", values={})
+            RunRepository(s).close_execution(claim.token, now, "cancelled" if ok else "stale")
+            if ok:
+                self._settle(s, claim.run_id, now)
+        return ok
+
+    def release(self, claim: ShardClaim) -> bool:
+        now = utcnow()
+        with self.db.write() as s:
+            ok = ShardRepository(s).release(claim.shard_id, claim.token)
+            RunRepository(s).close_execution(claim.token, now, "released", "worker stopped before finishing")
+        return ok
+
+    def reap(self) -> ShardReapReport:
+        """Expired shard leases: requeue, or fail (out of attempts: the run fails), or cancel
+        (the run was cancelled or has ended); each in its own transaction, parent lock first."""
+        now = utcnow()
+        with self.db.read() as s:
+            expired = ShardRepository(s).expired(now)
+        report = ShardReapReport()
+        for shard in expired:
+            with self.db.write() as s:
+                self._reap_one(s, shard, now, report)
+        return report
+
+    def _reap_one(self, s: Session, shard: ExpiredShard, now: dt.datetime, report: ShardReapReport) -> None:
+        repo = ShardRepository(s)
+        parent = repo.lock_run(shard.run_id)
+        if parent is None:
+            return
+        values: dict[str, Any]
+        if parent.cancel_requested or parent.status != "running":
+            values, bucket = {"status": "cancelled", "finished_at": now}, report.cancelled
+        elif shard.attempts >= self.settings.max_attempts:
+            values = {"status": "failed", "finished_at": now, "error": {
+                "code": "lease_expired",
+                "message": f"the worker running this shard stopped answering and the shard has been claimed "
+                           f"{shard.attempts} times (limit {self.settings.max_attempts}); it is not retried again"}}
+            bucket = report.failed
+        else:
+            values, bucket = {"status": "queued", "worker_id": None}, report.requeued
+        if repo.reap_one(shard, now, values):
+            bucket.append(shard.shard_id)
+            if shard.token is not None:
+                RunRepository(s).close_execution(shard.token, now, "lost", "lease expired without a heartbeat")
+            self._settle(s, shard.run_id, now)
+
+    def _settle(self, s: Session, run_id: str, now: dt.datetime) -> bool:
+        """Move the (locked) parent run on from its shards' states; True when this call wrote
+        the run's result.  Only called after this transaction changed a shard (module doc)."""
+        repo = ShardRepository(s)
+        parent = repo.lock_run(run_id)  # already held by the caller: re-reads the state under it
+        plan = repo.plan(run_id)
+        if parent is None or plan is None or parent.status != "running":
+            return False
+        counts = repo.counts(run_id)
+        if counts["succeeded"] == plan.shards:
+            result = self._reduce(s, run_id, plan)
+            return repo.finish_run(run_id, now, status="succeeded",
+                                   values={"result": result, "progress": 1.0, **denormalised(result)})
+        failed = repo.first_failure(run_id)
+        if failed is not None:
+            repo.cancel_queued(run_id, now)
+            assert failed.error is not None
+            repo.finish_run(run_id, now, status="failed", values={"error": {
+                "code": failed.error["code"],
+                "message": f"Monte Carlo shard {failed.index + 1} of {plan.shards} (blocks {failed.block_start} to "
+                           f"{failed.block_stop - 1}) failed: {failed.error['message']}"}})
+            return False
+        if parent.cancel_requested:
+            repo.cancel_split(run_id, now)
+            return False
+        repo.set_progress(run_id, counts["succeeded"] / plan.shards)
+        return False
+
+    def _reduce(self, s: Session, run_id: str, plan_row: McPlan) -> dict[str, Any]:
+        """Merge every shard's partial and finalize: the result ``statistics.analyze`` gives in
+        one process (block order fixes the float operations; tails and histograms merge exactly)."""
+        run = RunRepository(s).get(run_id)
+        assert run is not None
+        case_row = CaseRepository(s).get(run.case_id)
+        assert case_row is not None
+        spec = AnalysisSpec.model_validate(run.analysis)
+        plan = statistics.restore_plan(SeparationCase.model_validate(case_row.body), spec.samples, plan_row.seed,
+                                       spec.sampling, statistics.array_from_json(plan_row.edges), plan_row.block_size)
+        parts = [statistics.partial_from_json(p) for p in ShardRepository(s).partials(run_id)]
+        mc = statistics.finalize(plan, statistics.merge(plan, parts))
+        return statistics.montecarlo_result(plan_row.head, plan_row.fosm_ok, mc)
+
