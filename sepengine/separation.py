@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -860,6 +861,11 @@ def history_capacity(step: float, coast_over_tq: float, output_every: int, n_spr
 #: Batches smaller than this run on the calling thread (no thread launch).
 SERIAL_BELOW = 8
 
+#: prange hands out cases in blocks of this many (dynamic scheduling): a thread that is slowed
+#: (a busy core, a run of slow contact-model cases) takes fewer blocks instead of holding up the
+#: whole batch with a fixed half of it.
+PARALLEL_BLOCK = 16
+
 #: Cases per kernel call.  Inputs are converted to contiguous float64 one chunk at a time and the
 #: kernel writes straight into the caller's output arrays, so the memory of a run is its outputs
 #: plus one chunk of inputs (~20 MB); use :func:`iter_simulate` to bound the outputs too.
@@ -893,12 +899,17 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
     hist = np.empty((nb, history_rows, 25))
     hist_n = np.zeros((nb, 1), dtype=np.int64)
     chunk = max(1, int(chunk_cases))
-    for a in range(0, nb, chunk):
-        sl = slice(a, min(nb, a + chunk))
-        run = _run_batch_serial if sl.stop - sl.start < SERIAL_BELOW else _run_batch
-        run(np.ascontiguousarray(params[sl], dtype=np.float64), np.ascontiguousarray(springs[sl], dtype=np.float64),
-            np.ascontiguousarray(points[sl], dtype=np.float64), float(step), int(output_every), y0[sl], y_rel[sl],
-            y_fin[sl], times[sl], status[sl], pairs[sl], gaps[sl], flags[sl], hist[sl], hist_n[sl])
+    previous = numba.set_parallel_chunksize(PARALLEL_BLOCK)
+    try:
+        for a in range(0, nb, chunk):
+            sl = slice(a, min(nb, a + chunk))
+            run = _run_batch_serial if sl.stop - sl.start < SERIAL_BELOW else _run_batch
+            run(np.ascontiguousarray(params[sl], dtype=np.float64),
+                np.ascontiguousarray(springs[sl], dtype=np.float64),
+                np.ascontiguousarray(points[sl], dtype=np.float64), float(step), int(output_every), y0[sl],
+                y_rel[sl], y_fin[sl], times[sl], status[sl], pairs[sl], gaps[sl], flags[sl], hist[sl], hist_n[sl])
+    finally:
+        numba.set_parallel_chunksize(previous)
     return BatchResult(
         y0=y0, y_release=y_rel, y_final=y_fin, quarter_period_s=times[:, 0], release_time_s=times[:, 1],
         final_time_s=times[:, 2], status=status[:, 0], pairs=pairs, seat_opening_m=gaps,

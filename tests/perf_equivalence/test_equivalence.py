@@ -150,3 +150,12 @@ def test_stage_trig_by_addition_formulas():
         c, s = S._cos_sin_near(x0 + d, x0, math.cos(x0), math.sin(x0))
         worst = max(worst, abs(c - math.cos(x0 + d)), abs(s - math.sin(x0 + d)))
     assert worst <= 4.5e-16
+
+
+def test_parallel_block_setting_is_restored():
+    import numba
+
+    p, s, pts, step, *_ = _inputs("batch64")
+    before = numba.get_parallel_chunksize()
+    simulate(p, s, pts, step)
+    assert numba.get_parallel_chunksize() == before
