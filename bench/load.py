@@ -165,6 +165,27 @@ def start_server(db_url: str, workers: int, log: Path, ready_timeout: float) -> 
     raise SystemExit(f"server not ready after {ready_timeout:.0f} s; log: {log}")
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of ``pid`` so far (from /proc), s; 0 if it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except FileNotFoundError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def child_pids(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                    out.append(int(entry.name))
+            except (FileNotFoundError, IndexError, ValueError):
+                pass
+    return out
+
+
 def stop_server(proc: subprocess.Popen[bytes]) -> None:
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
@@ -214,8 +235,14 @@ def main(argv: list[str] | None = None) -> int:
         db_url = args.database_url or f"sqlite:///{Path(tmp) / 'load.db'}"
         log = Path(tmp) / "serve.log"
         proc, base = start_server(db_url, args.workers, log, args.ready_timeout)
+        # CPU actually obtained during the load, to tell a slow service from a starved one (this
+        # machine may be shared): the API process, its workers, and this load generator.
+        workers = child_pids(proc.pid)
+        api0, wk0, gen0 = cpu_seconds(proc.pid), sum(map(cpu_seconds, workers)), time.process_time()
         try:
             stats, wall = asyncio.run(load(base, args.clients, args.duration, args.poll_interval, args.timeout))
+            cpu = {"api": cpu_seconds(proc.pid) - api0, "workers": sum(map(cpu_seconds, workers)) - wk0,
+                   "load_generator": time.process_time() - gen0}
         finally:
             stop_server(proc)
         text = log.read_text(errors="replace")
@@ -223,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         if "Traceback" in text:
             stats.error("server traceback", text[text.index("Traceback"):][:500])
     report = summarise(stats, wall, args, db_url, locked)
+    report["cpu_s"] = cpu
     s, g, t = report["submit_ms"], report["poll_ms"], report["turnaround_s"]
     print(f"{report['database']}: {args.clients} clients x {wall:.1f} s, {args.workers} worker(s), "
           f"poll every {args.poll_interval} s, {report['cpus']} CPUs, load {report['loadavg_at_end'][0]:.1f}")
@@ -231,6 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  submit ms : p50 {s['p50']:.1f}  p90 {s['p90']:.1f}  p99 {s['p99']:.1f}  max {s['max']:.1f}  (n={s['n']})")
     print(f"  poll ms   : p50 {g['p50']:.1f}  p90 {g['p90']:.1f}  p99 {g['p99']:.1f}  max {g['max']:.1f}  (n={g['n']})")
     print(f"  submit->final s: p50 {t['p50']:.2f}  p99 {t['p99']:.2f}")
+    print("  CPU used: " + ", ".join(f"{k} {v:.1f} s ({v / wall:.0%})" for k, v in cpu.items()))
     print(f"  errors: {report['errors'] or 'none'}; 'database is locked' in server log: {locked}")
     for e in report["error_samples"]:
         print("   ", e)
