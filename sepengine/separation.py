@@ -494,40 +494,51 @@ def _rhs_w(t: float, w: np.ndarray, yo: int, ao: int, ko: int, cx: np.ndarray) -
             m1y += cx[_CX_MCOEF + 4] * c
             m1z += cx[_CX_MCOEF + 5] * c
     else:
+        # Sum the springs' forces and moments (about each CG) in CBI axes and turn the sums into
+        # body axes once: T (r x f) = (T r) x (T f), so this is the per-spring body-axis sum of
+        # eqs (16)-(17) up to rounding, with 2 instead of 24 matrix-vector products per body.
         ns = int(cx[_CX_NS])
-        c0 = ao + _AT_CB
-        c1 = ao + _N_ATT + _AT_CB
+        x0, y0, z0 = w[yo + L.X], w[yo + L.Y], w[yo + L.Z]
+        x1, y1, z1 = w[yo + 12 + L.X], w[yo + 12 + L.Y], w[yo + 12 + L.Z]
+        fcx = fcy = fcz = 0.0  # on the ongoing body; the spent body gets the opposite
+        n0x = n0y = n0z = 0.0
+        n1x = n1y = n1z = 0.0
         for j in range(ns):
             if cx[_CX_ARMS + 8 * ns + j] < 0.5:
                 continue
             ra = _CX_ARMS + 3 * j
             rb = _CX_ARMS + 3 * ns + 3 * j
-            r00, r01, r02 = cx[ra], cx[ra + 1], cx[ra + 2]
-            r10, r11, r12 = cx[rb], cx[rb + 1], cx[rb + 2]
-            ax, ay, az = _seat_w(w, yo, ao, 0, r00, r01, r02)
-            bx, by, bz = _seat_w(w, yo, ao, 1, r10, r11, r12)
+            ax, ay, az = _seat_w(w, yo, ao, 0, cx[ra], cx[ra + 1], cx[ra + 2])
+            bx, by, bz = _seat_w(w, yo, ao, 1, cx[rb], cx[rb + 1], cx[rb + 2])
             dx, dy, dz = ax - bx, ay - by, az - bz
             ln = math.sqrt(dx * dx + dy * dy + dz * dz)
             f = cx[_CX_ARMS + 6 * ns + j] * (cx[_CX_ARMS + 7 * ns + j] - ln) / ln
             fx, fy, fz = f * dx, f * dy, f * dz  # CBI force on the ongoing seat
-            bfx = w[c0 + 0] * fx + w[c0 + 1] * fy + w[c0 + 2] * fz
-            bfy = w[c0 + 3] * fx + w[c0 + 4] * fy + w[c0 + 5] * fz
-            bfz = w[c0 + 6] * fx + w[c0 + 7] * fy + w[c0 + 8] * fz
-            f0x += bfx
-            f0y += bfy
-            f0z += bfz
-            m0x += r01 * bfz - r02 * bfy
-            m0y += r02 * bfx - r00 * bfz
-            m0z += r00 * bfy - r01 * bfx
-            bfx = -(w[c1 + 0] * fx + w[c1 + 1] * fy + w[c1 + 2] * fz)
-            bfy = -(w[c1 + 3] * fx + w[c1 + 4] * fy + w[c1 + 5] * fz)
-            bfz = -(w[c1 + 6] * fx + w[c1 + 7] * fy + w[c1 + 8] * fz)
-            f1x += bfx
-            f1y += bfy
-            f1z += bfz
-            m1x += r11 * bfz - r12 * bfy
-            m1y += r12 * bfx - r10 * bfz
-            m1z += r10 * bfy - r11 * bfx
+            fcx += fx
+            fcy += fy
+            fcz += fz
+            px, py, pz = ax - x0, ay - y0, az - z0  # CBI arms
+            qx, qy, qz = bx - x1, by - y1, bz - z1
+            n0x += py * fz - pz * fy
+            n0y += pz * fx - px * fz
+            n0z += px * fy - py * fx
+            n1x -= qy * fz - qz * fy
+            n1y -= qz * fx - qx * fz
+            n1z -= qx * fy - qy * fx
+        c0 = ao + _AT_CB
+        c1 = ao + _N_ATT + _AT_CB
+        f0x += w[c0 + 0] * fcx + w[c0 + 1] * fcy + w[c0 + 2] * fcz
+        f0y += w[c0 + 3] * fcx + w[c0 + 4] * fcy + w[c0 + 5] * fcz
+        f0z += w[c0 + 6] * fcx + w[c0 + 7] * fcy + w[c0 + 8] * fcz
+        m0x += w[c0 + 0] * n0x + w[c0 + 1] * n0y + w[c0 + 2] * n0z
+        m0y += w[c0 + 3] * n0x + w[c0 + 4] * n0y + w[c0 + 5] * n0z
+        m0z += w[c0 + 6] * n0x + w[c0 + 7] * n0y + w[c0 + 8] * n0z
+        f1x -= w[c1 + 0] * fcx + w[c1 + 1] * fcy + w[c1 + 2] * fcz
+        f1y -= w[c1 + 3] * fcx + w[c1 + 4] * fcy + w[c1 + 5] * fcz
+        f1z -= w[c1 + 6] * fcx + w[c1 + 7] * fcy + w[c1 + 8] * fcz
+        m1x += w[c1 + 0] * n1x + w[c1 + 1] * n1y + w[c1 + 2] * n1z
+        m1y += w[c1 + 3] * n1x + w[c1 + 4] * n1y + w[c1 + 5] * n1z
+        m1z += w[c1 + 6] * n1x + w[c1 + 7] * n1y + w[c1 + 8] * n1z
     _body_w(w, yo, ao, ko, 0, f0x, f0y, f0z, m0x, m0y, m0z, cx)
     _body_w(w, yo, ao, ko, 1, f1x, f1y, f1z, m1x, m1y, m1z, cx)
 
