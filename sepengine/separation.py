@@ -10,6 +10,9 @@ located instant when the last spring reaches its free length for the contact mod
 for the case's coast duration with the springs off (contact springs re-engage on recontact).
 
 Units inside: SI, radians.  The kernel is pure: arrays in, arrays out.
+
+The hot path is organised for speed (see the comment above ``_att`` and docs/performance.md); its
+agreement with the straightforward original kernel is tested in tests/perf_equivalence.
 """
 
 from __future__ import annotations
