@@ -2,7 +2,9 @@
 
 ``python -m app.serve`` runs 3 workers; a killer thread repeatedly picks a random running run,
 looks up the pid of the worker holding it (the ``workers`` table), checks through /proc that the
-pid is a live worker child of the supervisor, and SIGKILLs it.  The supervisor restarts the slot;
+pid is a live worker child of the supervisor, and SIGKILLs it; this goes on until 20 kills have
+hit a worker still holding its run (checked once the process is dead; at most 30 kills, since a
+short run can finish between choice and kill).  The supervisor restarts the slot;
 the reaper requeues the run when its 2 s lease expires.  At the end every run must be terminal
 and succeeded, none lost, none with two published results (see ``support.audit`` for how that is
 read off the execution log), and every retried run's result must equal the engine's own result for
@@ -17,7 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
-from service.procs import running_server, wait_until
+from service.procs import alive, running_server, wait_until
 
 from app.db import Database
 from app.repositories import RunRepository
@@ -30,7 +32,8 @@ from .support import audit, children, holders, scan_log, sigkill
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
 RUNS = 200
-KILLS = 22  # at least 20 must land on a run being held (asserted below); each costs a restart
+LANDED = 20  # kills that must hit a worker while it holds a run
+MAX_KILLS = 30  # a kill can miss (the run finished between choosing and killing); each costs a restart
 WORKERS = 3
 # ~0.2 s per run here (mostly fixed cost; more on a loaded machine): long enough that a kill
 # often lands mid-computation, short enough that 200 runs plus ~25 worker restarts (each ~2 s of
@@ -67,7 +70,8 @@ def test_soak_random_worker_kills(db_url: str, db: Database, backend: str, tmp_p
     rng = random.Random(20261214)
     case = _case().model_dump(mode="json")
     t0 = time.monotonic()
-    kills: list[tuple[int, str]] = []  # (pid, run id it held)
+    kills: list[tuple[int, str]] = []  # (pid, run id it held when chosen)
+    landed: list[tuple[int, str]] = []  # the kills that found the worker still holding that run
     with running_server(db_url, tmp_path, workers=WORKERS, extra_env=ENV) as srv, srv.client() as c:
         ids = {}
         for seed in range(RUNS):
@@ -79,16 +83,21 @@ def test_soak_random_worker_kills(db_url: str, db: Database, backend: str, tmp_p
 
         def killer() -> None:
             try:
-                while not stop.is_set() and len(kills) < KILLS:
+                while not stop.is_set() and len(landed) < LANDED and len(kills) < MAX_KILLS:
                     held = holders(db)
                     live = set(children(srv.proc.pid))
                     targets = sorted((rid, pid) for rid, pid in held.items() if pid in live)
-                    # Only workers holding a run are killed, so each kill is a run interrupted
-                    # mid-flight; with none holding one (all restarting) the killer just waits.
+                    # Only workers holding a run are killed; with none holding one (all
+                    # restarting) the killer just waits.
                     if targets:
                         rid, pid = rng.choice(targets)
                         if sigkill(pid):
                             kills.append((pid, rid))
+                            # Once the process is dead its rows cannot change except by the
+                            # reaper: still running under its worker id = it died holding the run.
+                            wait_until(lambda p=pid: not alive(p), 10, interval=0.02, what=f"{pid} to die")
+                            if holders(db).get(rid) == pid:
+                                landed.append((pid, rid))
                     stop.wait(rng.uniform(0.3, 0.9))
             except BaseException as e:  # noqa: BLE001 - reported by the main thread
                 errors.append(e)
@@ -113,8 +122,10 @@ def test_soak_random_worker_kills(db_url: str, db: Database, backend: str, tmp_p
     report = audit(db, set(ids))
     assert report.problems == [], report.problems[:10]
     assert report.statuses == {"succeeded": RUNS}, report.statuses
-    assert report.outcomes["lost"] >= 20, (f"only {report.outcomes['lost']} of {len(kills)} kills landed on "
-                                           "a running run (the queue drained first?)")
+    assert len(landed) >= LANDED, f"only {len(landed)} of {len(kills)} kills hit a held run (queue drained first?)"
+    # Every landed kill loses its claim; more "lost" is possible (a heartbeat late by a whole lease
+    # on a loaded machine) and harmless, since the audit shows no second publication.
+    assert report.outcomes["lost"] >= len(landed), (report.outcomes, len(landed))
     restarts = len(scan_log(log, ("; restarting",)))
     assert restarts >= len(kills), f"{restarts} restarts for {len(kills)} kills"
     bad = scan_log(log, ("Traceback", "database is locked", "deadlock"))
@@ -125,7 +136,7 @@ def test_soak_random_worker_kills(db_url: str, db: Database, backend: str, tmp_p
         retried = {r.id: r.result for r in repo.get_many(list(ids)).values() if r.attempts > 1}
     for run_id, result in retried.items():
         assert result == _engine_result(ids[run_id]), f"retried run {run_id} published a different result"
-    print(f"\nSOAK {backend}: runs {report.runs}, kills {len(kills)} (landed mid-run: "
-          f"{report.outcomes['lost']}), retries {report.retries}, retried runs {len(retried)}, "
+    print(f"\nSOAK {backend}: runs {report.runs}, kills {len(kills)} (holding a run: {len(landed)}), "
+          f"lost claims {report.outcomes['lost']}, retries {report.retries}, retried runs {len(retried)}, "
           f"executions {dict(report.outcomes)}, restarts {restarts}, wall {wall:.1f} s, "
           f"failures {report.statuses.get('failed', 0)}, problems {len(report.problems)}")
