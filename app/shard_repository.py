@@ -168,11 +168,10 @@ class ShardRepository:
         return self.s.scalars(select(McShard).where(McShard.run_id == run_id, McShard.status == "failed")
                               .order_by(McShard.index).limit(1)).first()
 
-    def cancel_queued(self, run_id: str, now: dt.datetime) -> int:
-        """Cancel the run's shards no worker holds, so they never start; returns how many."""
-        res = self.s.execute(update(McShard).where(McShard.run_id == run_id, McShard.status == "queued")
-                             .values(status="cancelled", finished_at=now))
-        return _rowcount(res)
+    def cancel_queued(self, run_id: str, now: dt.datetime) -> None:
+        """Cancel the run's shards no worker holds, so they never start."""
+        self.s.execute(update(McShard).where(McShard.run_id == run_id, McShard.status == "queued")
+                       .values(status="cancelled", finished_at=now))
 
     def cancel_split(self, run_id: str, now: dt.datetime) -> None:
         """A cancel of a split run (the caller holds its lock and set ``cancel_requested``):

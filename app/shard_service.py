@@ -22,6 +22,7 @@ skip.  The result is also written conditionally on the run still running without
 from __future__ import annotations
 
 import datetime as dt
+import logging
 import secrets
 from dataclasses import dataclass, field
 from typing import Any
@@ -38,6 +39,8 @@ from .repositories import CaseRepository, Claim, RunRepository
 from .services import LeaseLost, denormalised, utcnow
 from .settings import Settings
 from .shard_repository import ExpiredShard, ShardClaim, ShardRepository
+
+log = logging.getLogger("app.shard_service")
 
 
 def shard_blocks(settings: Settings) -> int:
@@ -85,13 +88,13 @@ class ShardQueue:
                       shards=len(ranges), edges=statistics.array_to_json(setup.plan.edges), head=setup.head,
                       fosm_ok=setup.fosm_ok, created_at=now)
         with self.db.write() as s:
-            runs = RunRepository(s)
-            parent = ShardRepository(s).lock_run(claim.run_id)
+            runs, repo = RunRepository(s), ShardRepository(s)
+            parent = repo.lock_run(claim.run_id)
             if parent is not None and parent.cancel_requested:
                 ok = runs.finish(claim.run_id, claim.token, now, status="cancelled", values={})
                 runs.close_execution(claim.token, now, "cancelled" if ok else "stale")
                 return "cancelled" if ok else "lost"
-            ok = ShardRepository(s).split(claim.run_id, claim.token, plan, ranges)
+            ok = repo.split(claim.run_id, claim.token, plan, ranges)
             runs.close_execution(
                 claim.token, now, "sharded" if ok else "stale",
                 f"split into {len(ranges)} shards of up to {shard_blocks(self.settings)} blocks" if ok
@@ -203,7 +206,13 @@ class ShardQueue:
             return False
         counts = repo.counts(run_id)
         if counts["succeeded"] == plan.shards:
-            result = self._reduce(s, run_id, plan)
+            try:
+                result = self._reduce(s, run_id, plan)
+            except Exception as e:  # noqa: BLE001 - an engine error in the reduction ends the run, once
+                log.exception("run %s: reducing the shards failed", run_id)
+                repo.finish_run(run_id, now, status="failed", values={"error": {
+                    "code": "engine_error", "message": f"Monte Carlo reduction failed: {type(e).__name__}: {e}"}})
+                return False
             return repo.finish_run(run_id, now, status="succeeded",
                                    values={"result": result, "progress": 1.0, **denormalised(result)})
         failed = repo.first_failure(run_id)

@@ -72,7 +72,7 @@ def _submit_and_split(database: Database, settings: Settings, spec: AnalysisSpec
 
 
 def _claim_all(shards: ShardQueue) -> list[ShardClaim]:
-    claims = []
+    claims: list[ShardClaim] = []
     while (c := shards.claim(f"worker-{len(claims)}")) is not None:
         claims.append(c)
     return claims
@@ -110,7 +110,12 @@ def test_sharded_result_is_bit_identical_in_any_finishing_order(
     settings = _with_shards(settings, shard_samples)
     fosm_calls: list[int] = []
     real_fosm = statistics.engine_fosm
-    monkeypatch.setattr(statistics, "engine_fosm", lambda *a, **k: fosm_calls.append(1) or real_fosm(*a, **k))
+
+    def counted_fosm(*a: Any, **k: Any) -> statistics.EngineFosm:
+        fosm_calls.append(1)
+        return real_fosm(*a, **k)
+
+    monkeypatch.setattr(statistics, "engine_fosm", counted_fosm)
 
     run_id = _submit_and_split(database, settings)
     shards = ShardQueue(database, settings)
@@ -201,7 +206,7 @@ def test_concurrent_last_shards_without_a_holder(database: Database, settings: S
     work = []
     for _ in range(5):
         run_id = _submit_and_split(database, settings)
-        claims = [c for c in _claim_all(shards)]
+        claims = _claim_all(shards)
         assert len(claims) == 2
         work.append((run_id, [(c, _partial(c)) for c in claims]))
     barrier = threading.Barrier(2)
@@ -279,6 +284,25 @@ def test_failed_shard_fails_the_run_with_a_clear_error(database: Database, setti
     monkeypatch.undo()
     assert execute_shard(shards, first, settings, threading.Event()) == "cancelled"
     assert _run(database, run_id).status == "failed"
+
+
+def test_reduction_error_fails_the_run_once(database: Database, settings: Settings,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    settings = _with_shards(settings, 12288)
+    run_id = _submit_and_split(database, settings)
+    shards = ShardQueue(database, settings)
+    claims = _claim_all(shards)
+
+    def broken(*_a: Any, **_k: Any) -> dict[str, Any]:
+        raise ValueError("order statistic 7 of 9 is outside the kept tails")
+
+    monkeypatch.setattr(statistics, "finalize", broken)
+    assert [execute_shard(shards, c, settings, threading.Event()) for c in claims] == ["succeeded", "succeeded"]
+    run = _run(database, run_id)
+    assert run.status == "failed" and run.result is None
+    assert run.error == {"code": "engine_error", "message": "Monte Carlo reduction failed: ValueError: "
+                                                            "order statistic 7 of 9 is outside the kept tails"}
+    assert _shard_statuses(database, run_id) == ["succeeded", "succeeded"]
 
 
 def test_lost_shard_is_retried_then_fails_the_run(database: Database, settings: Settings,
