@@ -261,6 +261,32 @@ def test_cancel_stops_queued_and_running_shards(database: Database, settings: Se
     assert set(_shard_statuses(database, idle)) == {"cancelled"}
 
 
+def test_cancel_while_planning_queues_no_shard(database: Database, settings: Settings) -> None:
+    settings = _with_shards(settings, 4096)
+    out, _ = RunService(database, settings).submit(RunCreate(case=_case(), analysis=_spec()))
+    queue = QueueService(database, settings)
+    claim = queue.claim("planner")
+    assert claim is not None
+    assert RunService(database, settings).cancel(out.id).status == "running"  # the planner holds it
+    assert execute(queue, claim, settings, threading.Event()) == "cancelled"
+    assert _run(database, out.id).status == "cancelled"
+    assert _shard_statuses(database, out.id) == []
+
+
+def test_stopping_worker_releases_its_shard(database: Database, settings: Settings) -> None:
+    settings = _with_shards(settings, 8192)
+    run_id = _submit_and_split(database, settings)
+    shards = ShardQueue(database, settings)
+    claim = shards.claim("w1")
+    assert claim is not None
+    stop = threading.Event()
+    stop.set()
+    assert execute_shard(shards, claim, settings, stop) == "released"
+    assert _shard_statuses(database, run_id) == ["queued"] * 3
+    again = shards.claim("w2")
+    assert again is not None and again.shard_id == claim.shard_id and again.attempt == 1  # not counted
+
+
 def test_failed_shard_fails_the_run_with_a_clear_error(database: Database, settings: Settings,
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
     settings = _with_shards(settings, 8192)
