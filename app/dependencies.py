@@ -1,14 +1,25 @@
-"""FastAPI dependencies: the services built once per app in ``create_app`` (``app.state``)."""
+"""FastAPI dependencies: the services built once per app in ``create_app`` (``app.state``).
+
+``services`` and ``caller_ui`` hand routes those services *bound to the authenticated caller*, so
+authentication (401) and ownership (another key's case or run is not found) hold for every route
+that reads or writes cases and runs, without each router repeating the rule.  ``create_app`` binds
+``ui_service`` to ``caller_ui`` too (``dependency_overrides``), so a route written against the
+plain ``ui_service`` is scoped as well.  Only the probes use ``app_services``, unauthenticated."""
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from dataclasses import dataclass
+from typing import Annotated
 
-from fastapi import Request
+from fastapi import Depends, Request
 
+from .auth import Caller, KeyService
 from .db import Database
 from .services import CaseService, HealthService, RunService
 from .settings import Settings
+from .ui_service import UiService, ui_service
 
 
 @dataclass(frozen=True)
@@ -18,8 +29,25 @@ class Services:
     cases: CaseService
     runs: RunService
     health: HealthService
+    keys: KeyService
 
 
-def services(request: Request) -> Services:
+def app_services(request: Request) -> Services:
+    """The app's services, not bound to any caller (health probes only)."""
     svc: Services = request.app.state.services
     return svc
+
+
+def services(svc: Annotated[Services, Depends(app_services)], viewer: Caller) -> Services:
+    """The app's services acting for the caller (401 without a valid key when one is required)."""
+    return dataclasses.replace(svc, cases=svc.cases.as_viewer(viewer), runs=svc.runs.as_viewer(viewer))
+
+
+def caller_ui(request: Request, viewer: Caller) -> UiService:
+    """The UI service acting for the caller.  It shares the app's plot cache, which is safe because
+    every plot is looked up only after its run was read (and so its visibility checked).  Calls
+    ``ui_service`` directly, not as a dependency, because ``ui_service`` is overridden by this."""
+    ui = ui_service(request)
+    bound = copy.copy(ui)  # a copy, not UiService(..., cache=): an empty cache is falsy there
+    bound.runs, bound.cases = ui.runs.as_viewer(viewer), ui.cases.as_viewer(viewer)
+    return bound

@@ -5,18 +5,21 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 
 from sepengine import __version__
 
 from . import problems, ui
+from .auth import KeyService, authenticate
 from .db import Database
-from .dependencies import Services
+from .dependencies import Services, caller_ui
 from .middleware import BodySizeLimit
 from .routers import cases, health, plots, reports, runs
 from .services import CaseService, HealthService, RunService
 from .settings import Settings
+from .ui_service import ui_service
 
 DESCRIPTION = """Separation-dynamics analyses (Jeyakumar & Nageswara Rao 2006) as a service.
 
@@ -40,16 +43,33 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
 
     app = FastAPI(title="sepengine", version=__version__, description=DESCRIPTION, lifespan=lifespan)
     app.state.services = Services(settings=settings, db=db, cases=CaseService(db), runs=RunService(db, settings),
-                                  health=HealthService(db, settings))
+                                  health=HealthService(db, settings), keys=KeyService(db))
     problems.install(app)
-    app.include_router(health.router)
-    app.include_router(cases.router)
-    app.include_router(runs.router)
-    app.include_router(plots.router)
-    app.include_router(reports.router)
-    app.include_router(ui.router)
+    app.include_router(health.router)  # probes stay open: orchestrators call them without a key
+    # Every other router authenticates even where a route forgets to ask for the caller.
+    for router in (cases.router, runs.router, plots.router, reports.router, ui.router):
+        app.include_router(router, dependencies=[Depends(authenticate)], responses=problems.responses(401))
+    app.dependency_overrides[ui_service] = caller_ui  # see app.dependencies
+    _document_optional_auth(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     return app
+
+
+def _document_optional_auth(app: FastAPI) -> None:
+    """Each authenticated operation documents "bearer key, or none": a key is required except
+    while the service listens on loopback and no key exists (``app.auth``), so the OpenAPI
+    document must not claim that a request without one is always refused."""
+    generate = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        schema = generate()  # built once and cached by FastAPI; the edit below is idempotent
+        for item in schema.get("paths", {}).values():
+            for op in item.values():
+                if isinstance(op, dict) and op.get("security") and {} not in op["security"]:
+                    op["security"].append({})
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def __getattr__(name: str) -> FastAPI:

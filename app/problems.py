@@ -60,6 +60,15 @@ class Problem(Exception):
         self.headers = headers
 
 
+class Unauthorized(Problem):
+    """No valid API key.  The challenge header tells clients which scheme to use (RFC 6750)."""
+
+    status, type_name, title = 401, "unauthorized", "Authentication required"
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(detail, headers={"WWW-Authenticate": 'Bearer realm="sepengine"'})
+
+
 class NotFound(Problem):
     status, type_name, title = 404, "not-found", "Resource not found"
 
@@ -172,6 +181,7 @@ _HTTP_TITLES = {400: "Bad request", 404: "Resource not found", 405: "Method not 
 
 _RESPONSE_DESCRIPTIONS = {
     400: "Malformed request (e.g. a body that cannot be parsed)",
+    401: "No valid API key (send Authorization: Bearer <key>)",
     404: "Not found",
     409: "Conflict",
     413: "Body too large",

@@ -14,15 +14,29 @@ from collections.abc import Collection
 from dataclasses import dataclass
 from typing import Any, cast
 
-from sqlalchemy import ColumnElement, CursorResult, Result, and_, func, or_, select, update
+from sqlalchemy import (
+    ColumnElement,
+    CursorResult,
+    Result,
+    and_,
+    func,
+    or_,
+    select,
+    update,
+)
 from sqlalchemy.orm import InstrumentedAttribute, Session
 
-from .models import Case, Run, RunExecution, RunTimeseries, Worker
+from .models import ApiKey, Case, Run, RunExecution, RunTimeseries, Worker
 
 
 def _rowcount(result: Result[Any]) -> int:
     """Rows matched by an UPDATE (a CursorResult at run time; typed as the general Result)."""
     return cast(CursorResult[Any], result).rowcount
+
+
+def _owned(col: InstrumentedAttribute[str | None], only_owner: str | None) -> list[ColumnElement[bool]]:
+    """The visibility condition: rows of ``only_owner``, or no condition when it is None (admin)."""
+    return [] if only_owner is None else [col == only_owner]
 
 
 @dataclass(frozen=True)
@@ -51,20 +65,24 @@ class CaseRepository:
         self.s.add(case)
         self.s.flush()
 
-    def get(self, case_id: str) -> Case | None:
-        return self.s.get(Case, case_id)
+    def get(self, case_id: str, only_owner: str | None = None) -> Case | None:
+        """The case, if it exists and is visible (``only_owner``: see ``_owned``)."""
+        return self.s.scalars(select(Case).where(Case.id == case_id, *_owned(Case.owner_id, only_owner))).first()
 
     def get_many(self, ids: Collection[str]) -> dict[str, Case]:
         rows = self.s.scalars(select(Case).where(Case.id.in_(list(ids))))
         return {c.id: c for c in rows}
 
-    def find_by_hash(self, content_hash: str) -> Case | None:
+    def find_by_hash(self, content_hash: str, owner_id: str | None) -> Case | None:
+        """The oldest case with this content stored by exactly this owner (an inline case is never
+        deduplicated into another owner's case, which its submitter could not then read)."""
+        owner = Case.owner_id.is_(None) if owner_id is None else Case.owner_id == owner_id
         return self.s.scalars(
-            select(Case).where(Case.content_hash == content_hash).order_by(Case.created_at, Case.id).limit(1)
+            select(Case).where(Case.content_hash == content_hash, owner).order_by(Case.created_at, Case.id).limit(1)
         ).first()
 
-    def page(self, limit: int, after: tuple[dt.datetime, str] | None) -> list[Case]:
-        q = select(Case)
+    def page(self, limit: int, after: tuple[dt.datetime, str] | None, only_owner: str | None = None) -> list[Case]:
+        q = select(Case).where(*_owned(Case.owner_id, only_owner))
         if after is not None:
             q = q.where(or_(Case.created_at > after[0], and_(Case.created_at == after[0], Case.id > after[1])))
         return list(self.s.scalars(q.order_by(Case.created_at, Case.id).limit(limit)))
@@ -89,6 +107,8 @@ class RunFilter:
     created_before: dt.datetime | None = None
     #: (column name, ">" or "<", value) thresholds on the denormalised result columns.
     thresholds: tuple[tuple[str, str, float], ...] = ()
+    #: Only runs of this owner (a non-admin key); None: every owner's.
+    only_owner: str | None = None
 
 
 class RunRepository:
@@ -100,14 +120,17 @@ class RunRepository:
         self.s.add(run)
         self.s.flush()
 
-    def get(self, run_id: str) -> Run | None:
-        return self.s.get(Run, run_id)
+    def get(self, run_id: str, only_owner: str | None = None) -> Run | None:
+        """The run, if it exists and is visible (``only_owner``: see ``_owned``)."""
+        return self.s.scalars(select(Run).where(Run.id == run_id, *_owned(Run.owner_id, only_owner))).first()
 
-    def get_many(self, ids: Collection[str]) -> dict[str, Run]:
-        return {r.id: r for r in self.s.scalars(select(Run).where(Run.id.in_(list(ids))))}
+    def get_many(self, ids: Collection[str], only_owner: str | None = None) -> dict[str, Run]:
+        q = select(Run).where(Run.id.in_(list(ids)), *_owned(Run.owner_id, only_owner))
+        return {r.id: r for r in self.s.scalars(q)}
 
-    def by_idempotency_key(self, key: str) -> Run | None:
-        return self.s.scalars(select(Run).where(Run.idempotency_key == key)).first()
+    def by_idempotency_key(self, scope: str, key: str) -> Run | None:
+        """The run made earlier with this Idempotency-Key by this owner (``scope``: owner id or '')."""
+        return self.s.scalars(select(Run).where(Run.idempotency_scope == scope, Run.idempotency_key == key)).first()
 
     def timeseries(self, run_id: str) -> dict[str, Any] | None:
         row = self.s.get(RunTimeseries, run_id)
@@ -122,7 +145,7 @@ class RunRepository:
     def page(self, f: RunFilter, sort: str, descending: bool, limit: int,
              after: tuple[Any, str] | None) -> list[Run]:
         col = RUN_SORT_COLUMNS[sort]
-        conds: list[ColumnElement[bool]] = []
+        conds: list[ColumnElement[bool]] = _owned(Run.owner_id, f.only_owner)
         if f.case_id is not None:
             conds.append(Run.case_id == f.case_id)
         if f.status is not None:
@@ -281,3 +304,28 @@ class WorkerRepository:
 
     def all(self) -> list[Worker]:
         return list(self.s.scalars(select(Worker).order_by(Worker.started_at)))
+
+
+class ApiKeyRepository:
+    def __init__(self, session: Session) -> None:
+        self.s = session
+
+    def add(self, key: ApiKey) -> None:
+        self.s.add(key)
+        self.s.flush()
+
+    def get(self, key_id: str) -> ApiKey | None:
+        return self.s.get(ApiKey, key_id)
+
+    def all(self) -> list[ApiKey]:
+        return list(self.s.scalars(select(ApiKey).order_by(ApiKey.created_at, ApiKey.id)))
+
+    def active_by_hash(self, key_hash: str) -> ApiKey | None:
+        return self.s.scalars(select(ApiKey).where(ApiKey.key_hash == key_hash, ApiKey.revoked_at.is_(None))).first()
+
+    def any_active(self) -> bool:
+        return self.s.scalar(select(ApiKey.id).where(ApiKey.revoked_at.is_(None)).limit(1)) is not None
+
+    def revoke(self, key_id: str, now: dt.datetime) -> None:
+        """Revoke a key (revoking twice keeps the first time)."""
+        self.s.execute(update(ApiKey).where(ApiKey.id == key_id, ApiKey.revoked_at.is_(None)).values(revoked_at=now))

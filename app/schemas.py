@@ -53,7 +53,8 @@ class RunCreate(BaseModel):
 
 
 class RunError(BaseModel):
-    code: str = Field(description="stable error code, e.g. engine_error, method_unavailable, lease_expired")
+    code: str = Field(description="stable error code, e.g. engine_error, numerical_failure (the result says "
+                      "how far it got), time_limit, invalid_case, method_unavailable, lease_expired")
     message: str = Field(description="what went wrong, for a human")
 
 

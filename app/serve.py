@@ -21,7 +21,8 @@ from types import FrameType
 
 import uvicorn
 
-from .db import upgrade_to_head
+from .auth import KeyService, is_loopback
+from .db import Database, upgrade_to_head
 from .main import create_app
 from .settings import Settings
 
@@ -101,9 +102,24 @@ class Supervisor:
             self._thread.join()
 
 
+def exposed_without_keys(settings: Settings) -> bool:
+    """Whether the API would listen beyond loopback while no API key exists: authentication would
+    be required and nobody could pass it, or (worse, were the rule different) it would be open."""
+    db = Database.connect(settings.database_url, sqlite_busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+    try:
+        return not is_loopback(settings.host) and not KeyService(db).any_active()
+    finally:
+        db.dispose()
+
+
 def serve(settings: Settings) -> int:
-    """Apply migrations, start the workers and the API; return when stopped by a signal."""
+    """Apply migrations, start the workers and the API; return when stopped by a signal.  Refuses
+    (exit 2, before binding anything) to listen on a non-loopback address while no key exists."""
     upgrade_to_head(settings.database_url)
+    if exposed_without_keys(settings):
+        log.error("refusing to listen on %s: it is not a loopback address and no API key exists; create one "
+                  "with `sepengine keys create --name NAME` or listen on 127.0.0.1", settings.host)
+        return 2
     stopping = threading.Event()
 
     def _on_signal(signum: int, _frame: FrameType | None) -> None:

@@ -7,6 +7,8 @@ run ids and tokens.  Nothing here holds a transaction open while the engine comp
 from __future__ import annotations
 
 import base64
+import copy
+import dataclasses
 import datetime as dt
 import hashlib
 import json
@@ -16,14 +18,24 @@ import uuid
 from collections.abc import Sequence
 from typing import Any
 
+from pydantic import ValidationError
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 
 from sepengine.case import SeparationCase
 
+from . import limits
+from .auth import LOCAL, Viewer
 from .db import Database, current_revision, head_revision
 from .models import Case, Run
-from .problems import Conflict, FieldError, IdempotencyMismatch, InvalidRequest, NotFound
+from .problems import (
+    Conflict,
+    FieldError,
+    IdempotencyMismatch,
+    InvalidRequest,
+    NotFound,
+    from_validation_error,
+)
 from .repositories import (
     RUN_SORT_COLUMNS,
     CaseRepository,
@@ -85,7 +97,7 @@ def decode_cursor(cursor: str, sort: str) -> tuple[Any, str]:
         key, value, last_id = json.loads(raw)
         if key != sort or not isinstance(last_id, str):
             raise ValueError("cursor was issued for another sort order")
-        if sort == "created_at":
+        if sort.lstrip("-") == "created_at":
             value = dt.datetime.fromisoformat(value)
         elif not isinstance(value, (int, float)):
             raise ValueError("bad cursor value")
@@ -97,22 +109,31 @@ def decode_cursor(cursor: str, sort: str) -> tuple[Any, str]:
 
 # -- cases -----------------------------------------------------------------------------------------
 class CaseService:
-    def __init__(self, db: Database) -> None:
+    """Cases as seen by one viewer (``as_viewer``): a key reads only the cases it stored, and
+    another key's case is "not found" rather than forbidden, so ids reveal nothing."""
+
+    def __init__(self, db: Database, viewer: Viewer = LOCAL) -> None:
         self.db = db
+        self.viewer = viewer
+
+    def as_viewer(self, viewer: Viewer) -> CaseService:
+        bound = copy.copy(self)
+        bound.viewer = viewer
+        return bound
 
     def create(self, case: SeparationCase, parent_id: str | None = None) -> CaseOut:
         with self.db.write() as s:
             repo = CaseRepository(s)
-            if parent_id is not None and repo.get(parent_id) is None:
+            if parent_id is not None and repo.get(parent_id, self.viewer.only_owner) is None:
                 raise InvalidRequest(f"parent_id: no case {parent_id}",
                                      errors=[FieldError(field="parent_id", reason="no case with this id")])
-            row = _new_case(case, parent_id)
+            row = _new_case(case, parent_id, self.viewer.key_id)
             repo.add(row)
             return _case_out(row)
 
     def get(self, case_id: str) -> CaseOut:
         with self.db.read() as s:
-            row = CaseRepository(s).get(case_id)
+            row = CaseRepository(s).get(case_id, self.viewer.only_owner)
             if row is None:
                 raise NotFound(f"no case {case_id}")
             return _case_out(row)
@@ -120,17 +141,17 @@ class CaseService:
     def list(self, limit: int, cursor: str | None) -> CasePage:
         after = decode_cursor(cursor, "created_at") if cursor else None
         with self.db.read() as s:
-            rows = CaseRepository(s).page(limit + 1, after)
+            rows = CaseRepository(s).page(limit + 1, after, self.viewer.only_owner)
             more = len(rows) > limit
             rows = rows[:limit]
             nxt = encode_cursor("created_at", rows[-1].created_at, rows[-1].id) if more and rows else None
             return CasePage(items=[CaseSummary.model_validate(r) for r in rows], next_cursor=nxt)
 
 
-def _new_case(case: SeparationCase, parent_id: str | None) -> Case:
+def _new_case(case: SeparationCase, parent_id: str | None, owner_id: str | None) -> Case:
     body = case.model_dump(mode="json")
     return Case(id=new_id(), name=case.name, parent_id=parent_id, content_hash=sha256(canonical_json(body)),
-                body=body, created_at=utcnow())
+                body=body, created_at=utcnow(), owner_id=owner_id)
 
 
 def _case_out(row: Case) -> CaseOut:
@@ -140,17 +161,23 @@ def _case_out(row: Case) -> CaseOut:
 
 # -- runs ------------------------------------------------------------------------------------------
 class RunService:
-    def __init__(self, db: Database, settings: Settings) -> None:
+    """Runs as seen by one viewer (``as_viewer``), with the same not-found rule as ``CaseService``;
+    the Idempotency-Key is scoped to the viewer's key, so two clients cannot collide on one."""
+
+    def __init__(self, db: Database, settings: Settings, viewer: Viewer = LOCAL) -> None:
         self.db = db
         self.settings = settings
+        self.viewer = viewer
+
+    def as_viewer(self, viewer: Viewer) -> RunService:
+        bound = copy.copy(self)
+        bound.viewer = viewer
+        return bound
 
     def submit(self, req: RunCreate, idempotency_key: str | None = None) -> tuple[RunOut, bool]:
         """Queue a run; returns it and whether it was created (False: an idempotent replay)."""
-        if req.analysis.samples > self.settings.max_samples and req.analysis.method == "montecarlo":
-            raise InvalidRequest(
-                f"analysis.samples: at most {self.settings.max_samples} samples per run",
-                errors=[FieldError(field="analysis.samples",
-                                   reason=f"at most {self.settings.max_samples} samples per run")])
+        if req.case is not None:
+            limits.check_run(req.case, req.analysis, self.settings, "case")
         request_hash = sha256(canonical_json(req.model_dump(mode="json")))
         try:
             return self._submit(req, idempotency_key, request_hash)
@@ -163,24 +190,26 @@ class RunService:
     def _submit(self, req: RunCreate, key: str | None, request_hash: str) -> tuple[RunOut, bool]:
         with self.db.write() as s:
             runs, cases = RunRepository(s), CaseRepository(s)
+            scope = self.viewer.key_id or ""
             if key is not None:
-                existing = runs.by_idempotency_key(key)
+                existing = runs.by_idempotency_key(scope, key)
                 if existing is not None:
                     if existing.request_hash != request_hash:
                         raise IdempotencyMismatch(
                             "this Idempotency-Key was used for a different request body; use a new key")
                     return _run_out(existing), False
             if req.case_id is not None:
-                case = cases.get(req.case_id)
+                case = cases.get(req.case_id, self.viewer.only_owner)
                 if case is None:
                     raise InvalidRequest(f"case_id: no case {req.case_id}",
                                          errors=[FieldError(field="case_id", reason="no case with this id")])
+                limits.check_run(_revalidated(case), req.analysis, self.settings, "case_id")
             else:
                 assert req.case is not None
                 body = req.case.model_dump(mode="json")
-                case = cases.find_by_hash(sha256(canonical_json(body)))
+                case = cases.find_by_hash(sha256(canonical_json(body)), self.viewer.key_id)
                 if case is None:
-                    case = _new_case(req.case, None)
+                    case = _new_case(req.case, None, self.viewer.key_id)
                     cases.add(case)
             spec = req.analysis
             if spec.method == "montecarlo" and spec.seed is None:
@@ -188,13 +217,14 @@ class RunService:
                 spec = spec.model_copy(update={"seed": secrets.randbelow(2**63)})
             run = Run(id=new_id(), case_id=case.id, method=spec.method, analysis=spec.model_dump(mode="json"),
                       status="queued", progress=0.0, cancel_requested=False, attempts=0,
-                      created_at=utcnow(), idempotency_key=key, request_hash=request_hash if key else None)
+                      created_at=utcnow(), idempotency_key=key, request_hash=request_hash if key else None,
+                      owner_id=self.viewer.key_id, idempotency_scope=scope)
             runs.add(run)
             return _run_out(run), True
 
     def get(self, run_id: str) -> RunOut:
         with self.db.read() as s:
-            run = RunRepository(s).get(run_id)
+            run = RunRepository(s).get(run_id, self.viewer.only_owner)
             if run is None:
                 raise NotFound(f"no run {run_id}")
             return _run_out(run)
@@ -202,7 +232,7 @@ class RunService:
     def timeseries(self, run_id: str) -> dict[str, list[float]]:
         with self.db.read() as s:
             repo = RunRepository(s)
-            run = repo.get(run_id)
+            run = repo.get(run_id, self.viewer.only_owner)
             if run is None:
                 raise NotFound(f"no run {run_id}")
             if run.status != "succeeded":
@@ -216,11 +246,12 @@ class RunService:
     def cancel(self, run_id: str) -> RunOut:
         with self.db.write() as s:
             repo = RunRepository(s)
-            if not repo.cancel_queued(run_id, utcnow()) and repo.request_cancel_running(run_id):
-                ShardRepository(s).cancel_split(run_id, utcnow())  # a split Monte Carlo run: its shards
-            run = repo.get(run_id)
+            run = repo.get(run_id, self.viewer.only_owner)
             if run is None:
                 raise NotFound(f"no run {run_id}")
+            if not repo.cancel_queued(run_id, utcnow()) and repo.request_cancel_running(run_id):
+                ShardRepository(s).cancel_split(run_id, utcnow())  # a split Monte Carlo run: its shards
+            s.refresh(run)  # the UPDATEs above bypassed the loaded object
             if run.status in ("succeeded", "failed"):
                 raise Conflict(f"run {run_id} already {run.status}; it cannot be cancelled")
             return _run_out(run)
@@ -233,6 +264,7 @@ class RunService:
                 field="sort", reason=f"one of {', '.join(RUN_SORT_COLUMNS)}, optionally prefixed with -")])
         after = decode_cursor(cursor, sort) if cursor else None
         with self.db.read() as s:
+            f = dataclasses.replace(f, only_owner=self.viewer.only_owner)
             rows = RunRepository(s).page(f, key, descending, limit + 1, after)
             more = len(rows) > limit
             rows = rows[:limit]
@@ -246,7 +278,7 @@ class RunService:
             raise InvalidRequest(f"run_id: give between 2 and {MAX_COMPARE} run ids",
                                  errors=[FieldError(field="run_id", reason=f"2 to {MAX_COMPARE} values")])
         with self.db.read() as s:
-            runs = RunRepository(s).get_many(run_ids)
+            runs = RunRepository(s).get_many(run_ids, self.viewer.only_owner)
             missing = [i for i in run_ids if i not in runs]
             if missing:
                 raise NotFound(f"no run {', '.join(missing)}")
@@ -255,6 +287,15 @@ class RunService:
             return compare_runs(
                 [CompareRun(id=r.id, case_id=r.case_id, method=r.method, status=r.status) for r in ordered],
                 [r.result for r in ordered], [cases[r.case_id].body for r in ordered])
+
+
+def _revalidated(case: Case) -> SeparationCase:
+    """A stored case checked again by the engine's model before it is run: the rules may have
+    been tightened since it was stored, and a case must pass the rules of the code that runs it."""
+    try:
+        return SeparationCase.model_validate(case.body)
+    except ValidationError as e:
+        raise from_validation_error(e, ("case",)) from e
 
 
 def _run_out(run: Run) -> RunOut:
@@ -370,17 +411,27 @@ class QueueService:
         return flag
 
     def succeed(self, claim: Claim, result: dict[str, Any]) -> bool:
-        """Publish a result; False (and nothing stored) when the lease was lost meanwhile."""
+        """Publish a result; False (and nothing stored) when the lease was lost meanwhile.
+
+        A result whose ``status`` is not ``ok`` (diverged, gimbal lock, no release...) is a
+        numerical failure: the run is *failed* with the engine's reason, and the result is kept
+        because its partial states explain the failure; the time history is served only for
+        succeeded runs, so it is not stored."""
         timeseries = result.get("timeseries")
         stored = {k: v for k, v in result.items() if k != "timeseries"}
+        numerical_ok = stored.get("status", "ok") == "ok"
+        values: dict[str, Any] = {"result": stored, "progress": 1.0, **denormalised(stored)}
+        if not numerical_ok:
+            values["error"] = {"code": "numerical_failure",
+                               "message": str(stored.get("reason") or stored.get("status"))}
+        status = "succeeded" if numerical_ok else "failed"
         now = utcnow()
         with self.db.write() as s:
             repo = RunRepository(s)
-            ok = repo.finish(claim.run_id, claim.token, now, status="succeeded",
-                             values={"result": stored, "progress": 1.0, **denormalised(stored)})
-            if ok and timeseries is not None:
+            ok = repo.finish(claim.run_id, claim.token, now, status=status, values=values)
+            if ok and numerical_ok and timeseries is not None:
                 repo.add_timeseries(claim.run_id, timeseries)
-            repo.close_execution(claim.token, now, "succeeded" if ok else "stale",
+            repo.close_execution(claim.token, now, status if ok else "stale",
                                  None if ok else "the lease had been lost; the result was discarded")
         return ok
 

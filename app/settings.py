@@ -11,6 +11,8 @@ import os
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from sepengine.nominal import MAX_HISTORY_ROWS
+
 
 def _cores() -> int:
     return os.cpu_count() or 1
@@ -31,6 +33,12 @@ class Settings(BaseSettings):
     max_samples: int = Field(1_000_000, ge=2, description="most Monte Carlo samples one run may ask for")
     shard_samples: int = Field(65_536, ge=1, description="Monte Carlo samples per shard job, rounded up to "
                                "whole 4096-sample blocks; a run of more than one shard is split across workers")
+    max_steps: int = Field(10_000_000, ge=1000,
+                           description="most RK4 steps one trajectory of a run may need (step and coast set it)")
+    max_history_rows: int = Field(MAX_HISTORY_ROWS, ge=100, le=MAX_HISTORY_ROWS,
+                                  description="most rows a nominal run's time history may hold")
+    max_run_seconds: float = Field(3600.0, gt=0.0,
+                                   description="a running run is failed at its next checkpoint after this long, s")
     lease_seconds: float = Field(30.0, gt=0.0, description="how long a claim stays valid without a heartbeat, s")
     max_attempts: int = Field(3, ge=1, description="claims of one run before a lost run is failed")
     poll_interval_s: float = Field(0.5, gt=0.0, description="idle worker's pause between claim attempts, s")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import secrets
 import signal
@@ -27,6 +28,8 @@ from collections.abc import Callable
 from types import FrameType
 from typing import Any
 
+from pydantic import ValidationError
+from sqlalchemy.engine import make_url
 from sqlalchemy.exc import OperationalError
 
 from sepengine import examples, statistics
@@ -54,14 +57,17 @@ class _Execution:
     ``heartbeat(progress)`` renews the claim's lease (a run's or a shard's), returns whether the
     work should stop (cancelled) and raises ``LeaseLost``."""
 
-    def __init__(self, heartbeat: Callable[[float | None], bool], label: str, stop_event: threading.Event) -> None:
+    def __init__(self, heartbeat: Callable[[float | None], bool], label: str, stop_event: threading.Event,
+                 max_seconds: float = math.inf) -> None:
         self.heartbeat = heartbeat
         self.label = label
         self.stop_event = stop_event
         self.cancel = threading.Event()
         self.lost = threading.Event()
         self.done = threading.Event()
+        self.timed_out = threading.Event()
         self._last_write = 0.0
+        self._deadline = time.monotonic() + max_seconds
 
     def _beat(self, progress: float | None) -> None:
         try:
@@ -71,7 +77,9 @@ class _Execution:
             self.lost.set()
 
     def should_cancel(self) -> bool:
-        return self.cancel.is_set() or self.lost.is_set() or self.stop_event.is_set()
+        if time.monotonic() > self._deadline:
+            self.timed_out.set()  # SEP_MAX_RUN_SECONDS: the run is failed, not handed back
+        return self.cancel.is_set() or self.lost.is_set() or self.stop_event.is_set() or self.timed_out.is_set()
 
     def progress(self, fraction: float) -> None:
         """The engine's checkpoint: record progress, learn about cancellation, stop if asked."""
@@ -94,7 +102,8 @@ def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: t
     """Run one claimed run to a published outcome; returns the outcome's name.  A Monte Carlo
     run of more than one shard is only planned here (FOSM and plan, once) and split into shard
     jobs (outcome ``sharded``); ``execute_shard`` runs those."""
-    ex = _Execution(lambda progress: queue.heartbeat(claim, progress), claim.run_id, stop_event)
+    ex = _Execution(lambda progress: queue.heartbeat(claim, progress), claim.run_id, stop_event,
+                    settings.max_run_seconds)
     lease = threading.Thread(target=ex.keep_lease, args=(settings.heartbeat_interval_s,),
                              name=f"lease-{claim.run_id[:8]}", daemon=True)
     lease.start()
@@ -111,11 +120,20 @@ def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: t
         except Cancelled:
             if ex.lost.is_set():
                 return "lost"
+            if ex.timed_out.is_set():
+                queue.fail(claim, "time_limit", f"the run exceeded SEP_MAX_RUN_SECONDS ({settings.max_run_seconds:g} s) "
+                           "and was stopped at its next checkpoint; ask for less work (e.g. fewer samples)")
+                return "failed"
             if ex.cancel.is_set():
                 queue.cancelled(claim)
                 return "cancelled"
             queue.release(claim)  # shutting down: another worker takes it from the start
             return "released"
+        except ValidationError as e:
+            # The stored case no longer passes the engine's models (rules tightened since it was
+            # stored): say which fields, as the API would, instead of running it.
+            queue.fail(claim, "invalid_case", f"the stored case is not valid for this engine: {e}")
+            return "failed"
         except ImportError as e:
             queue.fail(claim, "method_unavailable",
                        f"analysis method {claim.analysis.get('method')!r} is not available in this engine: {e}")
@@ -126,7 +144,9 @@ def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: t
             return "failed"
         if ex.lost.is_set():
             return "lost"
-        return "succeeded" if queue.succeed(claim, result) else "lost"
+        if not queue.succeed(claim, result):
+            return "lost"
+        return "succeeded" if result.get("status", "ok") == "ok" else "failed"  # see QueueService.succeed
     finally:
         ex.done.set()
         lease.join()
@@ -231,7 +251,8 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
         log.info("worker %s stopped before it started work", worker_id)
         return
     queue.worker_beat(worker_id, hostname, pid)
-    log.info("worker %s started on %s", worker_id, settings.database_url)
+    log.info("worker %s started on %s", worker_id,  # never the database password in a log line
+             make_url(settings.database_url).render_as_string(hide_password=True))
     last_beat = last_reap = time.monotonic()
     try:
         while not stop.is_set():

@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends
 from fastapi.responses import JSONResponse
 
-from ..dependencies import Services, services
+from ..dependencies import Services, app_services
 from ..problems import PROBLEM_JSON, TYPE_BASE
 from ..schemas import Health, Readiness
 
@@ -23,7 +23,7 @@ def healthz() -> Health:
 @router.get("/readyz", response_model=Readiness, responses={503: {
     "description": "Not ready: a problem document whose `checks` member says which check failed",
     "content": {PROBLEM_JSON: {}}}})
-def readyz(svc: Annotated[Services, Depends(services)]) -> JSONResponse:
+def readyz(svc: Annotated[Services, Depends(app_services)]) -> JSONResponse:
     """The database answers, its schema is at the code's migration head, and a worker has sent a
     heartbeat recently (unless SEP_READY_REQUIRES_WORKER=false)."""
     r = svc.health.readiness()

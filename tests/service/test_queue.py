@@ -127,19 +127,23 @@ def test_engine_errors_fail_the_run_with_a_clear_error(database: Database, setti
     assert err == {"code": "engine_error", "message": "ValueError: integration.output_every: too many rows"}
 
 
-def test_engine_failure_status_is_a_succeeded_run(database: Database, settings: Settings,
-                                                  cheap_case: dict) -> None:
-    """A numerical failure is a result (status in the result), not a failed run."""
+def test_engine_failure_status_fails_the_run_and_keeps_the_result(database: Database, settings: Settings,
+                                                                  cheap_case: dict) -> None:
+    """A numerical failure fails the run with the engine's reason; the result stays, to explain it."""
     rid = _submit(database, settings, cheap_case)
 
     def diverged(*_a: Any, progress: Any, **_k: Any) -> dict:
         progress(1.0)
         return {"case": "x", "method": "nominal", "status": "diverged", "reason": "state became NaN",
-                "metrics": {"gap_m": None}}
+                "metrics": {"gap_m": None}, "timeseries": {"t_s": [0.0]}}
 
-    assert work_one(database, settings, diverged) == (rid, "succeeded")
+    assert work_one(database, settings, diverged) == (rid, "failed")
     run = _run(database, rid)
+    assert run.status == "failed"
+    assert run.error == {"code": "numerical_failure", "message": "state became NaN"}
     assert run.result is not None and run.result["status"] == "diverged" and run.gap_m is None
+    with database.read() as s:
+        assert RunRepository(s).timeseries(rid) is None
 
 
 def test_stopping_worker_releases_its_run(database: Database, settings: Settings, cheap_case: dict) -> None:

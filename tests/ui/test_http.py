@@ -259,10 +259,8 @@ def test_runs_list_paginates(client: TestClient, seeded: Seeded) -> None:
     assert len(seen) == len(set(seen)) and sorted(seen) == _all_ids(seeded)
 
 
-@pytest.mark.xfail(reason="app.services.decode_cursor refuses the cursors it issues for sort=-created_at (the "
-                   "API's default order): the value is only parsed as a date-time for 'created_at'; the same "
-                   "422 comes from GET /v1/runs?cursor=...", strict=False)
 def test_runs_list_paginates_in_the_default_order(client: TestClient, seeded: Seeded) -> None:
+    """Regression: the cursors of the default order, -created_at, used to be refused (422)."""
     assert sorted(_walk_pages(client, "/ui/runs?limit=2")) == _all_ids(seeded)
 
 
