@@ -265,3 +265,39 @@ def test_serve_refuses_a_public_address_without_keys(tmp_path: Path) -> None:
     with socket.socket() as s:  # nothing was left listening on the port
         assert s.connect_ex(("127.0.0.1", port)) != 0
     upgrade_to_head(url)  # the refusal happened after migrating: keys can now be created
+
+
+def test_a_real_servers_log_never_shows_the_key(tmp_path: Path, cheap_case: dict) -> None:
+    """uvicorn's access log, the app's and alembic's lines of a real ``serve``, captured whole."""
+    from .procs import running_server
+
+    url = f"sqlite:///{tmp_path / 'logged.db'}"
+    upgrade_to_head(url)
+    _, key = KeyService(Database.connect(url)).create("alice")
+    with running_server(url, tmp_path, workers=0) as server, server.client() as c:
+        assert c.get("/v1/runs").status_code == 401
+        assert c.post("/v1/runs", json=_nominal(cheap_case), headers=bearer(key)).status_code == 202
+        assert c.get("/v1/runs", headers=bearer(key + "x")).status_code == 401
+        assert c.get("/v1/runs/nope", headers=bearer(key)).status_code == 404
+    log = server.log.read_text()
+    assert "POST /v1/runs" in log  # the access log was captured
+    assert key not in log and key[4:] not in log
+
+
+def test_keys_cli_creates_lists_and_revokes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sepengine.cli import main
+
+    url = f"sqlite:///{tmp_path / 'cli.db'}"
+    assert main(["keys", "create", "--name", "ci", "--admin", "--database-url", url]) == 0
+    key = capsys.readouterr().out.strip()
+    assert key.startswith("sep_")
+    assert main(["keys", "list", "--database-url", url]) == 0
+    listed = capsys.readouterr().out
+    key_id, name, scope, _created, state = listed.strip().split("\t")
+    assert (name, scope, state) == ("ci", "admin", "active") and key not in listed
+    assert main(["keys", "revoke", key_id, "--database-url", url]) == 0
+    assert main(["keys", "revoke", "no-such-id", "--database-url", url]) == 1
+    capsys.readouterr()
+    assert main(["keys", "list", "--database-url", url]) == 0
+    assert capsys.readouterr().out.strip().endswith("revoked " + KeyService(Database.connect(url)).list()[0]
+                                                     .revoked_at.isoformat())  # type: ignore[union-attr]
