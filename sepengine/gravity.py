@@ -33,7 +33,8 @@ def _potential(x: float, y: float, z: float, mu: float, re: float, j2: float, j3
     return -mu / r * (1.0 - j2 * eta ** 2 * p2 - j3 * eta ** 3 * p3 - j4 * eta ** 4 * p4)
 
 
-@njit(cache=True)
+# inline: the separation kernel calls this in its innermost loop
+@njit(cache=True, inline="always")
 def _acceleration(x: float, y: float, z: float, mu: float, re: float, j2: float, j3: float,
                   j4: float) -> tuple[float, float, float]:
     r2 = x * x + y * y + z * z

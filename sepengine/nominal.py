@@ -79,6 +79,8 @@ def run_nominal(case: SeparationCase, *, history: bool = True) -> dict[str, Any]
                 "release_m": _f(out[f"clearance.{n}.release_m"][0]),
                 "min_m": _f(out[f"clearance.{n}.min_m"][0]),
                 "min_time_s": _f(out[f"clearance.{n}.min_time_s"][0]),
+                "min_after_release_m": _f(out[f"clearance.{n}.min_after_release_m"][0]),
+                "min_after_release_time_s": _f(out[f"clearance.{n}.min_after_release_time_s"][0]),
             }
             for n in names
         },

@@ -10,7 +10,9 @@ the statistics and the comparisons:
 * ``initial_distance_m``, ``gap_m`` (d_R at spring release minus d_R at t = 0, the paper's "gap"),
   ``interface_opening_m`` (smallest increase of a spring's seat distance at release),
   ``quarter_period_s``, ``release_time_s``;
-* ``clearance.<pair>.min_m`` / ``.min_time_s`` / ``.release_m`` / ``.initial_m`` for each critical pair.
+* ``clearance.<pair>.min_m`` / ``.min_time_s`` / ``.release_m`` / ``.initial_m`` for each critical pair,
+  and ``.min_after_release_m`` / ``.min_after_release_time_s``: the smallest clearance from spring
+  release on (through the coast), where a shrinking clearance means a recontact hazard.
 """
 
 from __future__ import annotations
@@ -77,6 +79,8 @@ def outputs(params: np.ndarray, result: BatchResult, pair_names: list[str] | tup
         out[f"clearance.{name}.release_m"] = result.pairs[:, k, 1]
         out[f"clearance.{name}.min_m"] = result.pairs[:, k, 2]
         out[f"clearance.{name}.min_time_s"] = result.pairs[:, k, 3]
+        out[f"clearance.{name}.min_after_release_m"] = result.pairs[:, k, 4]
+        out[f"clearance.{name}.min_after_release_time_s"] = result.pairs[:, k, 5]
     bad = result.status != L.STATUS_OK
     if bad.any():
         for v in out.values():

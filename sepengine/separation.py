@@ -26,6 +26,7 @@ from numba import njit, prange
 
 from . import layout as L
 from .frames import _geocentric_latitude, _matmul3_into, _matmul3t_into, _t_eci_to_lpi_into, _t_lpi_to_body_into
+from .gravity import _acceleration
 from .integrator import RK4
 
 _A = RK4.a
@@ -370,32 +371,6 @@ def _pair_distance_w(w: np.ndarray, yo: int, ao: int, pt_arms: np.ndarray, k: in
 
 
 @njit(cache=True, inline='always', error_model='numpy')
-def _accel(x: float, y: float, z: float, mu: float, re: float, j2: float, j3: float,
-           j4: float) -> tuple[float, float, float]:
-    """gravity._acceleration, expression for expression (a copy so that numba inlines it here)."""
-    r2 = x * x + y * y + z * z
-    r = math.sqrt(r2)
-    inv_r = 1.0 / r
-    s = z * inv_r
-    s2 = s * s
-    e = re * inv_r
-    e2 = e * e
-    c2 = j2 * e2
-    c3 = j3 * e2 * e
-    c4 = j4 * e2 * e2
-    p2 = 0.5 * (3.0 * s2 - 1.0)
-    p3 = 0.5 * s * (5.0 * s2 - 3.0)
-    p4 = 0.125 * (35.0 * s2 * s2 - 30.0 * s2 + 3.0)
-    d2 = 3.0 * s
-    d3 = 0.5 * (15.0 * s2 - 3.0)
-    d4 = 0.5 * s * (35.0 * s2 - 15.0)
-    radial = 1.0 - (c2 * (3.0 * p2 + s * d2) + c3 * (4.0 * p3 + s * d3) + c4 * (5.0 * p4 + s * d4))
-    axial = c2 * d2 + c3 * d3 + c4 * d4
-    k = -mu / r2
-    return k * radial * x * inv_r, k * radial * y * inv_r, k * (radial * s + axial)
-
-
-@njit(cache=True, inline='always', error_model='numpy')
 def _gravity_w(t: float, w: np.ndarray, yo: int, ao: int, b: int,
                cx: np.ndarray) -> tuple[float, float, float, float, float, float]:
     """Gravity force and gradient moment on body b, body axes (eqs 7-8, 11-13)."""
@@ -410,7 +385,7 @@ def _gravity_w(t: float, w: np.ndarray, yo: int, ao: int, b: int,
     py += cx[e + 3] * x + cx[e + 4] * yy + cx[e + 5] * z
     pz += cx[e + 6] * x + cx[e + 7] * yy + cx[e + 8] * z
     mu = cx[s + _SC_MU]
-    gx, gy, gz = _accel(px, py, pz, mu, cx[s + _SC_RE], cx[s + _SC_J2], cx[s + _SC_J3], cx[s + _SC_J4])
+    gx, gy, gz = _acceleration(px, py, pz, mu, cx[s + _SC_RE], cx[s + _SC_J2], cx[s + _SC_J3], cx[s + _SC_J4])
     g = ao + _N_ATT * b + _AT_TG
     m = cx[_CX_MASS + b]
     fx = m * (w[g + 0] * gx + w[g + 1] * gy + w[g + 2] * gz)
@@ -648,6 +623,8 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
         pair_out[kk, 0] = d
         pair_out[kk, 2] = d
         pair_out[kk, 3] = 0.0
+        pair_out[kk, 4] = np.nan
+        pair_out[kk, 5] = np.nan
     nh = 0
     cap = hist.shape[0]
     if cap > 0:
@@ -766,10 +743,15 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
             if d < pair_out[kk, 2]:
                 pair_out[kk, 2] = d
                 pair_out[kk, 3] = t
+            if released and d < pair_out[kk, 4]:
+                # after release (the coast): a shrinking clearance there is a recontact hazard
+                pair_out[kk, 4] = d
+                pair_out[kk, 5] = t
         just_released = False
         if not released:
             if not contact:
-                if t >= tq * (1.0 - 1e-14):
+                # t accumulates steps: within round-off of t_q is t_q (no sliver step after it)
+                if t >= tq - 1e-6 * h:
                     t = tq
                     just_released = True
             else:
@@ -787,16 +769,22 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
                 cx[_CX_SC + _SC_PHASE] = 1.0
                 y_rel[:] = y
                 for kk in range(npts):
-                    pair_out[kk, 1] = _pair_distance_w(w, _W_Y, _W_ATY, pt_arms, kk)
+                    d = _pair_distance_w(w, _W_Y, _W_ATY, pt_arms, kk)
+                    pair_out[kk, 1] = d
+                    pair_out[kk, 4] = d
+                    pair_out[kk, 5] = t
                 if not need_g:
                     _compressions_w(w, _W_Y, _W_ATY, cx, g_new)
                     g_old[:] = g_new
                 for j in range(ns):
-                    gap_out[j] = lfree[j] - spr[j, L.S_XI] - g_new[j]
+                    # L - L0 = (L_free - g) - (L_free - xi)
+                    gap_out[j] = spr[j, L.S_XI] - g_new[j]
             elif t >= t_max:
                 status = L.STATUS_NO_RELEASE
                 break
-        done = released and t >= t_final * (1.0 - 1e-14)
+        done = released and t >= t_final - 1e-6 * h
+        if done:
+            t = t_final
         if cap > 0 and nh < cap and (nsteps % output_every == 0 or just_released or done or event):
             hist[nh, 0] = t
             hist[nh, 1:] = y
@@ -845,7 +833,8 @@ def _run_batch_serial(params, springs, points, step, output_every, y0, y_rel, y_
 class BatchResult:
     """Raw kernel output for a batch of B cases (SI units, radians).
 
-    ``pairs[:, k]`` = (initial, at release, minimum, time of minimum) distance of critical pair k;
+    ``pairs[:, k]`` = (initial, at release, minimum, time of minimum, minimum from release on, its
+    time) distance of critical pair k;
     ``seat_opening_m`` = increase of each spring's seat distance at release; ``flags`` =
     (recontact, events located, steps taken)."""
 
@@ -907,7 +896,7 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
     y_fin = np.empty((nb, 24))
     times = np.empty((nb, 3))
     status = np.zeros((nb, 1), dtype=np.int64)
-    pairs = np.empty((nb, npt, 4))
+    pairs = np.empty((nb, npt, 6))
     gaps = np.empty((nb, ns))
     flags = np.zeros((nb, 3), dtype=np.int64)
     hist = np.empty((nb, history_rows, 25))

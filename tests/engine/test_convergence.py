@@ -65,10 +65,6 @@ def test_floor_makes_zero_quantities_absolute():
     assert s["steps"][0]["errors"]["ongoing.v_z_m_s"] > 1e-12  # the axial motion has a real error
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "separation.py _run_case records the seat opening at release as lfree - xi - g = L - xi; "
-    "the documented quantity (BatchResult.seat_opening_m, results 'interface_opening_m') is the "
-    "increase of the seat distance L - L0 = xi - g.  Fix: gap_out[j] = spr[j, L.S_XI] - g_new[j]"))
 @pytest.mark.parametrize("model", ["paper", "contact"])
 def test_seat_opening_at_release_equals_stroke_in_the_symmetric_case(model):
     """Symmetric case: every seat distance grows by exactly the stroke (0.0938 m) by release."""

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sepengine.layout import COAST_S, S_STATION_M, S_STATION_S, S_XI, SPRING_MODEL, SPRING_MODEL_PAPER
 from sepengine.separation import rhs, simulate
 
 REF = Path(__file__).with_name("reference.npz")
@@ -52,26 +53,66 @@ def results():
     return out
 
 
+def _expected(name: str, field: str) -> np.ndarray:
+    """The reference value, carried over the kernel's deliberate changes since it was written:
+
+    * ``seat_opening_m`` was stored as L0 - g (a bug, docs/validation.md section 5); it is now the
+      documented increase of the seat distance, xi - g = old + xi - L0, with L0 = the seat stations'
+      difference (the seats are aligned at t = 0);
+    * ``pairs`` gained two columns (the minimum from release on, and its time): the first four are
+      the reference's."""
+    old = _data[f"{name}/{field}"]
+    if field == "seat_opening_m":
+        spr = _data[f"{name}/springs"]
+        return old + spr[:, :, S_XI] - (spr[:, :, S_STATION_S] - spr[:, :, S_STATION_M])
+    return old
+
+
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_float_outputs(results, name):
     r = results[name]
     for f in FLOAT_FIELDS:
-        _close(np.asarray(getattr(r, f), float), _data[f"{name}/{f}"], f"{name}/{f}")
+        new = np.asarray(getattr(r, f), float)
+        if f == "pairs":
+            new = new[..., :4]
+        _close(new, _expected(name, f), f"{name}/{f}")
+
+
+def _sliver(name: str) -> np.ndarray:
+    """1 where the reference kernel, having reached t_q only to round-off (t = t_q (1 - 1e-13) after
+    1/step accumulated steps), took one more sliver step of ~1e-13 t_q to land on it; the kernel now
+    takes t_q within 1e-6 of a step as reached.  Paper spring model without a coast only."""
+    p = _data[f"{name}/params"]
+    step = float(_data[f"{name}/config"][0])
+    ideal = np.ceil(1.0 / step - 1e-9)
+    paper = (p[:, SPRING_MODEL] == SPRING_MODEL_PAPER) & (p[:, COAST_S] == 0.0)
+    return np.where(paper, _data[f"{name}/steps"] - ideal, 0).astype(np.int64)
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_discrete_outputs(results, name):
     r = results[name]
     for f in INT_FIELDS:
-        np.testing.assert_array_equal(getattr(r, f), _data[f"{name}/{f}"], err_msg=f"{name}/{f}")
+        old = _data[f"{name}/{f}"]
+        if f == "steps":
+            assert set(np.unique(_sliver(name))) <= {0, 1}
+            old = old - _sliver(name)
+        np.testing.assert_array_equal(getattr(r, f), old, err_msg=f"{name}/{f}")
 
 
 @pytest.mark.parametrize("name", [n for n in SCENARIOS if f"{n}/history" in _data.files])
 def test_history(results, name):
     r = results[name]
     n_old = _data[f"{name}/history_len"]
+    old = _data[f"{name}/history"].copy()
+    for i in np.flatnonzero(_sliver(name)):
+        # the reference kept both the row just short of t_q and the sliver step's row at t_q; the
+        # kernel keeps one row at t_q (its state is the former's, to 1e-13)
+        n = int(n_old[i])
+        old[i, n - 2] = old[i, n - 1]
+        old[i, n - 1] = 0.0
+    n_old = n_old - _sliver(name)
     np.testing.assert_array_equal(r.history_len, n_old)
-    old = _data[f"{name}/history"]
     mask = np.arange(old.shape[1])[None, :] < n_old[:, None]
     _close(np.where(mask[..., None], r.history, 0.0), np.where(mask[..., None], old, 0.0), f"{name}/history")
 
@@ -95,19 +136,6 @@ def test_batch_order_and_chunking_do_not_matter():
     one = simulate(p[5:6], s[5:6], pts[5:6], step, every, rows)
     np.testing.assert_array_equal(one.y_final[0], full.y_final[5])
     np.testing.assert_array_equal(one.history[0, :one.history_len[0]], full.history[5, :full.history_len[5]])
-
-
-def test_inlined_gravity_is_gravity_acceleration():
-    """separation._accel is a copy of gravity._acceleration (so numba inlines it); they must agree
-    bit for bit, or the copy has gone stale."""
-    from sepengine import separation as S
-    from sepengine.gravity import _acceleration
-
-    rng = np.random.default_rng(1)
-    for _ in range(200):
-        x, y, z = rng.normal(size=3) * 7e6
-        args = (x, y, z, 3.986e14, 6378165.6, 1.0827e-3, -2.3e-6, -1.8e-6)
-        assert S._accel(*args) == _acceleration(*args)
 
 
 @pytest.mark.parametrize("chunk", [1, 7, 64, 1000])
