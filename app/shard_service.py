@@ -213,8 +213,12 @@ class ShardQueue:
                 repo.finish_run(run_id, now, status="failed", values={"error": {
                     "code": "engine_error", "message": f"Monte Carlo reduction failed: {type(e).__name__}: {e}"}})
                 return False
-            return repo.finish_run(run_id, now, status="succeeded",
-                                   values={"result": result, "progress": 1.0, **denormalised(result)})
+            values: dict[str, Any] = {"result": result, "progress": 1.0, **denormalised(result)}
+            if result.get("status", "ok") != "ok":  # a numerical failure, as in QueueService.succeed
+                values["error"] = {"code": "numerical_failure",
+                                   "message": str(result.get("reason") or result.get("status"))}
+            return repo.finish_run(run_id, now, status="succeeded" if "error" not in values else "failed",
+                                   values=values)
         failed = repo.first_failure(run_id)
         if failed is not None:
             repo.cancel_queued(run_id, now)

@@ -331,6 +331,24 @@ def test_reduction_error_fails_the_run_once(database: Database, settings: Settin
     assert _shard_statuses(database, run_id) == ["succeeded", "succeeded"]
 
 
+def test_numerical_failure_of_the_reduced_result_fails_the_run(database: Database, settings: Settings,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """A reduced result whose status is not ok fails the run, as an unsharded run's would, and is kept."""
+    settings = _with_shards(settings, 12288)
+    run_id = _submit_and_split(database, settings)
+    shards = ShardQueue(database, settings)
+    real = statistics.montecarlo_result
+
+    def no_sample(*a: Any, **k: Any) -> dict[str, Any]:
+        return real(*a, **k) | {"status": "failed", "reason": "Monte Carlo: no sample could be integrated"}
+
+    monkeypatch.setattr(statistics, "montecarlo_result", no_sample)
+    assert [execute_shard(shards, c, settings, threading.Event()) for c in _claim_all(shards)][-1] == "reduced"
+    run = _run(database, run_id)
+    assert run.status == "failed" and run.result is not None and run.result["status"] == "failed"
+    assert run.error == {"code": "numerical_failure", "message": "Monte Carlo: no sample could be integrated"}
+
+
 def test_lost_shard_is_retried_then_fails_the_run(database: Database, settings: Settings,
                                                   reference: dict[str, Any]) -> None:
     settings = _with_shards(settings, 8192)
