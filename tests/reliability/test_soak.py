@@ -94,10 +94,13 @@ def test_soak_random_worker_kills(db_url: str, db: Database, backend: str, tmp_p
                         if sigkill(pid):
                             kills.append((pid, rid))
                             # Once the process is dead its rows cannot change except by the
-                            # reaper: still running under its worker id = it died holding the run.
+                            # reaper: a run still running under its worker id = it died holding
+                            # it (not always the one chosen: it may have finished that and claimed
+                            # the next in between).
                             wait_until(lambda p=pid: not alive(p), 10, interval=0.02, what=f"{pid} to die")
-                            if holders(db).get(rid) == pid:
-                                landed.append((pid, rid))
+                            held_now = [r for r, p in holders(db).items() if p == pid]
+                            if held_now:
+                                landed.append((pid, held_now[0]))
                     stop.wait(rng.uniform(0.3, 0.9))
             except BaseException as e:  # noqa: BLE001 - reported by the main thread
                 errors.append(e)
