@@ -101,6 +101,11 @@ def audit(db: Database, expected_ids: set[str] | None = None) -> Audit:
     for r in runs:
         ex = by_run.get(r.id, [])
         published = sum(e.outcome == "succeeded" for e in ex)
+        # Any outcome a worker publishes (a result, a failure, a cancellation) goes through the
+        # same token-conditional UPDATE, so a run can have at most one such execution.
+        outcomes = sum(e.outcome in ("succeeded", "failed", "cancelled") for e in ex)
+        if outcomes > 1:
+            a.problems.append(f"run {r.id}: {outcomes} outcomes published by workers")
         claims = [e for e in ex if e.outcome != "released"]
         a.retries += max(0, len(claims) - 1)
         if r.case_id not in case_ids:
@@ -117,7 +122,9 @@ def audit(db: Database, expected_ids: set[str] | None = None) -> Audit:
                 a.problems.append(f"run {r.id}: succeeded without a result")
         elif published:
             a.problems.append(f"run {r.id}: {r.status} but {published} result(s) published")
-        if r.status != "succeeded" and r.result is not None:
+        # A numerical failure (diverged, no release...) keeps its result to explain itself.
+        numerical = r.status == "failed" and (r.error or {}).get("code") == "numerical_failure"
+        if r.status != "succeeded" and r.result is not None and not numerical:
             a.problems.append(f"run {r.id}: {r.status} with a result")
         if ts_counts.get(r.id, 0) > 1:
             a.problems.append(f"run {r.id}: {ts_counts[r.id]} time histories")
