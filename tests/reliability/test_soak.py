@@ -71,7 +71,7 @@ def test_soak_random_worker_kills(db_url: str, db: Database, backend: str, tmp_p
     case = _case().model_dump(mode="json")
     t0 = time.monotonic()
     kills: list[tuple[int, str]] = []  # (pid, run id it held when chosen)
-    landed: list[tuple[int, str]] = []  # the kills that found the worker still holding that run
+    landed: list[tuple[int, str]] = []  # kills whose worker died holding a run (pid, that run)
     with running_server(db_url, tmp_path, workers=WORKERS, extra_env=ENV) as srv, srv.client() as c:
         ids = {}
         for seed in range(RUNS):
