@@ -30,7 +30,7 @@ from typing import Any
 
 from pydantic import ValidationError
 from sqlalchemy.engine import make_url
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DBAPIError, OperationalError
 
 from sepengine import examples, statistics
 from sepengine.analysis import AnalysisSpec, Cancelled, run_analysis
@@ -75,6 +75,12 @@ class _Execution:
                 self.cancel.set()
         except LeaseLost:
             self.lost.set()
+        except DBAPIError as e:
+            # A beat the database could not take (a dropped connection, a lock timeout) is skipped:
+            # the lease has slack for more beats, and if the database stays away the lease expires
+            # and the reaper requeues the run, as after a crash.  Failing the run here would turn a
+            # transient fault into a permanent failure of a run whose lease was still valid.
+            log.warning("heartbeat of %s skipped: %s", self.label, type(e.orig or e).__name__)
 
     def should_cancel(self) -> bool:
         if time.monotonic() > self._deadline:

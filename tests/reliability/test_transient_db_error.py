@@ -44,10 +44,6 @@ class FlakyQueue(QueueService):
         return super().heartbeat(claim, progress)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "app/worker.py _Execution._beat catches only LeaseLost: an OperationalError from one heartbeat "
-    "propagates through the engine's progress callback and execute() publishes the run as failed "
-    "(engine_error: OperationalError) although the lease was still valid"))
 def test_one_failed_heartbeat_does_not_fail_the_run(db_url: str, db: Database) -> None:
     settings = Settings(database_url=db_url, workers=0, lease_seconds=30.0)
     case = jeyakumar2006().model_copy(deep=True)
