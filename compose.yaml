@@ -1,5 +1,7 @@
 # API and workers on separate containers sharing one PostgreSQL: the scale-out layout of
 # docs/architecture.md. `docker compose up --scale worker=4` adds worker hosts.
+# The API listens on 0.0.0.0 inside its container, so it requires API keys and refuses to start
+# without one: create the first with `docker compose run --rm api keys create --name admin --admin`.
 services:
   db:
     image: postgres:16
