@@ -31,33 +31,30 @@ def _release_line(ax, report: Report) -> None:
         ax.axvline(t_rel, color="0.5", linestyle=":", linewidth=1, label="spring release")
 
 
-def distance(report: Report, run_label: str | None = None) -> Figure:
-    ts = report["timeseries"]
+def _history(report: Report, values: list[float], label: str, ylabel: str, what: str,
+             run_label: str | None) -> Figure:
+    """One time history against time since separation, with the release instant marked."""
     fig = Figure(figsize=(7, 4.2), layout="constrained")
     ax = fig.add_subplot()
-    d0 = ts["relative_distance_m"][0]
-    ax.plot(ts["t_s"], [1e3 * (d - d0) for d in ts["relative_distance_m"]], label="d_R - d_R(0) (eq 20)")
+    ax.plot(report["timeseries"]["t_s"], values, label=label)
     _release_line(ax, report)
     ax.set_xlabel("time since separation (s)")
-    ax.set_ylabel("CG distance increase (mm)")
-    ax.set_title(_title(report, "relative distance", run_label))
+    ax.set_ylabel(ylabel)
+    ax.set_title(_title(report, what, run_label))
     ax.legend()
     ax.grid(alpha=0.3)
     return fig
+
+
+def distance(report: Report, run_label: str | None = None) -> Figure:
+    d = report["timeseries"]["relative_distance_m"]
+    return _history(report, [1e3 * (x - d[0]) for x in d], "d_R - d_R(0) (eq 20)", "CG distance increase (mm)",
+                    "relative distance", run_label)
 
 
 def velocity(report: Report, run_label: str | None = None) -> Figure:
-    ts = report["timeseries"]
-    fig = Figure(figsize=(7, 4.2), layout="constrained")
-    ax = fig.add_subplot()
-    ax.plot(ts["t_s"], ts["relative_velocity_m_s"], label="v_R (eq 19)")
-    _release_line(ax, report)
-    ax.set_xlabel("time since separation (s)")
-    ax.set_ylabel("relative velocity (m/s)")
-    ax.set_title(_title(report, "relative velocity", run_label))
-    ax.legend()
-    ax.grid(alpha=0.3)
-    return fig
+    return _history(report, report["timeseries"]["relative_velocity_m_s"], "v_R (eq 19)", "relative velocity (m/s)",
+                    "relative velocity", run_label)
 
 
 def _per_body(report: Report, names: tuple[str, ...], unit: str, what: str, run_label: str | None) -> Figure:

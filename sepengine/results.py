@@ -68,9 +68,8 @@ def outputs(params: np.ndarray, result: BatchResult, pair_names: list[str] | tup
     out["relative_distance_m"] = d_r  # eq (20)
     out["initial_distance_m"] = d_0
     out["gap_m"] = d_rel - d_0
-    enabled = np.ones_like(result.seat_opening_m, dtype=bool)
     if result.seat_opening_m.shape[1]:
-        out["interface_opening_m"] = np.min(np.where(enabled, result.seat_opening_m, np.inf), axis=1)
+        out["interface_opening_m"] = np.min(result.seat_opening_m, axis=1)
     out["quarter_period_s"] = result.quarter_period_s
     out["release_time_s"] = result.release_time_s
     out["end_time_s"] = result.final_time_s
