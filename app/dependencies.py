@@ -2,9 +2,9 @@
 
 ``services`` and ``caller_ui`` hand routes those services *bound to the authenticated caller*, so
 authentication (401) and ownership (another key's case or run is not found) hold for every route
-that reads or writes cases and runs, without each router repeating the rule.  ``create_app`` binds
-``ui_service`` to ``caller_ui`` too (``dependency_overrides``), so a route written against the
-plain ``ui_service`` is scoped as well.  Only the probes use ``app_services``, unauthenticated."""
+that reads or writes cases and runs, without each router repeating the rule.  Routes take the UI
+service through ``caller_ui``; ``create_app`` refuses to build an app in which a route depends on
+the plain, unscoped ``ui_service``.  Only the probes use ``app_services``, unauthenticated."""
 
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ def services(svc: Annotated[Services, Depends(app_services)], viewer: Caller) ->
 def caller_ui(request: Request, viewer: Caller) -> UiService:
     """The UI service acting for the caller.  It shares the app's plot cache, which is safe because
     every plot is looked up only after its run was read (and so its visibility checked).  Calls
-    ``ui_service`` directly, not as a dependency, because ``ui_service`` is overridden by this."""
+    ``ui_service`` directly, not as a dependency: no route may depend on it (``app.main``)."""
     ui = ui_service(request)
     bound = copy.copy(ui)  # a copy, not UiService(..., cache=): an empty cache is falsy there
     bound.runs, bound.cases = ui.runs.as_viewer(viewer), ui.cases.as_viewer(viewer)

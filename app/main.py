@@ -7,14 +7,15 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
-from fastapi import Depends, FastAPI
+from fastapi import APIRouter, Depends, FastAPI
+from fastapi.dependencies.models import Dependant
 
 from sepengine import __version__
 
 from . import problems, ui
 from .auth import KeyService, authenticate
 from .db import Database
-from .dependencies import Services, caller_ui
+from .dependencies import Services
 from .middleware import BodySizeLimit
 from .routers import cases, health, plots, reports, runs
 from .services import CaseService, HealthService, RunService
@@ -47,12 +48,32 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     problems.install(app)
     app.include_router(health.router)  # probes stay open: orchestrators call them without a key
     # Every other router authenticates even where a route forgets to ask for the caller.
-    for router in (cases.router, runs.router, plots.router, reports.router, ui.router):
+    authenticated = (cases.router, runs.router, plots.router, reports.router, ui.router)
+    _refuse_unscoped(authenticated)
+    for router in authenticated:
         app.include_router(router, dependencies=[Depends(authenticate)], responses=problems.responses(401))
-    app.dependency_overrides[ui_service] = caller_ui  # see app.dependencies
     _document_optional_auth(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     return app
+
+
+def _refuse_unscoped(routers: tuple[APIRouter, ...]) -> None:
+    """Refuse to build an app in which a route depends on the plain ``ui_service`` (which acts for
+    nobody in particular and would show every owner's runs) instead of ``caller_ui``.
+
+    This used to be enforced by ``app.dependency_overrides[ui_service] = caller_ui``, but FastAPI
+    rebuilds the dependency tree of *every* request from the endpoints' signatures while any
+    override is set (``inspect.signature`` per dependency, about 1 ms of CPU per request here),
+    so the rule is now checked once, when the app is built."""
+    def uses(d: Dependant) -> bool:
+        return any(sub.call is ui_service or uses(sub) for sub in d.dependencies)
+
+    for router in routers:
+        for route in router.routes:
+            dependant = getattr(route, "dependant", None)
+            if isinstance(dependant, Dependant) and uses(dependant):
+                raise RuntimeError(f"route {getattr(route, 'path', route)!r} depends on the unscoped "
+                                   "app.ui_service.ui_service; depend on app.dependencies.caller_ui instead")
 
 
 def _document_optional_auth(app: FastAPI) -> None:

@@ -17,11 +17,11 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from jinja2 import Environment, FileSystemLoader, select_autoescape
 from pydantic import ValidationError
 
-from .dependencies import Services, services
+from .dependencies import Services, caller_ui, services
 from .problems import Problem
 from .routers.runs import RunListQuery
 from .services import MAX_COMPARE
-from .ui_service import Limits, UiService, case_parameters, ui_service
+from .ui_service import Limits, UiService, case_parameters
 
 HERE = Path(__file__).resolve().parent
 CSS_PATH = HERE / "static" / "ui.css"
@@ -115,7 +115,7 @@ def runs_page(request: Request, svc: Annotated[Services, Depends(services)]) -> 
 
 
 @router.get("/ui/runs/{run_id}")
-def run_page(run_id: str, ui: Annotated[UiService, Depends(ui_service)]) -> HTMLResponse:
+def run_page(run_id: str, ui: Annotated[UiService, Depends(caller_ui)]) -> HTMLResponse:
     try:
         view = ui.run_view(run_id)
     except Problem as e:
@@ -134,7 +134,7 @@ def case_page(case_id: str, svc: Annotated[Services, Depends(services)]) -> HTML
 
 
 @router.get("/ui/compare")
-def compare_page(ui: Annotated[UiService, Depends(ui_service)],
+def compare_page(ui: Annotated[UiService, Depends(caller_ui)],
                  run_id: Annotated[list[str], Query()] = [],  # noqa: B006 - FastAPI copies defaults
                  only_diff: bool = False) -> HTMLResponse:
     ids = [i for i in dict.fromkeys(s.strip() for s in run_id) if i]  # de-duplicated, form order

@@ -8,9 +8,10 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Response
 
+from ..dependencies import caller_ui
 from ..problems import responses
 from ..services import MAX_COMPARE
-from ..ui_service import UiService, ui_service
+from ..ui_service import UiService
 
 router = APIRouter(tags=["plots"])
 
@@ -24,7 +25,7 @@ _CACHE_CONTROL = "private, max-age=86400"
 @router.get("/v1/runs/{run_id}/plots/{name}.{fmt}", response_class=Response,
             responses={**_IMAGE, **responses(404, 422)})
 def run_plot(run_id: str, name: str, fmt: Literal["png", "svg"],
-             ui: Annotated[UiService, Depends(ui_service)]) -> Response:
+             ui: Annotated[UiService, Depends(caller_ui)]) -> Response:
     """One plot of a succeeded run.  Nominal runs (with their time history): ``distance``,
     ``velocity``, ``body_rates``, ``attitude``, ``clearance``.  FOSM and Monte Carlo runs:
     ``sensitivity.<output>`` (tornado chart of variance shares); Monte Carlo runs also
@@ -40,7 +41,7 @@ def run_plot(run_id: str, name: str, fmt: Literal["png", "svg"],
 def compare_plot(
     name: str,
     fmt: Literal["png", "svg"],
-    ui: Annotated[UiService, Depends(ui_service)],
+    ui: Annotated[UiService, Depends(caller_ui)],
     run_id: Annotated[list[str], Query(min_length=2, max_length=MAX_COMPARE,
                                        description="two or more ids of succeeded nominal runs")],
 ) -> Response:

@@ -10,9 +10,10 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Query
 from fastapi.responses import HTMLResponse, PlainTextResponse
 
+from ..dependencies import caller_ui
 from ..problems import responses
 from ..ui import render_report
-from ..ui_service import Limits, UiService, ui_service
+from ..ui_service import Limits, UiService
 
 router = APIRouter(tags=["runs"])
 
@@ -22,7 +23,7 @@ router = APIRouter(tags=["runs"])
                              "content": {"text/html": {}}}, **responses(404, 422)})
 def run_report(
     run_id: str,
-    ui: Annotated[UiService, Depends(ui_service)],
+    ui: Annotated[UiService, Depends(caller_ui)],
     max_body_rate_deg_s: Annotated[float | None, Query(
         allow_inf_nan=False, description="limit on the larger body rate, deg/s (the paper's target is 2)")] = None,
     min_clearance_m: Annotated[float | None, Query(
@@ -47,7 +48,7 @@ MAX_SAMPLE_ROWS = 100_000
                        **responses(404, 422)})
 def run_samples(
     run_id: str,
-    ui: Annotated[UiService, Depends(ui_service)],
+    ui: Annotated[UiService, Depends(caller_ui)],
     offset: Annotated[int, Query(ge=0, description="first sample")] = 0,
     limit: Annotated[int, Query(ge=1, le=MAX_SAMPLE_ROWS, description="how many samples")] = 10_000,
 ) -> PlainTextResponse:
