@@ -289,12 +289,32 @@ class WorkerRepository:
         self.s = session
 
     def beat(self, worker_id: str, hostname: str, pid: int, now: dt.datetime) -> None:
+        """Record that the worker is alive.  A row the reaper had marked stopped (``reap_silent``:
+        the worker was only silent, e.g. paused or cut off from the database) is alive again."""
         w = self.s.get(Worker, worker_id)
         if w is None:
             self.s.add(Worker(id=worker_id, hostname=hostname, pid=pid, started_at=now, heartbeat_at=now))
         else:
             w.heartbeat_at = now
+            w.stopped_at = None
         self.s.flush()
+
+    def reap_silent(self, silent_since: dt.datetime, now: dt.datetime) -> list[str]:
+        """Mark stopped (``stopped_at = now``, ``heartbeat_at`` kept as the last sign of life) every
+        worker not stopped whose last heartbeat is older than ``silent_since``: a live worker beats
+        every lease/3 from a thread of its own, so a row silent for a whole lease belongs to a
+        SIGKILLed or otherwise vanished process.  So a worker is alive exactly while its row has
+        ``stopped_at IS NULL``, up to one lease plus one reap interval after its death."""
+        ids = list(self.s.scalars(select(Worker.id).where(Worker.stopped_at.is_(None),
+                                                          Worker.heartbeat_at < silent_since)))
+        if ids:
+            self.s.execute(update(Worker).where(Worker.id.in_(ids), Worker.stopped_at.is_(None),
+                                                Worker.heartbeat_at < silent_since).values(stopped_at=now))
+        return ids
+
+    def alive(self) -> list[Worker]:
+        """The workers whose row says they are alive (see ``reap_silent``)."""
+        return list(self.s.scalars(select(Worker).where(Worker.stopped_at.is_(None)).order_by(Worker.started_at)))
 
     def stopped(self, worker_id: str, now: dt.datetime) -> None:
         self.s.execute(update(Worker).where(Worker.id == worker_id).values(stopped_at=now, heartbeat_at=now))

@@ -15,6 +15,8 @@ claims it and split into shard jobs (``app.shard_service``); workers claim shard
 from __future__ import annotations
 
 import argparse
+import ctypes
+import datetime as dt
 import logging
 import math
 import os
@@ -36,9 +38,9 @@ from sepengine import examples, statistics
 from sepengine.analysis import AnalysisSpec, Cancelled, run_analysis
 from sepengine.case import SeparationCase
 
-from .db import Database, current_revision, head_revision
-from .repositories import Claim
-from .services import LeaseLost, QueueService
+from .db import Database, current_revision, head_revision, migrate_if_behind, schema_state
+from .repositories import Claim, WorkerRepository
+from .services import LeaseLost, QueueService, utcnow
 from .settings import Settings
 from .shard_repository import ShardClaim
 from .shard_service import ShardQueue, is_sharded
@@ -161,7 +163,8 @@ def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: t
 def execute_shard(shards: ShardQueue, claim: ShardClaim, settings: Settings, stop_event: threading.Event) -> str:
     """Run one claimed shard's blocks and publish its partial (``reduced`` when it was the last
     shard and its transaction wrote the run's result); returns the outcome's name."""
-    ex = _Execution(lambda _progress: shards.heartbeat(claim), f"{claim.run_id} shard {claim.index}", stop_event)
+    ex = _Execution(lambda _progress: shards.heartbeat(claim), f"{claim.run_id} shard {claim.index}", stop_event,
+                    settings.max_run_seconds)
     lease = threading.Thread(target=ex.keep_lease, args=(settings.heartbeat_interval_s,),
                              name=f"lease-{claim.run_id[:8]}-{claim.index}", daemon=True)
     lease.start()
@@ -176,6 +179,13 @@ def execute_shard(shards: ShardQueue, claim: ShardClaim, settings: Settings, sto
         except Cancelled:
             if ex.lost.is_set():
                 return "lost"
+            if ex.timed_out.is_set():
+                # Like an unsharded run: the shard fails, which fails its run with the same code
+                # (ShardQueue._settle), rather than going back to the queue to time out again.
+                shards.fail(claim, "time_limit", f"the shard exceeded SEP_MAX_RUN_SECONDS ({settings.max_run_seconds:g} s) "
+                            "and was stopped at its next checkpoint; ask for less work (e.g. fewer samples, or a "
+                            "smaller SEP_SHARD_SAMPLES)")
+                return "failed"
             if ex.cancel.is_set():
                 shards.cancelled(claim)
                 return "cancelled"
@@ -220,7 +230,12 @@ def warm_up(analyze: Analyze) -> None:
 def wait_for_schema(db: Database, url: str, stop: threading.Event, interval_s: float = 2.0) -> bool:
     """Wait until the database is reachable and migrated to the code's head.  A worker started on
     its own (``sepengine worker``, a separate container) may come up before ``serve`` has applied
-    the migrations; waiting beats crash-looping.  False if stopped first."""
+    the migrations; waiting beats crash-looping.  A database *behind* the code (empty, or migrated
+    by older code: a worker restarted after a code update while the supervisor that migrated at
+    its own start keeps running) is migrated here, under the same cross-process lock as the
+    supervisor's start-up migration (``app.db.migrate_if_behind``).  A database *ahead* of the
+    code (migrated by newer code) is never touched: the worker waits, saying so.  False if
+    stopped first."""
     head = head_revision(url)
     while not stop.is_set():
         try:
@@ -229,12 +244,76 @@ def wait_for_schema(db: Database, url: str, stop: threading.Event, interval_s: f
         except OperationalError as e:
             rev, why = None, f"database unreachable ({e.orig})"
         else:
-            why = f"database at revision {rev}, code at {head}"
-        if rev == head:
-            return True
+            state = schema_state(url, rev)
+            if state == "current":
+                return True
+            if state == "behind":
+                try:
+                    done = migrate_if_behind(url)
+                except OperationalError as e:
+                    why = f"migrating from revision {rev} to {head} failed ({e.orig})"
+                else:
+                    if done is not None:
+                        log.warning("worker migrated the database from revision %s to %s", *done)
+                    continue  # read the revision again (another process may have migrated it)
+            else:
+                why = (f"database at revision {rev}, which this code does not know (its head is {head}): "
+                       "it was migrated by newer code; this worker will not touch it and runs nothing until "
+                       "it is replaced by code of that version")
         log.warning("worker waiting for the schema: %s", why)
         stop.wait(interval_s)
     return False
+
+
+def exit_with_parent(parent_pid: int) -> bool:
+    """Ask the kernel (Linux ``prctl(PR_SET_PDEATHSIG, SIGTERM)``) to send this process SIGTERM
+    when its parent dies, so a SIGKILLed supervisor leaves no orphan computing for an hour: the
+    worker stops at its next checkpoint and hands its run back (``release``).  Then checks that the
+    parent is still ``parent_pid``: if it died before the call, no signal will ever come.  Returns
+    False if the parent is already gone.  Elsewhere (no prctl) the loop's getppid() check, between
+    two jobs, is all there is."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.prctl(1, int(signal.SIGTERM), 0, 0, 0) != 0:  # 1 = PR_SET_PDEATHSIG
+                log.warning("prctl(PR_SET_PDEATHSIG) failed: errno %d", ctypes.get_errno())
+        except (OSError, AttributeError) as e:
+            log.warning("prctl(PR_SET_PDEATHSIG) unavailable: %s", e)
+    return os.getppid() == parent_pid
+
+
+class _WorkerBeat:
+    """A thread that renews this worker's ``workers`` row every ``interval_s`` for as long as the
+    process lives, also while it computes a long job (the loop beats only between jobs): the
+    reaper takes a row silent for a lease (``SEP_LEASE_SECONDS``) for a dead worker and marks it
+    stopped (``WorkerRepository.reap_silent``)."""
+
+    def __init__(self, queue: QueueService, worker_id: str, hostname: str, pid: int, interval_s: float) -> None:
+        self.queue, self.args, self.interval_s = queue, (worker_id, hostname, pid), interval_s
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="worker-beat", daemon=True)
+
+    def _run(self) -> None:
+        while not self.done.wait(self.interval_s):
+            try:
+                self.queue.worker_beat(*self.args)
+            except DBAPIError as e:  # the database is away: skip this beat, as for a lease
+                log.warning("worker heartbeat skipped: %s", type(e.orig or e).__name__)
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.done.set()
+        self.thread.join()
+
+
+def reap_workers(db: Database, settings: Settings) -> list[str]:
+    """Mark stopped the workers whose row has not been renewed for a lease (SIGKILLed, or on a
+    host that went away); returns their ids."""
+    now = utcnow()
+    with db.write() as s:
+        return WorkerRepository(s).reap_silent(now - dt.timedelta(seconds=settings.lease_seconds), now)
 
 
 def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
@@ -246,6 +325,10 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
     shards = ShardQueue(db, settings)
     hostname, pid = socket.gethostname(), os.getpid()
     worker_id = f"{hostname}-{pid}-{secrets.token_hex(3)}"
+    if parent_pid is not None and not exit_with_parent(parent_pid):
+        db.dispose()
+        log.warning("worker %s: supervisor %d is already gone, not starting", worker_id, parent_pid)
+        return
     try:
         ready = wait_for_schema(db, settings.database_url, stop)
         if ready:
@@ -257,9 +340,11 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
         log.info("worker %s stopped before it started work", worker_id)
         return
     queue.worker_beat(worker_id, hostname, pid)
+    beat = _WorkerBeat(queue, worker_id, hostname, pid, settings.heartbeat_interval_s)
+    beat.start()
     log.info("worker %s started on %s", worker_id,  # never the database password in a log line
              make_url(settings.database_url).render_as_string(hide_password=True))
-    last_beat = last_reap = time.monotonic()
+    last_reap = time.monotonic()
     try:
         while not stop.is_set():
             if parent_pid is not None and os.getppid() != parent_pid:
@@ -276,9 +361,9 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
                 if shard_report.requeued or shard_report.failed or shard_report.cancelled:
                     log.warning("reaped expired shard leases: requeued %s, failed %s, cancelled %s",
                                 shard_report.requeued, shard_report.failed, shard_report.cancelled)
-            if now - last_beat >= settings.heartbeat_interval_s:
-                last_beat = now
-                queue.worker_beat(worker_id, hostname, pid)
+                if silent := reap_workers(db, settings):
+                    log.warning("marked stopped %d worker(s) silent for %g s: %s", len(silent),
+                                settings.lease_seconds, ", ".join(silent))
             # Shards first: they belong to runs already started, which then finish before new ones.
             shard = shards.claim(worker_id)
             if shard is not None:
@@ -292,9 +377,8 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
                     continue
                 outcome = execute(queue, claim, settings, stop, analyze)
                 log.info("run %s (attempt %d): %s", claim.run_id, claim.attempt, outcome)
-            queue.worker_beat(worker_id, hostname, pid)
-            last_beat = time.monotonic()
     finally:
+        beat.stop()
         queue.worker_stopped(worker_id)
         db.dispose()
         log.info("worker %s stopped", worker_id)

@@ -13,7 +13,7 @@ from service.procs import alive
 from sqlalchemy import func, select
 
 from app.db import Database
-from app.models import TERMINAL_STATUSES, Case, Run, RunExecution, RunTimeseries, Worker
+from app.models import TERMINAL_STATUSES, Case, McPlan, McShard, Run, RunExecution, RunTimeseries, Worker
 
 
 def children(pid: int, needle: str = "app.worker") -> list[int]:
@@ -43,6 +43,14 @@ def holders(db: Database) -> dict[str, int]:
         return {run_id: pid for run_id, pid in rows}
 
 
+def shard_holders(db: Database) -> dict[tuple[str, int], int]:
+    """(run id, shard index) -> pid of the worker holding that shard's lease, for every running shard."""
+    with db.read() as s:
+        rows = s.execute(select(McShard.run_id, McShard.index, Worker.pid).join(Worker, Worker.id == McShard.worker_id)
+                         .where(McShard.status == "running"))
+        return {(run_id, index): pid for run_id, index, pid in rows}
+
+
 def sigkill(pid: int) -> bool:
     try:
         os.kill(pid, signal.SIGKILL)
@@ -59,7 +67,9 @@ class Audit:
     statuses: Counter[str] = field(default_factory=Counter)
     executions: int = 0
     outcomes: Counter[str] = field(default_factory=Counter)
-    retries: int = 0  # claims beyond the first, summed over runs
+    retries: int = 0  # claims beyond the first, summed over runs (and over shards: ``shard_retries``)
+    sharded_runs: int = 0
+    shard_retries: int = 0
     problems: list[str] = field(default_factory=list)
 
 
@@ -71,6 +81,11 @@ def audit(db: Database, expected_ids: set[str] | None = None) -> Audit:
     that publishes the result, or to ``stale`` when that UPDATE matched nothing because the token
     was no longer current.  So the number of ``succeeded`` rows of a run is the number of results
     that were ever published for it, and it must be exactly 1 for a succeeded run and 0 otherwise.
+
+    A sharded Monte Carlo run (one with an ``mc_plans`` row) is published through its shards
+    instead: its own claims end ``sharded`` exactly once (the planning claim; earlier ones may be
+    ``lost``), and every shard is a small queue item of its own with the same rules (see
+    ``_audit_shards``).  Its result is written by the transaction that recorded the last partial.
     """
     a = Audit()
     with db.read() as s:
@@ -78,6 +93,10 @@ def audit(db: Database, expected_ids: set[str] | None = None) -> Audit:
         execs = list(s.scalars(select(RunExecution).order_by(RunExecution.id)))
         case_ids = set(s.scalars(select(Case.id)))
         ts_counts = dict(s.execute(select(RunTimeseries.run_id, func.count()).group_by(RunTimeseries.run_id)).all())
+        plans = {p.run_id: p for p in s.scalars(select(McPlan))}
+        shard_rows: dict[str, list[McShard]] = defaultdict(list)
+        for sh in s.scalars(select(McShard).order_by(McShard.run_id, McShard.index)):
+            shard_rows[sh.run_id].append(sh)
     a.runs, a.executions = len(runs), len(execs)
     a.statuses = Counter(r.status for r in runs)
     a.outcomes = Counter(e.outcome for e in execs)
@@ -90,16 +109,14 @@ def audit(db: Database, expected_ids: set[str] | None = None) -> Audit:
             a.problems.append(f"{len(missing)} accepted run(s) missing, e.g. {sorted(missing)[:3]}")
         if extra := ids - expected_ids:
             a.problems.append(f"{len(extra)} run(s) nobody submitted, e.g. {sorted(extra)[:3]}")
-    # Sharded Monte Carlo (runs of more than SEP_SHARD_SAMPLES samples) publishes through shard
-    # executions, which these invariants do not describe; the crash tests keep every run below
-    # that size, and this check makes the audit fail loudly rather than pass vacuously if a run
-    # is ever split.
-    if sharded := [e for e in execs if getattr(e, "shard", None) is not None or e.outcome == "sharded"]:
-        a.problems.append(f"{len(sharded)} shard execution(s): the audit covers unsharded runs only")
     if len({e.token for e in execs}) != len(execs):
         a.problems.append("a lease token was issued twice")
     for r in runs:
         ex = by_run.get(r.id, [])
+        if r.id in plans or any(e.shard is not None or e.outcome == "sharded" for e in ex):
+            a.sharded_runs += 1
+            _audit_sharded(a, r, ex, plans.get(r.id), shard_rows.get(r.id, []), case_ids)
+            continue
         published = sum(e.outcome == "succeeded" for e in ex)
         # Any outcome a worker publishes (a result, a failure, a cancellation) goes through the
         # same token-conditional UPDATE, so a run can have at most one such execution.
@@ -137,10 +154,68 @@ def audit(db: Database, expected_ids: set[str] | None = None) -> Audit:
     return a
 
 
+def _audit_sharded(a: Audit, r: Run, ex: list[RunExecution], plan: McPlan | None, shards: list[McShard],
+                   case_ids: set[str]) -> None:
+    """The invariants of one sharded run (see ``audit``)."""
+    own = [e for e in ex if e.shard is None]
+    claims = [e for e in own if e.outcome != "released"]
+    a.retries += max(0, len(claims) - 1)
+    if r.case_id not in case_ids:
+        a.problems.append(f"run {r.id}: its case {r.case_id} does not exist")
+    if plan is None:
+        a.problems.append(f"run {r.id}: shard executions but no plan")
+        return
+    if [e.outcome for e in own].count("sharded") != 1:
+        a.problems.append(f"run {r.id}: split {[e.outcome for e in own].count('sharded')} times")
+    if bad := [e.outcome for e in own if e.outcome not in ("sharded", "lost", "released", "stale", "cancelled")]:
+        a.problems.append(f"run {r.id}: sharded run's own claims ended {bad}")
+    if r.attempts != len(claims) or [e.attempt for e in claims] != list(range(1, len(claims) + 1)):
+        a.problems.append(f"run {r.id}: attempts={r.attempts} but own claims {[e.attempt for e in claims]}")
+    if len(shards) != plan.shards or [sh.index for sh in shards] != list(range(plan.shards)):
+        a.problems.append(f"run {r.id}: {len(shards)} shard rows for a plan of {plan.shards}")
+    if r.status not in TERMINAL_STATUSES:
+        a.problems.append(f"run {r.id}: still {r.status}")
+        return
+    if r.lease_token is not None or r.lease_expires_at is not None:
+        a.problems.append(f"run {r.id}: {r.status} but still holds a lease")
+    numerical = r.status == "failed" and (r.error or {}).get("code") == "numerical_failure"
+    if r.status == "succeeded" and r.result is None:
+        a.problems.append(f"run {r.id}: succeeded without a result")
+    if r.status != "succeeded" and r.result is not None and not numerical:
+        a.problems.append(f"run {r.id}: {r.status} with a result")
+    by_shard: dict[int, list[RunExecution]] = defaultdict(list)
+    for e in ex:
+        if e.shard is not None:
+            by_shard[e.shard].append(e)
+    for sh in shards:
+        sx = by_shard.get(sh.index, [])
+        sclaims = [e for e in sx if e.outcome != "released"]
+        a.shard_retries += max(0, len(sclaims) - 1)
+        published = sum(e.outcome == "succeeded" for e in sx)
+        outcomes = sum(e.outcome in ("succeeded", "failed", "cancelled") for e in sx)
+        name = f"run {r.id} shard {sh.index}"
+        if outcomes > 1:
+            a.problems.append(f"{name}: {outcomes} outcomes published by workers")
+        if sh.status in ("queued", "running") or sh.lease_token is not None:
+            a.problems.append(f"{name}: {sh.status} (lease {sh.lease_token is not None}) under a {r.status} run")
+        if (sh.status == "succeeded") != (published == 1) or published > 1:
+            a.problems.append(f"{name}: {sh.status} with {published} partial(s) published")
+        if (sh.status == "succeeded") != (sh.partial is not None):
+            a.problems.append(f"{name}: {sh.status} {'with' if sh.partial is not None else 'without'} a partial")
+        if r.status == "succeeded" and sh.status != "succeeded":
+            a.problems.append(f"{name}: {sh.status} under a succeeded run")
+        if sh.attempts != len(sclaims) or [e.attempt for e in sclaims] != list(range(1, len(sclaims) + 1)):
+            a.problems.append(f"{name}: attempts={sh.attempts} but claims {[e.attempt for e in sclaims]}")
+        if open_ := [e.attempt for e in sx if e.outcome is None]:
+            a.problems.append(f"{name}: execution(s) {open_} never closed")
+    if stray := sorted(set(by_shard) - {sh.index for sh in shards}):
+        a.problems.append(f"run {r.id}: executions of shards {stray} that do not exist")
+
+
 def scan_log(path: Path, needles: tuple[str, ...]) -> list[str]:
     """Lines of ``path`` containing any of ``needles`` (case-insensitive)."""
     low = tuple(n.lower() for n in needles)
     return [line for line in path.read_text(errors="replace").splitlines() if any(n in line.lower() for n in low)]
 
 
-__all__ = ["Audit", "alive", "audit", "children", "holders", "scan_log", "sigkill"]
+__all__ = ["Audit", "alive", "audit", "children", "holders", "scan_log", "shard_holders", "sigkill"]
