@@ -12,6 +12,8 @@ queue behind the write lock.
 
 from __future__ import annotations
 
+import fcntl
+import logging
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -23,7 +25,7 @@ from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import Connection, make_url
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -32,6 +34,12 @@ from sqlalchemy.orm import Session, sessionmaker
 MIGRATIONS_DIR = Path(os.environ.get("SEP_MIGRATIONS_DIR") or Path(__file__).resolve().parent.parent / "migrations")
 
 _READ_ONLY = "sep_read_only"
+
+#: The key of the PostgreSQL advisory lock that serialises migrations (any constant bigint that no
+#: other code of this database uses; this one is "sepmigr" in ASCII).
+MIGRATION_LOCK_KEY = 0x7365706D696772
+
+log = logging.getLogger("app.db")
 
 
 def _configure_sqlite(engine: Engine, busy_timeout_ms: int) -> None:
@@ -111,9 +119,79 @@ def alembic_config(url: str) -> Config:
     return cfg
 
 
+@contextmanager
+def migration_lock(url: str) -> Iterator[None]:
+    """Hold the cross-process lock that serialises migrations of the database at ``url``: a
+    session-level ``pg_advisory_lock`` on PostgreSQL (held on a connection of its own, released
+    when it closes, also by a crash), an exclusive ``flock`` on ``<database file>.migrate.lock`` on
+    SQLite (the kernel drops it when the process dies).  An in-memory SQLite database is private
+    to its process and needs none."""
+    u = make_url(url)
+    if u.get_backend_name() == "sqlite":
+        if not u.database or u.database == ":memory:":
+            yield
+            return
+        path = Path(u.database).with_name(Path(u.database).name + ".migrate.lock")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("a") as f:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+        return
+    engine = create_engine(url)
+    try:
+        with engine.connect() as conn:
+            conn.execute(text("SELECT pg_advisory_lock(:k)"), {"k": MIGRATION_LOCK_KEY})
+            conn.commit()
+            try:
+                yield
+            finally:
+                conn.execute(text("SELECT pg_advisory_unlock(:k)"), {"k": MIGRATION_LOCK_KEY})
+                conn.commit()
+    finally:
+        engine.dispose()
+
+
 def upgrade_to_head(url: str) -> None:
-    """Apply every pending migration (idempotent)."""
-    command.upgrade(alembic_config(url), "head")
+    """Apply every pending migration (idempotent), under ``migration_lock``: the supervisor at
+    start-up and a worker that finds the database behind its code (``migrate_if_behind``) may
+    run at the same time, and the second one then finds nothing left to do."""
+    with migration_lock(url):
+        command.upgrade(alembic_config(url), "head")
+
+
+def schema_state(url: str, revision: str | None) -> str:
+    """``current`` (at the code's head), ``behind`` (empty, or at an ancestor of the head: the
+    code's migrations bring it up to date) or ``ahead`` (a revision this code does not know: the
+    database was migrated by newer code, which this code must not touch)."""
+    script = ScriptDirectory.from_config(alembic_config(url))
+    head = script.get_current_head()
+    if revision == head:
+        return "current"
+    if revision is None:
+        return "behind"
+    known = {rev.revision for rev in script.walk_revisions()}
+    return "behind" if revision in known else "ahead"
+
+
+def migrate_if_behind(url: str) -> tuple[str | None, str | None] | None:
+    """Bring a database that is behind the code's head up to it, under ``migration_lock``; the
+    revision is read again under the lock, so of several processes doing this at once exactly one
+    migrates.  Returns ``(from, to)`` when this call applied migrations, else None (already
+    current, ahead, or migrated by another process meanwhile)."""
+    with migration_lock(url):
+        engine = make_engine(url)
+        try:
+            with engine.connect() as conn:
+                rev = current_revision(conn)
+        finally:
+            engine.dispose()
+        if schema_state(url, rev) != "behind":
+            return None
+        command.upgrade(alembic_config(url), "head")
+        return rev, head_revision(url)
 
 
 def head_revision(url: str) -> str | None:
