@@ -121,8 +121,8 @@ class KeyService:
     def viewer(self, key: str) -> Viewer | None:
         """The viewer a presented key stands for; None for an unknown or revoked key."""
         with self.db.read() as s:
-            row = ApiKeyRepository(s).active_by_hash(hash_key(key))
-            return None if row is None else Viewer(key_id=row.id, admin=row.is_admin)
+            found = ApiKeyRepository(s).active_by_hash(hash_key(key))
+            return None if found is None else Viewer(key_id=found[0], admin=found[1])
 
 
 _bearer = HTTPBearer(auto_error=False, description="an API key from `sepengine keys create`")

@@ -32,18 +32,20 @@ class Services:
     keys: KeyService
 
 
-def app_services(request: Request) -> Services:
+# The dependencies below do no I/O, so they are coroutines: FastAPI runs a plain ``def``
+# dependency in its thread pool, a hop (and GIL hand-over) per dependency per request.
+async def app_services(request: Request) -> Services:
     """The app's services, not bound to any caller (health probes only)."""
     svc: Services = request.app.state.services
     return svc
 
 
-def services(svc: Annotated[Services, Depends(app_services)], viewer: Caller) -> Services:
+async def services(svc: Annotated[Services, Depends(app_services)], viewer: Caller) -> Services:
     """The app's services acting for the caller (401 without a valid key when one is required)."""
     return dataclasses.replace(svc, cases=svc.cases.as_viewer(viewer), runs=svc.runs.as_viewer(viewer))
 
 
-def caller_ui(request: Request, viewer: Caller) -> UiService:
+async def caller_ui(request: Request, viewer: Caller) -> UiService:
     """The UI service acting for the caller.  It shares the app's plot cache, which is safe because
     every plot is looked up only after its run was read (and so its visibility checked).  Calls
     ``ui_service`` directly, not as a dependency: no route may depend on it (``app.main``)."""

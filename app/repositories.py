@@ -20,6 +20,7 @@ from sqlalchemy import (
     Result,
     and_,
     func,
+    insert,
     or_,
     select,
     update,
@@ -73,6 +74,18 @@ class CaseRepository:
         rows = self.s.scalars(select(Case).where(Case.id.in_(list(ids))))
         return {c.id: c for c in rows}
 
+    def insert(self, values: dict[str, Any]) -> None:
+        """Insert one case from its column values (a Core INSERT: no ORM unit of work; the
+        submit path builds the row's values before its transaction)."""
+        self.s.connection().execute(insert(Case).values(**values))
+
+    def id_by_hash(self, content_hash: str, owner_id: str | None) -> str | None:
+        """The id of ``find_by_hash``'s case, without loading (and decoding) its body."""
+        owner = Case.owner_id.is_(None) if owner_id is None else Case.owner_id == owner_id
+        return self.s.connection().execute(
+            select(Case.id).where(Case.content_hash == content_hash, owner).order_by(Case.created_at, Case.id).limit(1)
+        ).scalar()
+
     def find_by_hash(self, content_hash: str, owner_id: str | None) -> Case | None:
         """The oldest case with this content stored by exactly this owner (an inline case is never
         deduplicated into another owner's case, which its submitter could not then read)."""
@@ -123,6 +136,11 @@ class RunRepository:
     def get(self, run_id: str, only_owner: str | None = None) -> Run | None:
         """The run, if it exists and is visible (``only_owner``: see ``_owned``)."""
         return self.s.scalars(select(Run).where(Run.id == run_id, *_owned(Run.owner_id, only_owner))).first()
+
+    def insert(self, values: dict[str, Any]) -> None:
+        """Insert one run from its column values (a Core INSERT, as ``CaseRepository.insert``);
+        a duplicate Idempotency-Key of the same scope raises IntegrityError."""
+        self.s.connection().execute(insert(Run).values(**values))
 
     def get_many(self, ids: Collection[str], only_owner: str | None = None) -> dict[str, Run]:
         q = select(Run).where(Run.id.in_(list(ids)), *_owned(Run.owner_id, only_owner))
@@ -340,11 +358,18 @@ class ApiKeyRepository:
     def all(self) -> list[ApiKey]:
         return list(self.s.scalars(select(ApiKey).order_by(ApiKey.created_at, ApiKey.id)))
 
-    def active_by_hash(self, key_hash: str) -> ApiKey | None:
-        return self.s.scalars(select(ApiKey).where(ApiKey.key_hash == key_hash, ApiKey.revoked_at.is_(None))).first()
+    # The two lookups every authenticated request makes run as Core statements on the session's
+    # connection: the ORM's execution path (entity loading, identity map) costs more than the query.
+    def active_by_hash(self, key_hash: str) -> tuple[str, bool] | None:
+        """(id, is_admin) of the unrevoked key with this hash, or None."""
+        row = self.s.connection().execute(
+            select(ApiKey.id, ApiKey.is_admin).where(ApiKey.key_hash == key_hash, ApiKey.revoked_at.is_(None))
+        ).first()
+        return None if row is None else (row[0], bool(row[1]))
 
     def any_active(self) -> bool:
-        return self.s.scalar(select(ApiKey.id).where(ApiKey.revoked_at.is_(None)).limit(1)) is not None
+        stmt = select(ApiKey.id).where(ApiKey.revoked_at.is_(None)).limit(1)
+        return self.s.connection().execute(stmt).first() is not None
 
     def revoke(self, key_id: str, now: dt.datetime) -> None:
         """Revoke a key (revoking twice keeps the first time)."""

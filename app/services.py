@@ -74,6 +74,14 @@ def canonical_json(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
+def _request_json(req: RunCreate, case_json: str) -> str:
+    """``canonical_json(req.model_dump(mode="json"))`` with the case's canonical JSON given rather
+    than computed again: a canonical object is its members' canonical JSON in sorted key order."""
+    members = {k: canonical_json(v) for k, v in req.model_dump(mode="json", exclude={"case"}).items()}
+    members["case"] = case_json
+    return "{" + ",".join(f"{json.dumps(k)}:{members[k]}" for k in sorted(members)) + "}"
+
+
 def sha256(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -176,51 +184,89 @@ class RunService:
 
     def submit(self, req: RunCreate, idempotency_key: str | None = None) -> tuple[RunOut, bool]:
         """Queue a run; returns it and whether it was created (False: an idempotent replay)."""
-        if req.case is not None:
-            limits.check_run(req.case, req.analysis, self.settings, "case")
-        request_hash = sha256(canonical_json(req.model_dump(mode="json")))
+        if req.case_id is not None:
+            request_hash = sha256(canonical_json(req.model_dump(mode="json")))
+            try:
+                return self._submit_stored(req, idempotency_key, request_hash)
+            except IntegrityError:
+                # Lost a race with a concurrent request carrying the same key: that one created the run.
+                if idempotency_key is None:
+                    raise
+                return self._submit_stored(req, idempotency_key, request_hash)
+        assert req.case is not None
+        limits.check_run(req.case, req.analysis, self.settings, "case")
+        # The case is serialised once: its canonical JSON gives both the case's content hash and,
+        # spliced into the request's, the request hash (``_request_json`` equals canonical_json
+        # of the whole request, which is what earlier versions stored).
+        body = req.case.model_dump(mode="json")
+        case_json = canonical_json(body)
+        request_hash = sha256(_request_json(req, case_json))
         try:
-            return self._submit(req, idempotency_key, request_hash)
+            return self._submit_inline(req, idempotency_key, request_hash, body, sha256(case_json)), True
         except IntegrityError:
-            # Lost a race with a concurrent request carrying the same key: that one created the run.
+            # The run's INSERT found this Idempotency-Key taken (an earlier or concurrent request
+            # made that run, and it is committed): the transaction is gone, so look the run up in
+            # a new one.  The common case - a fresh key - thus costs no lookup at all.
             if idempotency_key is None:
                 raise
-            return self._submit(req, idempotency_key, request_hash)
+            with self.db.read() as s:
+                existing = RunRepository(s).by_idempotency_key(self.viewer.key_id or "", idempotency_key)
+                if existing is None:
+                    raise
+                return self._replay(existing, request_hash), False
 
-    def _submit(self, req: RunCreate, key: str | None, request_hash: str) -> tuple[RunOut, bool]:
+    @staticmethod
+    def _replay(existing: Run, request_hash: str) -> RunOut:
+        if existing.request_hash != request_hash:
+            raise IdempotencyMismatch("this Idempotency-Key was used for a different request body; use a new key")
+        return _run_out(existing)
+
+    def _new_run(self, req: RunCreate, case_id: str, key: str | None, request_hash: str) -> dict[str, Any]:
+        """The column values of a new queued run."""
+        spec = req.analysis
+        if spec.method == "montecarlo" and spec.seed is None:
+            # Chosen here and stored, so the run can be repeated exactly.
+            spec = spec.model_copy(update={"seed": secrets.randbelow(2**63)})
+        return dict(id=new_id(), case_id=case_id, method=spec.method, analysis=spec.model_dump(mode="json"),
+                    status="queued", progress=0.0, cancel_requested=False, attempts=0, created_at=utcnow(),
+                    idempotency_key=key, request_hash=request_hash if key else None,
+                    owner_id=self.viewer.key_id, idempotency_scope=self.viewer.key_id or "")
+
+    def _submit_inline(self, req: RunCreate, key: str | None, request_hash: str, body: dict[str, Any],
+                       content_hash: str) -> RunOut:
+        """One write transaction, kept short (on SQLite it holds the database's only write lock):
+        everything but the case lookup and the two INSERTs is computed before it starts."""
+        assert req.case is not None
+        owner = self.viewer.key_id
+        case_row = dict(id=new_id(), name=req.case.name, parent_id=None, content_hash=content_hash,
+                        body=body, created_at=utcnow(), owner_id=owner)
+        with self.db.write() as s:
+            cases = CaseRepository(s)
+            case_id = cases.id_by_hash(content_hash, owner)
+            if case_id is None:
+                cases.insert(case_row)
+                case_id = case_row["id"]
+            values = self._new_run(req, case_id, key, request_hash)
+            RunRepository(s).insert(values)
+        return _run_out(Run(**values))
+
+    def _submit_stored(self, req: RunCreate, key: str | None, request_hash: str) -> tuple[RunOut, bool]:
+        """A run of a stored case: a replay is answered before the case is validated again."""
+        assert req.case_id is not None
         with self.db.write() as s:
             runs, cases = RunRepository(s), CaseRepository(s)
-            scope = self.viewer.key_id or ""
             if key is not None:
-                existing = runs.by_idempotency_key(scope, key)
+                existing = runs.by_idempotency_key(self.viewer.key_id or "", key)
                 if existing is not None:
-                    if existing.request_hash != request_hash:
-                        raise IdempotencyMismatch(
-                            "this Idempotency-Key was used for a different request body; use a new key")
-                    return _run_out(existing), False
-            if req.case_id is not None:
-                case = cases.get(req.case_id, self.viewer.only_owner)
-                if case is None:
-                    raise InvalidRequest(f"case_id: no case {req.case_id}",
-                                         errors=[FieldError(field="case_id", reason="no case with this id")])
-                limits.check_run(_revalidated(case), req.analysis, self.settings, "case_id")
-            else:
-                assert req.case is not None
-                body = req.case.model_dump(mode="json")
-                case = cases.find_by_hash(sha256(canonical_json(body)), self.viewer.key_id)
-                if case is None:
-                    case = _new_case(req.case, None, self.viewer.key_id)
-                    cases.add(case)
-            spec = req.analysis
-            if spec.method == "montecarlo" and spec.seed is None:
-                # Chosen here and stored, so the run can be repeated exactly.
-                spec = spec.model_copy(update={"seed": secrets.randbelow(2**63)})
-            run = Run(id=new_id(), case_id=case.id, method=spec.method, analysis=spec.model_dump(mode="json"),
-                      status="queued", progress=0.0, cancel_requested=False, attempts=0,
-                      created_at=utcnow(), idempotency_key=key, request_hash=request_hash if key else None,
-                      owner_id=self.viewer.key_id, idempotency_scope=scope)
-            runs.add(run)
-            return _run_out(run), True
+                    return self._replay(existing, request_hash), False
+            case = cases.get(req.case_id, self.viewer.only_owner)
+            if case is None:
+                raise InvalidRequest(f"case_id: no case {req.case_id}",
+                                     errors=[FieldError(field="case_id", reason="no case with this id")])
+            limits.check_run(_revalidated(case), req.analysis, self.settings, "case_id")
+            values = self._new_run(req, case.id, key, request_hash)
+            runs.insert(values)
+            return _run_out(Run(**values)), True
 
     def get(self, run_id: str) -> RunOut:
         with self.db.read() as s:
