@@ -248,6 +248,8 @@ def wait_for_schema(db: Database, url: str, stop: threading.Event, interval_s: f
             if state == "current":
                 return True
             if state == "behind":
+                log.info("worker: database at revision %s, behind the code (%s): migrating it under the "
+                         "migration lock", rev, head)
                 try:
                     done = migrate_if_behind(url)
                 except OperationalError as e:
