@@ -16,6 +16,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field, ValidationError
+from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
@@ -168,6 +169,23 @@ def install(app: FastAPI) -> None:
             headers["Allow"] = ", ".join(_allowed_methods(request))
         return problem_response(exc.status_code, f"http-{exc.status_code}", title, str(exc.detail),
                                 instance=request.url.path, headers=headers or None)
+
+    @app.exception_handler(DBAPIError)
+    async def _database(request: Request, exc: DBAPIError) -> JSONResponse:
+        # The database being away (a restart, a failover, a dropped connection, SQLite's lock held
+        # past busy_timeout) is the service's temporary state, not a bug: 503 with Retry-After, and
+        # a one-line log (a traceback per request would flood the log for the outage's length).
+        if isinstance(exc, (OperationalError, InterfaceError)) or exc.connection_invalidated:
+            log.warning("database unavailable on %s %s: %s", request.method, request.url.path,
+                        type(exc.orig or exc).__name__)
+            return problem_response(503, "database-unavailable", "Database unavailable",
+                                    "the database cannot be reached right now; retry shortly (a submission "
+                                    "with an Idempotency-Key is safe to retry)", instance=request.url.path,
+                                    headers={"Retry-After": "1"})
+        log.exception("unhandled database error on %s %s", request.method, request.url.path)
+        return problem_response(500, Problem.type_name, Problem.title,
+                                "the server failed to handle the request; the error was logged",
+                                instance=request.url.path)
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:

@@ -32,7 +32,7 @@ from typing import Any
 
 from pydantic import ValidationError
 from sqlalchemy.engine import make_url
-from sqlalchemy.exc import DBAPIError, OperationalError
+from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 
 from sepengine import examples, statistics
 from sepengine.analysis import AnalysisSpec, Cancelled, run_analysis
@@ -318,6 +318,54 @@ def reap_workers(db: Database, settings: Settings) -> list[str]:
         return WorkerRepository(s).reap_silent(now - dt.timedelta(seconds=settings.lease_seconds), now)
 
 
+#: Pauses of a worker between two attempts while the database is unavailable, s (doubling).
+DB_RETRY_MIN_S = 0.5
+DB_RETRY_MAX_S = 5.0
+
+
+def is_transient(e: DBAPIError) -> bool:
+    """Whether a database error is the database being away (worth retrying) rather than a bug."""
+    return isinstance(e, (OperationalError, InterfaceError)) or bool(e.connection_invalidated)
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip()
+    return text.splitlines()[0] if text else ""
+
+
+def _step(db: Database, queue: QueueService, shards: ShardQueue, settings: Settings, stop: threading.Event,
+          analyze: Analyze, worker_id: str, last_reap: float) -> tuple[float, bool]:
+    """One turn of the worker loop: reap if due, then claim and execute one shard or run.
+    Returns the new last reap time and whether there was nothing to do."""
+    now = time.monotonic()
+    if now - last_reap >= settings.reap_interval_s:
+        last_reap = now
+        report = queue.reap()
+        if report.requeued or report.failed or report.cancelled:
+            log.warning("reaped expired leases: requeued %s, failed %s, cancelled %s",
+                        report.requeued, report.failed, report.cancelled)
+        shard_report = shards.reap()
+        if shard_report.requeued or shard_report.failed or shard_report.cancelled:
+            log.warning("reaped expired shard leases: requeued %s, failed %s, cancelled %s",
+                        shard_report.requeued, shard_report.failed, shard_report.cancelled)
+        if silent := reap_workers(db, settings):
+            log.warning("marked stopped %d worker(s) silent for %g s: %s", len(silent),
+                        settings.lease_seconds, ", ".join(silent))
+    # Shards first: they belong to runs already started, which then finish before new ones.
+    shard = shards.claim(worker_id)
+    if shard is not None:
+        outcome = execute_shard(shards, shard, settings, stop)
+        log.info("run %s shard %d/%d (attempt %d): %s", shard.run_id, shard.index + 1, shard.shards,
+                 shard.attempt, outcome)
+        return last_reap, False
+    claim = queue.claim(worker_id)
+    if claim is None:
+        return last_reap, True
+    outcome = execute(queue, claim, settings, stop, analyze)
+    log.info("run %s (attempt %d): %s", claim.run_id, claim.attempt, outcome)
+    return last_reap, False
+
+
 def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
                analyze: Analyze = run_analysis, parent_pid: int | None = None) -> None:
     """Claim and execute runs until ``stop_event`` is set (or the parent process is gone)."""
@@ -347,41 +395,34 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
     log.info("worker %s started on %s", worker_id,  # never the database password in a log line
              make_url(settings.database_url).render_as_string(hide_password=True))
     last_reap = time.monotonic()
+    backoff = DB_RETRY_MIN_S
     try:
         while not stop.is_set():
             if parent_pid is not None and os.getppid() != parent_pid:
                 log.warning("worker %s: supervisor %d is gone, stopping", worker_id, parent_pid)
                 break
-            now = time.monotonic()
-            if now - last_reap >= settings.reap_interval_s:
-                last_reap = now
-                report = queue.reap()
-                if report.requeued or report.failed or report.cancelled:
-                    log.warning("reaped expired leases: requeued %s, failed %s, cancelled %s",
-                                report.requeued, report.failed, report.cancelled)
-                shard_report = shards.reap()
-                if shard_report.requeued or shard_report.failed or shard_report.cancelled:
-                    log.warning("reaped expired shard leases: requeued %s, failed %s, cancelled %s",
-                                shard_report.requeued, shard_report.failed, shard_report.cancelled)
-                if silent := reap_workers(db, settings):
-                    log.warning("marked stopped %d worker(s) silent for %g s: %s", len(silent),
-                                settings.lease_seconds, ", ".join(silent))
-            # Shards first: they belong to runs already started, which then finish before new ones.
-            shard = shards.claim(worker_id)
-            if shard is not None:
-                outcome = execute_shard(shards, shard, settings, stop)
-                log.info("run %s shard %d/%d (attempt %d): %s", shard.run_id, shard.index + 1, shard.shards,
-                         shard.attempt, outcome)
-            else:
-                claim = queue.claim(worker_id)
-                if claim is None:
-                    stop.wait(settings.poll_interval_s)
-                    continue
-                outcome = execute(queue, claim, settings, stop, analyze)
-                log.info("run %s (attempt %d): %s", claim.run_id, claim.attempt, outcome)
+            try:
+                last_reap, idle = _step(db, queue, shards, settings, stop, analyze, worker_id, last_reap)
+            except DBAPIError as e:
+                if not is_transient(e):
+                    raise
+                # The database went away (a restart, a failover, a dropped connection): the worker
+                # keeps its process and retries; the pool's pre-ping replaces dead connections.  A
+                # job whose publication failed is left to its lease, and the reaper requeues it.
+                log.warning("worker %s: database unavailable (%s: %s); retrying in %.1f s", worker_id,
+                            type(e.orig or e).__name__, _first_line(e.orig or e), backoff)
+                stop.wait(backoff)
+                backoff = min(backoff * 2, DB_RETRY_MAX_S)
+                continue
+            backoff = DB_RETRY_MIN_S
+            if idle:
+                stop.wait(settings.poll_interval_s)
     finally:
         beat.stop()
-        queue.worker_stopped(worker_id)
+        try:
+            queue.worker_stopped(worker_id)
+        except DBAPIError as e:  # the database is away: the reaper marks the row stopped later
+            log.warning("worker %s: could not record its stop (%s)", worker_id, type(e.orig or e).__name__)
         db.dispose()
         log.info("worker %s stopped", worker_id)
 
