@@ -75,6 +75,26 @@ _N_SC = 17
 
 
 @njit(cache=True)
+def _inv3_into(a: np.ndarray, out: np.ndarray) -> None:
+    """Inverse of a 3x3 matrix by its adjugate (LAPACK's LU through np.linalg.inv costs ~1 us a
+    call, a third of a case's set-up).  The case schema has already refused inertia tensors that
+    are not positive definite, so the determinant is well away from zero."""
+    c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
+    c01 = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
+    c02 = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
+    inv_det = 1.0 / (a[0, 0] * c00 + a[0, 1] * c01 + a[0, 2] * c02)
+    out[0, 0] = c00 * inv_det
+    out[1, 0] = c01 * inv_det
+    out[2, 0] = c02 * inv_det
+    out[0, 1] = (a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]) * inv_det
+    out[1, 1] = (a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]) * inv_det
+    out[2, 1] = (a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]) * inv_det
+    out[0, 2] = (a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]) * inv_det
+    out[1, 2] = (a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]) * inv_det
+    out[2, 2] = (a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]) * inv_det
+
+
+@njit(cache=True)
 def _setup(p: np.ndarray, spr: np.ndarray, pts: np.ndarray, y0: np.ndarray, mass: np.ndarray,
            inertia: np.ndarray, inv_inertia: np.ndarray, t_el: np.ndarray, t_lb0: np.ndarray,
            t_cbi_eci: np.ndarray, arms: np.ndarray, kap: np.ndarray, lfree: np.ndarray,
@@ -105,7 +125,7 @@ def _setup(p: np.ndarray, spr: np.ndarray, pts: np.ndarray, y0: np.ndarray, mass
         inertia[b, 2, 0] = -ixz
         inertia[b, 1, 2] = -iyz
         inertia[b, 2, 1] = -iyz
-        inv_inertia[b] = np.linalg.inv(inertia[b])
+        _inv3_into(inertia[b], inv_inertia[b])
     cx /= mt
     cy /= mt
     cz /= mt
@@ -621,6 +641,7 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
     for kk in range(npts):
         d = _pair_distance_w(w, _W_Y, _W_ATY, pt_arms, kk)
         pair_out[kk, 0] = d
+        pair_out[kk, 1] = np.nan  # until release (stays NaN for a case that fails before it)
         pair_out[kk, 2] = d
         pair_out[kk, 3] = 0.0
         pair_out[kk, 4] = np.nan
@@ -889,7 +910,21 @@ def _checked(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: 
     return params, springs, points
 
 
-def _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases) -> BatchResult:
+#: Which kernel runs a chunk: "auto" sends paper-model cases without time histories to the
+#: lane kernel (`lanes.py`) when there are at least LANES_FROM of them, everything else to the
+#: scalar kernel above; "scalar" and "lanes" force one (for tests and benchmarks).
+KERNELS = ("auto", "scalar", "lanes")
+LANES_FROM = 4
+
+
+def _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases,
+                 kernel="auto") -> BatchResult:
+    from . import lanes  # lanes.py imports this module's set-up code
+
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {KERNELS}")
+    if kernel == "lanes" and history_rows > 0:
+        raise ValueError("the lane kernel keeps no time histories (history_rows must be 0)")
     nb, ns, npt = params.shape[0], springs.shape[1], points.shape[1]
     y0 = np.empty((nb, 24))
     y_rel = np.empty((nb, 24))
@@ -901,16 +936,45 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
     flags = np.zeros((nb, 3), dtype=np.int64)
     hist = np.empty((nb, history_rows, 25))
     hist_n = np.zeros((nb, 1), dtype=np.int64)
+    outs = (y0, y_rel, y_fin, times, status, pairs, gaps, flags)
     chunk = max(1, int(chunk_cases))
     previous = numba.set_parallel_chunksize(PARALLEL_BLOCK)
     try:
         for a in range(0, nb, chunk):
             sl = slice(a, min(nb, a + chunk))
+            p = np.ascontiguousarray(params[sl], dtype=np.float64)
+            s = np.ascontiguousarray(springs[sl], dtype=np.float64)
+            q = np.ascontiguousarray(points[sl], dtype=np.float64)
+            on_lanes = np.zeros(p.shape[0], dtype=bool)
+            if kernel != "scalar" and history_rows == 0:
+                on_lanes = p[:, L.SPRING_MODEL] < 0.5
+                if kernel == "auto" and np.count_nonzero(on_lanes) < LANES_FROM:
+                    on_lanes[:] = False
+            if on_lanes.all():
+                # one group of LANES cases is a handful of RK4 steps' work or more: hand the
+                # groups to the threads one at a time
+                numba.set_parallel_chunksize(1)
+                lanes.run_lanes(p, s, q, float(step), *(o[sl] for o in outs))
+                numba.set_parallel_chunksize(PARALLEL_BLOCK)
+                continue
+            if on_lanes.any():
+                idx = np.flatnonzero(on_lanes) + a
+                sub = tuple(np.empty((idx.size,) + o.shape[1:], dtype=o.dtype) for o in outs)
+                numba.set_parallel_chunksize(1)
+                lanes.run_lanes(p[on_lanes], s[on_lanes], q[on_lanes], float(step), *sub)
+                numba.set_parallel_chunksize(PARALLEL_BLOCK)
+                for o, r in zip(outs, sub):
+                    o[idx] = r
+                idx = np.flatnonzero(~on_lanes) + a
+                sub = tuple(np.empty((idx.size,) + o.shape[1:], dtype=o.dtype) for o in outs + (hist, hist_n))
+                run = _run_batch_serial if idx.size < SERIAL_BELOW else _run_batch
+                run(p[~on_lanes], s[~on_lanes], q[~on_lanes], float(step), int(output_every), *sub)
+                for o, r in zip(outs + (hist, hist_n), sub):
+                    o[idx] = r
+                continue
             run = _run_batch_serial if sl.stop - sl.start < SERIAL_BELOW else _run_batch
-            run(np.ascontiguousarray(params[sl], dtype=np.float64),
-                np.ascontiguousarray(springs[sl], dtype=np.float64),
-                np.ascontiguousarray(points[sl], dtype=np.float64), float(step), int(output_every), y0[sl],
-                y_rel[sl], y_fin[sl], times[sl], status[sl], pairs[sl], gaps[sl], flags[sl], hist[sl], hist_n[sl])
+            run(p, s, q, float(step), int(output_every), y0[sl], y_rel[sl], y_fin[sl], times[sl], status[sl],
+                pairs[sl], gaps[sl], flags[sl], hist[sl], hist_n[sl])
     finally:
         numba.set_parallel_chunksize(previous)
     return BatchResult(
@@ -922,17 +986,20 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
 
 
 def simulate(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: float,
-             output_every: int = 1, history_rows: int = 0, chunk_cases: int = CHUNK_CASES) -> BatchResult:
+             output_every: int = 1, history_rows: int = 0, chunk_cases: int = CHUNK_CASES,
+             kernel: str = "auto") -> BatchResult:
     """Integrate a batch of cases.  params (B, N_PARAMS), springs (B, n, N_SPRING), points (B, m, 6).
 
     ``history_rows`` > 0 keeps up to that many decimated rows (t, 24 states) per case.  The batch is
-    run ``chunk_cases`` cases per kernel call (the results do not depend on it)."""
+    run ``chunk_cases`` cases per kernel call (the results do not depend on it).  ``kernel``: see
+    KERNELS (the two kernels agree to a few ulps, tests/engine/test_lanes.py)."""
     params, springs, points = _checked(params, springs, points, step)
-    return _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases)
+    return _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases, kernel)
 
 
 def iter_simulate(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: float,
-                  output_every: int = 1, history_rows: int = 0, chunk_cases: int = CHUNK_CASES):
+                  output_every: int = 1, history_rows: int = 0, chunk_cases: int = CHUNK_CASES,
+                  kernel: str = "auto"):
     """``simulate`` one chunk at a time: yields ``(start, stop, BatchResult)`` for cases
     [start, stop), so a caller that reduces each chunk (statistics of a large Monte Carlo) holds
     one chunk of outputs at a time whatever the batch size."""
@@ -941,7 +1008,8 @@ def iter_simulate(params: np.ndarray, springs: np.ndarray, points: np.ndarray, s
     chunk = max(1, int(chunk_cases))
     for a in range(0, nb, chunk):
         b = min(nb, a + chunk)
-        yield a, b, _run_chunked(params[a:b], springs[a:b], points[a:b], step, output_every, history_rows, chunk)
+        yield a, b, _run_chunked(params[a:b], springs[a:b], points[a:b], step, output_every, history_rows, chunk,
+                                  kernel)
 
 
 def rhs(t_s: float, y: np.ndarray, params: np.ndarray, springs: np.ndarray) -> np.ndarray:

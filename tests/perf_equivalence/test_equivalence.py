@@ -187,3 +187,22 @@ def test_parallel_block_setting_is_restored():
     before = numba.get_parallel_chunksize()
     simulate(p, s, pts, step)
     assert numba.get_parallel_chunksize() == before
+
+
+@pytest.mark.parametrize("name", [n for n in SCENARIOS
+                                  if np.any(_data[f"{n}/params"][:, SPRING_MODEL] == SPRING_MODEL_PAPER)])
+def test_lane_kernel_against_the_reference(name):
+    """The lane kernel (paper-model cases, no histories) against the same reference outputs."""
+    p, s, pts, step, *_ = _inputs(name)
+    paper = p[:, SPRING_MODEL] == SPRING_MODEL_PAPER
+    r = simulate(p[paper], s[paper], pts[paper], step, kernel="lanes")
+    for f in FLOAT_FIELDS:
+        new = np.asarray(getattr(r, f), float)
+        if f == "pairs":
+            new = new[..., :4]
+        _close(new, _expected(name, f)[paper], f"{name}/{f} (lanes)")
+    for f in INT_FIELDS:
+        old = _data[f"{name}/{f}"][paper]
+        if f == "steps":
+            old = old - _sliver(name)[paper]
+        np.testing.assert_array_equal(getattr(r, f), old, err_msg=f"{name}/{f} (lanes)")

@@ -1,0 +1,519 @@
+"""The paper spring model's separation kernel with eight cases per SIMD register ("lanes").
+
+Same physics, same step sequence and same outputs as ``separation._run_case`` for a case with
+the paper's prescribed spring force (eqs 14-15): gravity with J2-J4 (eqs 7-8, 11-12) and its
+gradient moment (eq 13), each body by eqs (4)-(6), classical RK4 (``integrator.RK4``) on a step
+that is a fraction of the spring quarter period t_q, stopping exactly at t_q and coasting for the
+case's coast duration.  Units inside: SI, radians.
+
+Why a second kernel.  In the paper model the two bodies do not touch each other's equations (the
+spring force is prescribed in time, each body's gravity depends on its own position), no event
+has to be located, and every case takes the same number of steps in normalised time (t / t_q).
+So cases can be advanced in lock-step, ``LANES`` at a time: the state of a group of cases is a
+(24, LANES) array and every right-hand-side expression is a loop over the lanes, which LLVM turns
+into packed AVX2 / AVX-512 arithmetic.  The one obstacle is sin/cos (libm is scalar and numba has
+no vector maths library here), so this module has its own branch-free sin/cos (``_sincos``: the
+fdlibm / FreeBSD kernels with Cody-Waite reduction, within an ulp or two of libm), and every
+per-case decision (the step that lands on t_q, release, the end of the coast, divergence) is a
+per-lane mask.  Each lane does the arithmetic of the scalar kernel in the same order, so the two
+kernels agree to a few ulps (tests/engine/test_lanes.py bounds it; the trig is the only
+difference).
+
+What stays on the scalar kernel (``separation.simulate`` dispatches): the contact model (its
+springs couple the bodies and its events are located per case) and any call that asks for time
+histories.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from . import layout as L
+from .integrator import RK4
+from .separation import (_AT_CB, _CX_ARMS, _CX_FCOEF, _CX_I, _CX_IINV, _CX_MASS, _CX_MCOEF, _CX_SC, _CX_TCE,
+                         _CX_TEL, _CX_TLB0, _N_SC, _SC_GMOM, _SC_GRAV, _SC_J2, _SC_J3, _SC_J4, _SC_MU, _SC_R, _SC_RE,
+                         _SC_TQ, _SC_V, _SC_W, _TOGGLE_TOL_M, _n_cx, _pack_cx, _setup)
+from .gravity import _acceleration
+
+#: Cases per group.  Eight doubles fill an AVX-512 register (two AVX2 registers); LLVM picks.
+LANES = 16
+
+_B0, _B1, _B2, _B3 = (float(b) for b in RK4.b)
+assert np.array_equal(RK4.c, np.array([0, 0.5, 0.5, 1.0])), "the unrolled step below is the classical RK4 tableau"
+assert _AT_CB == 9
+
+# ----------------------------------------------------------------------------- sin and cos
+# Cody-Waite reduction by pi/2 in three parts (fdlibm e_rem_pio2.c: pio2_1 has 33 significant
+# bits, so n * pio2_1 is exact for |n| < 2^20, i.e. |x| < ~1.6e6 rad, far beyond any angle here),
+# then the minimax kernels of fdlibm k_sin.c / FreeBSD k_cos.c on [-pi/4, pi/4] (< 1 ulp there).
+_2_OVER_PI = 6.36619772367581382433e-01
+_PIO2_1 = 1.57079632673412561417e+00
+_PIO2_2 = 6.07710050630396597660e-11
+_PIO2_2T = 2.02226624879595063154e-21
+_S1, _S2, _S3, _S4, _S5, _S6 = (-1.66666666666666324348e-01, 8.33333333332248946124e-03,
+                                -1.98412698298579493134e-04, 2.75573137070700676789e-06,
+                                -2.50507602534068634195e-08, 1.58969099521155010221e-10)
+_C1, _C2, _C3, _C4, _C5, _C6 = (4.16666666666666019037e-02, -1.38888888888741095749e-03,
+                                2.48015872894767294178e-05, -2.75573143513906633035e-07,
+                                2.08757232129817482790e-09, -1.13596475577881948265e-11)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _sincos(x: float) -> tuple[float, float]:
+    """(sin x, cos x) without a branch or a library call, so that a loop of it vectorises."""
+    n = math.floor(x * _2_OVER_PI + 0.5)
+    r = ((x - n * _PIO2_1) - n * _PIO2_2) - n * _PIO2_2T
+    z = r * r
+    v = z * r
+    s = r + v * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+    w = z * z
+    pc = z * (_C1 + z * (_C2 + z * _C3)) + w * w * (_C4 + z * (_C5 + z * _C6))
+    hz = 0.5 * z
+    w1 = 1.0 - hz
+    c = w1 + (((1.0 - w1) - hz) + z * pc)
+    q = n - 4.0 * math.floor(n * 0.25)  # quadrant 0..3
+    odd = (q == 1.0) | (q == 3.0)
+    sn = c if odd else s
+    cs = s if odd else c
+    sn = -sn if q >= 2.0 else sn
+    cs = -cs if (q == 1.0) | (q == 2.0) else cs
+    return sn, cs
+
+
+@njit(cache=True)
+def sincos(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel's sin and cos of an array of angles (rad), for tests."""
+    s = np.empty_like(x)
+    c = np.empty_like(x)
+    for i in range(x.shape[0]):
+        s[i], c[i] = _sincos(x[i])
+    return s, c
+
+
+# ----------------------------------------------------------------------------- right-hand side
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _rot(r0: float, r1: float, r2: float, C: np.ndarray, i0: int, i1: int, i2: int, l: int) -> float:
+    return r0 * C[i0 * LANES + l] + r1 * C[i1 * LANES + l] + r2 * C[i2 * LANES + l]
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int, c: float) -> None:
+    """d/dt of body b's 12 states of lane l into K (separation._rhs_w for the paper model, whose
+    bodies are uncoupled): attitude (eq 10), gravity and its moment (eqs 7-8, 11-13), the
+    prescribed spring force c = cos(w t) or 0 (eqs 14-15), then eqs (4)-(6)."""
+    o = 12 * b
+    sp, cp = _sincos(Y[(o + L.PSI) * LANES + l])
+    st, ct = _sincos(Y[(o + L.THETA) * LANES + l])
+    sf, cf = _sincos(Y[(o + L.PHI) * LANES + l])
+    # eq (10), as frames._t_lpi_to_body_into
+    a0 = cf * ct + sf * sp * st
+    a1 = sf * cp
+    a2 = -cf * st + sf * sp * ct
+    a3 = -sf * ct + cf * sp * st
+    a4 = cf * cp
+    a5 = sf * st + cf * sp * ct
+    a6 = cp * st
+    a7 = -sp
+    a8 = cp * ct
+    # T_CBI->body = T_LB T_LB0^T (entries e<ij>), T_LB T_EL (entries g<ij>)
+    lb, el = _CX_TLB0, _CX_TEL
+    e00 = _rot(a0, a1, a2, C, lb + 0, lb + 1, lb + 2, l)
+    e01 = _rot(a0, a1, a2, C, lb + 3, lb + 4, lb + 5, l)
+    e02 = _rot(a0, a1, a2, C, lb + 6, lb + 7, lb + 8, l)
+    e10 = _rot(a3, a4, a5, C, lb + 0, lb + 1, lb + 2, l)
+    e11 = _rot(a3, a4, a5, C, lb + 3, lb + 4, lb + 5, l)
+    e12 = _rot(a3, a4, a5, C, lb + 6, lb + 7, lb + 8, l)
+    e20 = _rot(a6, a7, a8, C, lb + 0, lb + 1, lb + 2, l)
+    e21 = _rot(a6, a7, a8, C, lb + 3, lb + 4, lb + 5, l)
+    e22 = _rot(a6, a7, a8, C, lb + 6, lb + 7, lb + 8, l)
+    g00 = _rot(a0, a1, a2, C, el + 0, el + 3, el + 6, l)
+    g01 = _rot(a0, a1, a2, C, el + 1, el + 4, el + 7, l)
+    g02 = _rot(a0, a1, a2, C, el + 2, el + 5, el + 8, l)
+    g10 = _rot(a3, a4, a5, C, el + 0, el + 3, el + 6, l)
+    g11 = _rot(a3, a4, a5, C, el + 1, el + 4, el + 7, l)
+    g12 = _rot(a3, a4, a5, C, el + 2, el + 5, el + 8, l)
+    g20 = _rot(a6, a7, a8, C, el + 0, el + 3, el + 6, l)
+    g21 = _rot(a6, a7, a8, C, el + 1, el + 4, el + 7, l)
+    g22 = _rot(a6, a7, a8, C, el + 2, el + 5, el + 8, l)
+
+    # gravity (separation._gravity_w); switched by a 0/1 factor so that the loop has no branch
+    s = _CX_SC
+    x, yy, z = Y[(o + L.X) * LANES + l], Y[(o + L.Y) * LANES + l], Y[(o + L.Z) * LANES + l]
+    px = C[(s + _SC_R) * LANES + l] + C[(s + _SC_V) * LANES + l] * t
+    py = C[(s + _SC_R + 1) * LANES + l] + C[(s + _SC_V + 1) * LANES + l] * t
+    pz = C[(s + _SC_R + 2) * LANES + l] + C[(s + _SC_V + 2) * LANES + l] * t
+    px += _rot(x, yy, z, C, _CX_TCE + 0, _CX_TCE + 1, _CX_TCE + 2, l)
+    py += _rot(x, yy, z, C, _CX_TCE + 3, _CX_TCE + 4, _CX_TCE + 5, l)
+    pz += _rot(x, yy, z, C, _CX_TCE + 6, _CX_TCE + 7, _CX_TCE + 8, l)
+    mu = C[(s + _SC_MU) * LANES + l]
+    gx, gy, gz = _acceleration(px, py, pz, mu, C[(s + _SC_RE) * LANES + l], C[(s + _SC_J2) * LANES + l], C[(s + _SC_J3) * LANES + l],
+                               C[(s + _SC_J4) * LANES + l])
+    m = C[(_CX_MASS + b) * LANES + l]
+    grav = C[(s + _SC_GRAV) * LANES + l]
+    fx = m * (g00 * gx + g01 * gy + g02 * gz) * grav
+    fy = m * (g10 * gx + g11 * gy + g12 * gz) * grav
+    fz = m * (g20 * gx + g21 * gy + g22 * gz) * grav
+    rn = math.sqrt(px * px + py * py + pz * pz)
+    ux = (g00 * px + g01 * py + g02 * pz) / rn
+    uy = (g10 * px + g11 * py + g12 * pz) / rn
+    uz = (g20 * px + g21 * py + g22 * pz) / rn
+    ii = _CX_I + 9 * b
+    ix = _rot(ux, uy, uz, C, ii + 0, ii + 1, ii + 2, l)
+    iy = _rot(ux, uy, uz, C, ii + 3, ii + 4, ii + 5, l)
+    iz = _rot(ux, uy, uz, C, ii + 6, ii + 7, ii + 8, l)
+    kk = 3.0 * mu / (rn * rn * rn) * (grav * C[(s + _SC_GMOM) * LANES + l])
+    mx, my, mz = kk * (uy * iz - uz * iy), kk * (uz * ix - ux * iz), kk * (ux * iy - uy * ix)
+
+    # eqs (14)-(15): the prescribed spring force along the body z axis and its moment
+    fz += C[(_CX_FCOEF + b) * LANES + l] * c
+    mx += C[(_CX_MCOEF + 3 * b + 0) * LANES + l] * c
+    my += C[(_CX_MCOEF + 3 * b + 1) * LANES + l] * c
+    mz += C[(_CX_MCOEF + 3 * b + 2) * LANES + l] * c
+
+    # rigidbody._body_derivative (separation._body_w)
+    vx, vy, vz = Y[(o + L.VX) * LANES + l], Y[(o + L.VY) * LANES + l], Y[(o + L.VZ) * LANES + l]
+    r, q, p = Y[(o + L.R) * LANES + l], Y[(o + L.Q) * LANES + l], Y[(o + L.P) * LANES + l]
+    inv_m = 1.0 / m
+    # eq (4)
+    K[(o + 0) * LANES + l] = p * vy - q * vz + fx * inv_m
+    K[(o + 1) * LANES + l] = r * vz - p * vx + fy * inv_m
+    K[(o + 2) * LANES + l] = q * vx - r * vy + fz * inv_m
+    # dr_CBI/dt = T^T v
+    K[(o + 3) * LANES + l] = e00 * vx + e10 * vy + e20 * vz
+    K[(o + 4) * LANES + l] = e01 * vx + e11 * vy + e21 * vz
+    K[(o + 5) * LANES + l] = e02 * vx + e12 * vy + e22 * vz
+    # eq (5)
+    lx = _rot(r, q, p, C, ii + 0, ii + 1, ii + 2, l)
+    ly = _rot(r, q, p, C, ii + 3, ii + 4, ii + 5, l)
+    lz = _rot(r, q, p, C, ii + 6, ii + 7, ii + 8, l)
+    bx = p * ly - q * lz + mx
+    by = r * lz - p * lx + my
+    bz = q * lx - r * ly + mz
+    v = _CX_IINV + 9 * b
+    K[(o + 6) * LANES + l] = _rot(bx, by, bz, C, v + 0, v + 1, v + 2, l)
+    K[(o + 7) * LANES + l] = _rot(bx, by, bz, C, v + 3, v + 4, v + 5, l)
+    K[(o + 8) * LANES + l] = _rot(bx, by, bz, C, v + 6, v + 7, v + 8, l)
+    # eq (6), frames._euler_rates
+    sec = 1.0 / cp
+    ww = sf * r + cf * q
+    K[(o + 9) * LANES + l] = cf * r - sf * q
+    K[(o + 10) * LANES + l] = ww * sec
+    K[(o + 11) * LANES + l] = ww * (sp / cp) + p
+
+
+@njit(cache=True, error_model='numpy')
+def _rhs(tt: np.ndarray, Y: np.ndarray, C: np.ndarray, ph: np.ndarray, K: np.ndarray) -> None:
+    """dy/dt of every lane: Y, K (24, LANES); tt the lanes' times, ph 1 after release."""
+    for l in range(LANES):
+        t = tt[l]
+        # the spring force is on until the quarter period (and never again after release)
+        on = (t <= C[(_CX_SC + _SC_TQ) * LANES + l]) & (ph[l] < 0.5)
+        c = _sincos(C[(_CX_SC + _SC_W) * LANES + l] * t)[1]
+        c = c if on else 0.0
+        _body(t, Y, C, K, l, 0, c)
+        _body(t, Y, C, K, l, 1, c)
+
+
+@njit(cache=True, error_model='numpy')
+def _rk4(t: np.ndarray, h: np.ndarray, Y: np.ndarray, C: np.ndarray, ph: np.ndarray, K0: np.ndarray,
+         K1: np.ndarray, K2: np.ndarray, K3: np.ndarray, YT: np.ndarray, YN: np.ndarray, tt: np.ndarray,
+         H: np.ndarray) -> None:
+    """One classical RK4 step of every lane, lane l by h[l] from t[l] (separation._rk4_w, same
+    operations in the same order).  H is scratch of the state's size: h of each element's lane,
+    so that the stage updates are flat loops over the whole (24, LANES) block."""
+    for i in range(24):
+        for l in range(LANES):
+            H[i * LANES + l] = h[l]
+    for l in range(LANES):
+        tt[l] = t[l]
+    _rhs(tt, Y, C, ph, K0)
+    for m in range(24 * LANES):
+        YT[m] = Y[m] + (H[m] * 0.5) * K0[m]
+    for l in range(LANES):
+        tt[l] = t[l] + 0.5 * h[l]
+    _rhs(tt, YT, C, ph, K1)
+    for m in range(24 * LANES):
+        YT[m] = Y[m] + (H[m] * 0.5) * K1[m]
+    _rhs(tt, YT, C, ph, K2)
+    for m in range(24 * LANES):
+        YT[m] = Y[m] + H[m] * K2[m]
+    for l in range(LANES):
+        tt[l] = t[l] + h[l]
+    _rhs(tt, YT, C, ph, K3)
+    for m in range(24 * LANES):
+        YN[m] = Y[m] + H[m] * (_B0 * K0[m] + _B1 * K1[m] + _B2 * K2[m] + _B3 * K3[m])
+
+
+# ----------------------------------------------------------------------------- after each step
+
+
+@njit(cache=True, error_model='numpy')
+def _attitudes(Y: np.ndarray, C: np.ndarray, TCB: np.ndarray, CP: np.ndarray) -> None:
+    """T_CBI->body of both bodies (TCB rows 9 b + 3 i + j) and cos psi (CP) of every lane."""
+    for b in range(2):  # the lane loop innermost: it is the one that vectorises
+        for l in range(LANES):
+            o = 12 * b
+            sp, cp = _sincos(Y[(o + L.PSI) * LANES + l])
+            st, ct = _sincos(Y[(o + L.THETA) * LANES + l])
+            sf, cf = _sincos(Y[(o + L.PHI) * LANES + l])
+            a0 = cf * ct + sf * sp * st
+            a1 = sf * cp
+            a2 = -cf * st + sf * sp * ct
+            a3 = -sf * ct + cf * sp * st
+            a4 = cf * cp
+            a5 = sf * st + cf * sp * ct
+            a6 = cp * st
+            a7 = -sp
+            a8 = cp * ct
+            lb = _CX_TLB0
+            e = 9 * b
+            TCB[(e + 0) * LANES + l] = _rot(a0, a1, a2, C, lb + 0, lb + 1, lb + 2, l)
+            TCB[(e + 1) * LANES + l] = _rot(a0, a1, a2, C, lb + 3, lb + 4, lb + 5, l)
+            TCB[(e + 2) * LANES + l] = _rot(a0, a1, a2, C, lb + 6, lb + 7, lb + 8, l)
+            TCB[(e + 3) * LANES + l] = _rot(a3, a4, a5, C, lb + 0, lb + 1, lb + 2, l)
+            TCB[(e + 4) * LANES + l] = _rot(a3, a4, a5, C, lb + 3, lb + 4, lb + 5, l)
+            TCB[(e + 5) * LANES + l] = _rot(a3, a4, a5, C, lb + 6, lb + 7, lb + 8, l)
+            TCB[(e + 6) * LANES + l] = _rot(a6, a7, a8, C, lb + 0, lb + 1, lb + 2, l)
+            TCB[(e + 7) * LANES + l] = _rot(a6, a7, a8, C, lb + 3, lb + 4, lb + 5, l)
+            TCB[(e + 8) * LANES + l] = _rot(a6, a7, a8, C, lb + 6, lb + 7, lb + 8, l)
+            CP[b * LANES + l] = cp
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _seat(Y: np.ndarray, TCB: np.ndarray, l: int, b: int, a0: float, a1: float,
+          a2: float) -> tuple[float, float, float]:
+    """CBI position of the point with body-axis arm (a0, a1, a2) from body b's CG (separation._seat_w)."""
+    o = 12 * b
+    e = 9 * b
+    return (Y[(o + L.X) * LANES + l] + TCB[(e + 0) * LANES + l] * a0 + TCB[(e + 3) * LANES + l] * a1 + TCB[(e + 6) * LANES + l] * a2,
+            Y[(o + L.Y) * LANES + l] + TCB[(e + 1) * LANES + l] * a0 + TCB[(e + 4) * LANES + l] * a1 + TCB[(e + 7) * LANES + l] * a2,
+            Y[(o + L.Z) * LANES + l] + TCB[(e + 2) * LANES + l] * a0 + TCB[(e + 5) * LANES + l] * a1 + TCB[(e + 8) * LANES + l] * a2)
+
+
+@njit(cache=True, error_model='numpy')
+def _pair_distances(Y: np.ndarray, TCB: np.ndarray, P: np.ndarray, npts: int, D: np.ndarray) -> None:
+    """Distance of every critical pair k of every lane (P rows 6 k + 3 b + i: the arms)."""
+    for k in range(npts):
+        for l in range(LANES):
+            r = 6 * k
+            ax, ay, az = _seat(Y, TCB, l, 0, P[r * LANES + l], P[(r + 1) * LANES + l], P[(r + 2) * LANES + l])
+            bx, by, bz = _seat(Y, TCB, l, 1, P[(r + 3) * LANES + l], P[(r + 4) * LANES + l], P[(r + 5) * LANES + l])
+            D[k * LANES + l] = math.sqrt((ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2)
+
+
+@njit(cache=True, error_model='numpy')
+def _compressions(Y: np.ndarray, TCB: np.ndarray, C: np.ndarray, ns: int, G: np.ndarray) -> None:
+    """L_free_j - L_j of every spring j of every lane (separation._compressions_w), m."""
+    for j in range(ns):
+        ra = _CX_ARMS + 3 * j
+        rb = _CX_ARMS + 3 * ns + 3 * j
+        rl = _CX_ARMS + 7 * ns + j
+        for l in range(LANES):
+            ax, ay, az = _seat(Y, TCB, l, 0, C[ra * LANES + l], C[(ra + 1) * LANES + l], C[(ra + 2) * LANES + l])
+            bx, by, bz = _seat(Y, TCB, l, 1, C[rb * LANES + l], C[(rb + 1) * LANES + l], C[(rb + 2) * LANES + l])
+            G[j * LANES + l] = C[rl * LANES + l] - math.sqrt((ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2)
+
+
+# ----------------------------------------------------------------------------- one group of cases
+
+
+@njit(cache=True, error_model='numpy')
+def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_out, gap_out, flags_out) -> None:
+    """Integrate cases p[:n] (n <= LANES; the spare lanes repeat the last case and are discarded)
+    as separation._run_case does for the paper model, writing the same outputs."""
+    n = p.shape[0]
+    ns = spr.shape[1]
+    npts = pts.shape[1]
+    ncx = _n_cx(ns)
+    # per-case set-up: the scalar kernel's own, one lane at a time
+    mass = np.empty(2)
+    inertia = np.zeros((2, 3, 3))
+    inv_inertia = np.empty((2, 3, 3))
+    t_el = np.empty((3, 3))
+    t_lb0 = np.empty((3, 3))
+    t_cbi_eci = np.empty((3, 3))
+    arms = np.empty((2, ns, 3))
+    kap = np.empty(ns)
+    lfree = np.empty(ns)
+    engaged = np.empty(ns)
+    fcoef = np.empty(2)
+    mcoef = np.empty((2, 3))
+    sc = np.empty(_N_SC)
+    pt_arms = np.empty((max(npts, 1), 2, 3))
+    y = np.empty(24)
+    cx = np.empty(ncx)
+
+    C = np.empty(ncx * LANES)
+    P = np.empty((6 * max(npts, 1)) * LANES)
+    Y = np.empty(24 * LANES)
+    YT = np.empty(24 * LANES)
+    YN = np.empty(24 * LANES)
+    H = np.empty(24 * LANES)
+    K0 = np.empty(24 * LANES)
+    K1 = np.empty(24 * LANES)
+    K2 = np.empty(24 * LANES)
+    K3 = np.empty(24 * LANES)
+    TCB = np.empty(18 * LANES)
+    CP = np.empty(2 * LANES)
+    D = np.empty((max(npts, 1)) * LANES)
+    G = np.empty((max(ns, 1)) * LANES)
+    t = np.zeros(LANES)
+    h = np.empty(LANES)
+    ht = np.empty(LANES)
+    tt = np.empty(LANES)
+    ph = np.zeros(LANES)
+    tq = np.empty(LANES)
+    tfin = np.empty(LANES)
+    coast = np.empty(LANES)
+    t_rel = np.full(LANES, np.nan)
+    act = np.ones(LANES)
+    released = np.zeros(LANES, dtype=np.bool_)
+    was_released = np.zeros(LANES, dtype=np.bool_)
+    just_released = np.zeros(LANES, dtype=np.bool_)
+    status = np.zeros(LANES, dtype=np.int64)
+    recontact = np.zeros(LANES, dtype=np.int64)
+    nsteps = np.zeros(LANES, dtype=np.int64)
+    pout = np.empty((LANES, max(npts, 1), 6))
+    yrel = np.full((LANES, 24), np.nan)
+    gaps = np.full((LANES, max(ns, 1)), np.nan)
+
+    for l in range(LANES):
+        src = min(l, n - 1)
+        _setup(p[src], spr[src], pts[src], y, mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree,
+               engaged, fcoef, mcoef, sc, pt_arms)
+        _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged, fcoef, mcoef, sc, cx)
+        for i in range(ncx):
+            C[i * LANES + l] = cx[i]
+        for i in range(24):
+            Y[i * LANES + l] = y[i]
+        for k in range(npts):
+            for b in range(2):
+                for i in range(3):
+                    P[(6 * k + 3 * b + i) * LANES + l] = pt_arms[k, b, i]
+        tq[l] = sc[_SC_TQ]
+        h[l] = step * tq[l]
+        coast[l] = p[src, L.COAST_S]
+        tfin[l] = tq[l] + coast[l]
+        if l < n:
+            y0_out[l, :] = y
+
+    _attitudes(Y, C, TCB, CP)
+    _pair_distances(Y, TCB, P, npts, D)
+    for l in range(LANES):
+        for k in range(npts):
+            d = D[k * LANES + l]
+            pout[l, k, 0] = d
+            pout[l, k, 1] = np.nan
+            pout[l, k, 2] = d
+            pout[l, k, 3] = 0.0
+            pout[l, k, 4] = np.nan
+            pout[l, k, 5] = np.nan
+
+    n_active = LANES
+    while n_active > 0:
+        for l in range(LANES):
+            if act[l] > 0.5:
+                hx = min(h[l], (tq[l] if not released[l] else tfin[l]) - t[l])
+                ht[l] = hx if hx > 0.0 else h[l]
+            else:
+                ht[l] = 0.0
+        _rk4(t, ht, Y, C, ph, K0, K1, K2, K3, YT, YN, tt, H)
+        for i in range(24):
+            for l in range(LANES):
+                Y[i * LANES + l] = YN[i * LANES + l] if act[l] > 0.5 else Y[i * LANES + l]
+        _attitudes(Y, C, TCB, CP)
+        _pair_distances(Y, TCB, P, npts, D)
+        need_g = False
+        for l in range(LANES):
+            was_released[l] = False
+            just_released[l] = False
+            if act[l] < 0.5:
+                continue
+            t[l] = t[l] + ht[l]
+            nsteps[l] += 1
+            st = L.STATUS_OK
+            for i in range(24):
+                if not math.isfinite(Y[i * LANES + l]):
+                    st = L.STATUS_NONFINITE
+            if st == L.STATUS_OK and (abs(CP[0 * LANES + l]) < 1e-9 or abs(CP[1 * LANES + l]) < 1e-9):
+                st = L.STATUS_GIMBAL
+            if st != L.STATUS_OK:
+                status[l] = st
+                act[l] = 0.0
+                n_active -= 1
+                continue
+            was_released[l] = released[l]
+            need_g = need_g or released[l]
+            for k in range(npts):
+                d = D[k * LANES + l]
+                if d < pout[l, k, 2]:
+                    pout[l, k, 2] = d
+                    pout[l, k, 3] = t[l]
+                if released[l] and d < pout[l, k, 4]:
+                    pout[l, k, 4] = d
+                    pout[l, k, 5] = t[l]
+            # t accumulates steps: within round-off of t_q is t_q (no sliver step after it)
+            if not released[l] and t[l] >= tq[l] - 1e-6 * h[l]:
+                t[l] = tq[l]
+                released[l] = True
+                just_released[l] = True
+                need_g = True
+                t_rel[l] = t[l]
+                tfin[l] = t[l] + coast[l]
+                ph[l] = 1.0
+                for i in range(24):
+                    yrel[l, i] = Y[i * LANES + l]
+                for k in range(npts):
+                    pout[l, k, 1] = D[k * LANES + l]
+                    pout[l, k, 4] = D[k * LANES + l]
+                    pout[l, k, 5] = t[l]
+        if need_g:
+            _compressions(Y, TCB, C, ns, G)
+        for l in range(LANES):
+            if act[l] < 0.5:
+                continue
+            if was_released[l]:
+                for j in range(ns):
+                    if spr[min(l, n - 1), j, L.S_ENABLED] > 0.5 and G[j * LANES + l] > _TOGGLE_TOL_M:
+                        recontact[l] = 1
+            if just_released[l]:
+                for j in range(ns):
+                    # L - L0 = (L_free - g) - (L_free - xi)
+                    gaps[l, j] = spr[min(l, n - 1), j, L.S_XI] - G[j * LANES + l]
+            if released[l] and t[l] >= tfin[l] - 1e-6 * h[l]:
+                t[l] = tfin[l]
+                act[l] = 0.0
+                n_active -= 1
+
+    for l in range(n):
+        for i in range(24):
+            y_fin[l, i] = Y[i * LANES + l]
+            y_rel[l, i] = yrel[l, i]
+        for j in range(ns):
+            gap_out[l, j] = gaps[l, j]
+        for k in range(npts):
+            for i in range(6):
+                pair_out[l, k, i] = pout[l, k, i]
+        t_out[l, 0] = tq[l]
+        t_out[l, 1] = t_rel[l]
+        t_out[l, 2] = t[l]
+        status_out[l, 0] = status[l]
+        flags_out[l, 0] = recontact[l]
+        flags_out[l, 1] = 0
+        flags_out[l, 2] = nsteps[l]
+
+
+@njit(parallel=True, cache=True)
+def run_lanes(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags) -> None:
+    """Integrate a batch of paper-model cases (separation._run_batch's arrays, no history)."""
+    n = params.shape[0]
+    for g in prange((n + LANES - 1) // LANES):
+        a = g * LANES
+        b = min(n, a + LANES)
+        _run_group(params[a:b], springs[a:b], points[a:b], step, y0[a:b], y_rel[a:b], y_fin[a:b], times[a:b],
+                   status[a:b], pairs[a:b], gaps[a:b], flags[a:b])

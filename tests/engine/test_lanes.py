@@ -1,0 +1,140 @@
+"""The lane kernel (sepengine/lanes.py) against the scalar kernel, and its sin/cos against libm.
+
+The two kernels do the same arithmetic in the same order; only sin/cos differ (the lane kernel's
+own polynomial, within an ulp or two of libm's), so every float output must agree to 1e-12 of its
+column's scale and every discrete output (status, recontact, steps) exactly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sepengine import dispersion
+from sepengine import layout as L
+from sepengine.batch import pack, parameters
+from sepengine.examples import jeyakumar2006
+from sepengine.lanes import LANES, sincos
+from sepengine.separation import simulate
+
+RTOL = 1e-12
+FLOATS = ("y0", "y_release", "y_final", "quarter_period_s", "release_time_s", "final_time_s", "pairs",
+          "seat_opening_m")
+DISCRETE = ("status", "recontact", "events", "steps")
+
+
+def _ulps(got: np.ndarray, want: np.ndarray) -> np.ndarray:
+    return np.abs(got - want) / np.spacing(np.maximum(np.abs(want), np.finfo(float).tiny))
+
+
+def test_sincos_within_two_ulps_of_libm():
+    rng = np.random.default_rng(7)
+    x = np.concatenate([
+        np.linspace(-20.0, 20.0, 400_001),
+        rng.uniform(-1e5, 1e5, 100_000),
+        rng.uniform(-1e-6, 1e-6, 10_000),
+        np.arange(-64, 65) * (math.pi / 4),  # the reduction's boundaries
+        np.array([0.0, -0.0, 5e-324, 1e-300]),
+    ])
+    s, c = sincos(x)
+    # near a zero of sin or cos an ulp of the result is tiny; judge those by the absolute error
+    big_s, big_c = np.abs(np.sin(x)) > 1e-3, np.abs(np.cos(x)) > 1e-3
+    assert _ulps(s, np.sin(x))[big_s].max() <= 2.0
+    assert _ulps(c, np.cos(x))[big_c].max() <= 2.0
+    assert np.abs(s - np.sin(x)).max() <= 4 * np.spacing(1.0)
+    assert np.abs(c - np.cos(x)).max() <= 4 * np.spacing(1.0)
+    assert np.all(s[x == 0.0] == 0.0) and np.all(c[x == 0.0] == 1.0)
+
+
+def _dispersed(n: int, seed: int = 3):
+    """n cases of the paper case with every tolerance dispersed (3 sigma), some with a coast, one
+    without gravity, one without the gravity-gradient moment, and one spring disabled."""
+    case = jeyakumar2006()
+    params = parameters(case)
+    rng = np.random.default_rng(seed)
+    values = dispersion.values_from_scores(params, dispersion.standard_scores(rng, n, len(params)))
+    ok, _ = dispersion.validity(case, params, values)
+    arrays = dispersion.apply(pack(case), params, values[ok])
+    p = arrays.params
+    p[1::3, L.COAST_S] = 0.05 * (1 + np.arange(p[1::3].shape[0]) % 4)
+    p[2, L.GRAVITY_ON] = 0.0
+    p[3 % p.shape[0], L.GRAVITY_MOMENT_ON] = 0.0
+    arrays.springs[4 % p.shape[0], 5, L.S_ENABLED] = 0.0
+    return arrays
+
+
+def _agree(a, b, label: str) -> None:
+    for f in FLOATS:
+        x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
+        assert x.shape == y.shape, (label, f)
+        np.testing.assert_array_equal(np.isnan(x), np.isnan(y), err_msg=f"{label} {f}: NaN pattern")
+        if y.size == 0:
+            continue
+        axes = tuple(range(y.ndim - 1)) if y.ndim > 1 else (0,)
+        scale = np.nanmax(np.abs(y), axis=axes, keepdims=True)
+        scale = np.where(scale > 0.0, scale, 1.0)
+        err = np.nanmax(np.where(np.isnan(y), 0.0, np.abs(x - y)) / scale)
+        assert err <= RTOL, f"{label} {f}: {err:.3g} of the column scale"
+    for f in DISCRETE:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f"{label} {f}")
+
+
+@pytest.mark.parametrize("n", [1, LANES - 1, LANES, LANES + 1, 3 * LANES + 5])
+@pytest.mark.parametrize("step", [0.02, 0.03])
+def test_lanes_equal_scalar_kernel(n, step):
+    a = _dispersed(n + 4)
+    p, s, q = a.params[:n], a.springs[:n], a.points[:n]
+    lanes = simulate(p, s, q, step, kernel="lanes")
+    scalar = simulate(p, s, q, step, kernel="scalar")
+    _agree(lanes, scalar, f"n={n} step={step}")
+    assert np.all(lanes.status == L.STATUS_OK)
+    # step 0.03 does not divide the quarter period: the last step before release is shorter
+    assert np.all(lanes.steps[p[:, L.COAST_S] == 0] == math.ceil(1 / step - 1e-9))
+
+
+def test_failures_are_per_lane():
+    """Diverging cases stop with their own status after their own number of steps; the other
+    cases of their group run to the end, as on the scalar kernel."""
+    a = _dispersed(2 * LANES)
+    p = a.params.copy()
+    p[5, L.BODY0 + L.B_MASS] = np.nan  # non-finite from the first step
+    p[6, L.BODY0 + L.B_IXX] = np.inf  # non-finite from the first step
+    lanes = simulate(p, a.springs, a.points, 0.02, kernel="lanes")
+    scalar = simulate(p, a.springs, a.points, 0.02, kernel="scalar")
+    assert lanes.status[5] == L.STATUS_NONFINITE and lanes.status[6] == L.STATUS_NONFINITE
+    assert lanes.steps[5] == 1 and np.isnan(lanes.y_release[5]).all()
+    assert np.count_nonzero(lanes.status) == 2
+    no_coast = p[:, L.COAST_S] == 0.0
+    no_coast[[5, 6]] = False
+    assert np.all(lanes.steps[no_coast] == 50)
+    _agree(lanes, scalar, "failures")
+
+
+def test_auto_dispatch_mixes_models_and_keeps_histories_on_the_scalar_kernel():
+    a = _dispersed(3 * LANES)
+    p = a.params.copy()
+    p[::4, L.SPRING_MODEL] = L.SPRING_MODEL_CONTACT
+    auto = simulate(p, a.springs, a.points, 0.02)
+    scalar = simulate(p, a.springs, a.points, 0.02, kernel="scalar")
+    _agree(auto, scalar, "mixed models")
+    assert np.all(auto.events[::4] > 0) and np.all(np.delete(auto.events, np.s_[::4]) == 0)
+    # histories come from the scalar kernel, bit for bit
+    with_hist = simulate(p, a.springs, a.points, 0.02, history_rows=64)
+    scalar_hist = simulate(p, a.springs, a.points, 0.02, history_rows=64, kernel="scalar")
+    np.testing.assert_array_equal(with_hist.y_final, scalar_hist.y_final)
+    with pytest.raises(ValueError, match="histories"):
+        simulate(p, a.springs, a.points, 0.02, history_rows=8, kernel="lanes")
+    with pytest.raises(ValueError, match="kernel"):
+        simulate(p, a.springs, a.points, 0.02, kernel="simd")
+
+
+def test_lanes_are_independent_of_grouping():
+    """A case's result does not depend on which cases share its group (or on padding)."""
+    a = _dispersed(2 * LANES + 3)
+    whole = simulate(a.params, a.springs, a.points, 0.02, kernel="lanes")
+    for k in (0, LANES - 1, LANES + 2):
+        one = simulate(a.params[k:k + 1], a.springs[k:k + 1], a.points[k:k + 1], 0.02, kernel="lanes")
+        np.testing.assert_array_equal(one.y_final[0], whole.y_final[k])
+        np.testing.assert_array_equal(one.pairs[0], whole.pairs[k])
