@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import inspect
 import json
 import os
 import platform
@@ -58,12 +59,14 @@ _FIRST_CALL = """
 import time, sys
 sys.path.insert(0, {root!r})
 t0 = time.perf_counter()
-from sepengine.batch import pack
+from sepengine.batch import pack, tile
 from sepengine.examples import jeyakumar2006
 from sepengine.separation import simulate
 t1 = time.perf_counter()
 a = pack(jeyakumar2006())
 simulate(a.params, a.springs, a.points, 0.02)
+b = tile(a, 32)  # a batch: the lane kernel, where the tree has one
+simulate(b.params, b.springs, b.points, 0.02)
 a.params[:, {model}] = 1.0
 simulate(a.params, a.springs, a.points, 0.02)
 t2 = time.perf_counter()
@@ -72,7 +75,8 @@ print(t1 - t0, t2 - t1)
 
 
 def jit_times() -> dict[str, float]:
-    """Cold compile and cached load of the kernel (first simulate calls), fresh processes."""
+    """Cold compile and cached load of the kernels (first simulate calls: one paper case, a batch
+    of 32, one contact case), fresh processes."""
     code = _FIRST_CALL.format(root=str(ROOT), model=L.SPRING_MODEL)
     out = {}
     with tempfile.TemporaryDirectory() as d:
@@ -103,15 +107,17 @@ def nominal(model: float = L.SPRING_MODEL_PAPER):
     return a
 
 
-def time_batch(a, step: float, reps: int) -> tuple[float, float, float]:
+def time_batch(a, step: float, reps: int, kernel: str | None = None) -> tuple[float, float, float]:
     """(best, median) wall-clock cases/s of simulate on batch a, and cases per CPU-second (all
-    threads; the per-core cost, which a busy machine distorts much less than wall time)."""
+    threads; the per-core cost, which a busy machine distorts much less than wall time).
+    ``kernel`` forces separation.simulate's kernel ("scalar" / "lanes"; None: its default)."""
     n = a.size
     ts, cs = [], []
+    kw = {} if kernel is None else {"kernel": kernel}
     for _ in range(reps):
         c0 = time.process_time()
         t0 = time.perf_counter()
-        simulate(a.params, a.springs, a.points, step)
+        simulate(a.params, a.springs, a.points, step, **kw)
         ts.append(time.perf_counter() - t0)
         cs.append(time.process_time() - c0)
     return n / min(ts), n / float(np.median(ts)), n / min(cs)
@@ -200,7 +206,7 @@ def main(argv: list[str] | None = None) -> dict:
         jt = jit_times()
         report["jit"] = jt
         print(f"JIT: cold compile {jt['cold_compile_s']:.1f} s, cached load {jt['cached_load_s']:.2f} s "
-              f"(first simulate calls, paper + contact; package import {jt['import_s']:.2f} s)")
+              f"(first simulate calls: paper case, paper batch, contact case; package import {jt['import_s']:.2f} s)")
 
     a1 = nominal()
     simulate(a1.params, a1.springs, a1.points, default_step)  # load / compile here
@@ -213,7 +219,9 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"baseline: solve_ivp RK45 rtol 1e-9 atol 1e-12 on separation.rhs, per-case loop: {base:.1f} cases/s "
           f"({n_ivp} cases)")
 
-    print(f"\n{'step':>7} {'batch':>8} {'best cases/s':>13} {'median':>10} {'x baseline':>11} {'cases/CPU-s':>12}")
+    has_kernels = "kernel" in inspect.signature(simulate).parameters  # not in trees before the lane kernel
+    print(f"\n{'step':>7} {'batch':>8} {'best cases/s':>13} {'median':>10} {'x baseline':>11} {'cases/CPU-s':>12}"
+          + (f" {'scalar kernel cases/s':>22} {'x scalar':>9}" if has_kernels else ""))
     thr = {}
     for st in steps:
         for n in sizes:
@@ -225,7 +233,13 @@ def main(argv: list[str] | None = None) -> dict:
             best, med, cpu = time_batch(a, st, reps)
             thr[f"{st:g}/{n}"] = {"best_cases_s": best, "median_cases_s": med, "reps": reps, "x_baseline": best / base,
                                   "cases_per_cpu_s": cpu}
-            print(f"{st:>7g} {n:>8,} {best:>13,.0f} {med:>10,.0f} {best / base:>10,.1f}x {cpu:>12,.0f}")
+            line = f"{st:>7g} {n:>8,} {best:>13,.0f} {med:>10,.0f} {best / base:>10,.1f}x {cpu:>12,.0f}"
+            if has_kernels and n > 1:
+                # the same batch on the scalar kernel, in the same minute (fewer repetitions)
+                sb, _, sc = time_batch(a, st, max(1, reps // 2), kernel="scalar")
+                thr[f"{st:g}/{n}"].update(scalar_best_cases_s=sb, scalar_cases_per_cpu_s=sc, x_scalar=best / sb)
+                line += f" {sb:>22,.0f} {best / sb:>8,.2f}x"
+            print(line)
     report["throughput"] = thr
     ac = tile(nominal(L.SPRING_MODEL_CONTACT), 1000)
     for st in sorted({defaults["contact"], default_step, 0.001}, reverse=True):

@@ -41,6 +41,10 @@ from .gravity import _acceleration
 #: Cases per group.  Eight doubles fill an AVX-512 register (two AVX2 registers); LLVM picks.
 LANES = 16
 
+#: Floating-point contraction only (a * b + c as one fused multiply-add); no other fast-math
+#: licence (no reassociation, no finite-math assumption: NaN and inf must still propagate).
+_FM = {"contract"}
+
 _B0, _B1, _B2, _B3 = (float(b) for b in RK4.b)
 assert np.array_equal(RK4.c, np.array([0, 0.5, 0.5, 1.0])), "the unrolled step below is the classical RK4 tableau"
 assert _AT_CB == 9
@@ -61,7 +65,7 @@ _C1, _C2, _C3, _C4, _C5, _C6 = (4.16666666666666019037e-02, -1.38888888888741095
                                 2.08757232129817482790e-09, -1.13596475577881948265e-11)
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
 def _sincos(x: float) -> tuple[float, float]:
     """(sin x, cos x) without a branch or a library call, so that a loop of it vectorises."""
     n = math.floor(x * _2_OVER_PI + 0.5)
@@ -96,12 +100,12 @@ def sincos(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # ----------------------------------------------------------------------------- right-hand side
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
 def _rot(r0: float, r1: float, r2: float, C: np.ndarray, i0: int, i1: int, i2: int, l: int) -> float:
     return r0 * C[i0 * LANES + l] + r1 * C[i1 * LANES + l] + r2 * C[i2 * LANES + l]
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
 def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int, c: float) -> None:
     """d/dt of body b's 12 states of lane l into K (separation._rhs_w for the paper model, whose
     bodies are uncoupled): attitude (eq 10), gravity and its moment (eqs 7-8, 11-13), the
@@ -159,9 +163,10 @@ def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int,
     fy = m * (g10 * gx + g11 * gy + g12 * gz) * grav
     fz = m * (g20 * gx + g21 * gy + g22 * gz) * grav
     rn = math.sqrt(px * px + py * py + pz * pz)
-    ux = (g00 * px + g01 * py + g02 * pz) / rn
-    uy = (g10 * px + g11 * py + g12 * pz) / rn
-    uz = (g20 * px + g21 * py + g22 * pz) / rn
+    inv_rn = 1.0 / rn  # one division for three (a vector division costs ~10 multiplications)
+    ux = (g00 * px + g01 * py + g02 * pz) * inv_rn
+    uy = (g10 * px + g11 * py + g12 * pz) * inv_rn
+    uz = (g20 * px + g21 * py + g22 * pz) * inv_rn
     ii = _CX_I + 9 * b
     ix = _rot(ux, uy, uz, C, ii + 0, ii + 1, ii + 2, l)
     iy = _rot(ux, uy, uz, C, ii + 3, ii + 4, ii + 5, l)
@@ -203,10 +208,10 @@ def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int,
     ww = sf * r + cf * q
     K[(o + 9) * LANES + l] = cf * r - sf * q
     K[(o + 10) * LANES + l] = ww * sec
-    K[(o + 11) * LANES + l] = ww * (sp / cp) + p
+    K[(o + 11) * LANES + l] = ww * (sp * sec) + p
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=_FM)
 def _rhs(tt: np.ndarray, Y: np.ndarray, C: np.ndarray, ph: np.ndarray, K: np.ndarray) -> None:
     """dy/dt of every lane: Y, K (24, LANES); tt the lanes' times, ph 1 after release."""
     for l in range(LANES):
@@ -219,7 +224,7 @@ def _rhs(tt: np.ndarray, Y: np.ndarray, C: np.ndarray, ph: np.ndarray, K: np.nda
         _body(t, Y, C, K, l, 1, c)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=_FM)
 def _rk4(t: np.ndarray, h: np.ndarray, Y: np.ndarray, C: np.ndarray, ph: np.ndarray, K0: np.ndarray,
          K1: np.ndarray, K2: np.ndarray, K3: np.ndarray, YT: np.ndarray, YN: np.ndarray, tt: np.ndarray,
          H: np.ndarray) -> None:
@@ -252,7 +257,7 @@ def _rk4(t: np.ndarray, h: np.ndarray, Y: np.ndarray, C: np.ndarray, ph: np.ndar
 # ----------------------------------------------------------------------------- after each step
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=_FM)
 def _attitudes(Y: np.ndarray, C: np.ndarray, TCB: np.ndarray, CP: np.ndarray) -> None:
     """T_CBI->body of both bodies (TCB rows 9 b + 3 i + j) and cos psi (CP) of every lane."""
     for b in range(2):  # the lane loop innermost: it is the one that vectorises
@@ -284,7 +289,7 @@ def _attitudes(Y: np.ndarray, C: np.ndarray, TCB: np.ndarray, CP: np.ndarray) ->
             CP[b * LANES + l] = cp
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
 def _seat(Y: np.ndarray, TCB: np.ndarray, l: int, b: int, a0: float, a1: float,
           a2: float) -> tuple[float, float, float]:
     """CBI position of the point with body-axis arm (a0, a1, a2) from body b's CG (separation._seat_w)."""
@@ -295,7 +300,7 @@ def _seat(Y: np.ndarray, TCB: np.ndarray, l: int, b: int, a0: float, a1: float,
             Y[(o + L.Z) * LANES + l] + TCB[(e + 2) * LANES + l] * a0 + TCB[(e + 5) * LANES + l] * a1 + TCB[(e + 8) * LANES + l] * a2)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=_FM)
 def _pair_distances(Y: np.ndarray, TCB: np.ndarray, P: np.ndarray, npts: int, D: np.ndarray) -> None:
     """Distance of every critical pair k of every lane (P rows 6 k + 3 b + i: the arms)."""
     for k in range(npts):
@@ -306,7 +311,7 @@ def _pair_distances(Y: np.ndarray, TCB: np.ndarray, P: np.ndarray, npts: int, D:
             D[k * LANES + l] = math.sqrt((ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=_FM)
 def _compressions(Y: np.ndarray, TCB: np.ndarray, C: np.ndarray, ns: int, G: np.ndarray) -> None:
     """L_free_j - L_j of every spring j of every lane (separation._compressions_w), m."""
     for j in range(ns):
@@ -322,7 +327,7 @@ def _compressions(Y: np.ndarray, TCB: np.ndarray, C: np.ndarray, ns: int, G: np.
 # ----------------------------------------------------------------------------- one group of cases
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=_FM)
 def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_out, gap_out, flags_out) -> None:
     """Integrate cases p[:n] (n <= LANES; the spare lanes repeat the last case and are discarded)
     as separation._run_case does for the paper model, writing the same outputs."""
