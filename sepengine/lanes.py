@@ -15,9 +15,11 @@ into packed AVX2 / AVX-512 arithmetic.  The one obstacle is sin/cos (libm is sca
 no vector maths library here), so this module has its own branch-free sin/cos (``_sincos``: the
 fdlibm / FreeBSD kernels with Cody-Waite reduction, within an ulp or two of libm), and every
 per-case decision (the step that lands on t_q, release, the end of the coast, divergence) is a
-per-lane mask.  Each lane does the arithmetic of the scalar kernel in the same order, so the two
-kernels agree to a few ulps (tests/engine/test_lanes.py bounds it; the trig is the only
-difference).
+per-lane mask.  Each lane evaluates the scalar kernel's expressions in the same order, except
+that multiply-adds are fused (``fastmath={"contract"}``, nothing else of fast-math) and the
+gravity-gradient unit vector takes one reciprocal instead of three divisions; with the trig these
+are rounding-level differences, and the two kernels agree to ~1e-14 of each output's scale
+(tests/engine/test_lanes.py requires 1e-12; docs/performance.md has the figures).
 
 What stays on the scalar kernel (``separation.simulate`` dispatches): the contact model (its
 springs couple the bodies and its events are located per case) and any call that asks for time

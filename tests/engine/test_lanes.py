@@ -1,8 +1,9 @@
 """The lane kernel (sepengine/lanes.py) against the scalar kernel, and its sin/cos against libm.
 
-The two kernels do the same arithmetic in the same order; only sin/cos differ (the lane kernel's
-own polynomial, within an ulp or two of libm's), so every float output must agree to 1e-12 of its
-column's scale and every discrete output (status, recontact, steps) exactly.
+The two kernels evaluate the same expressions in the same order; the lane kernel differs by its
+own sin/cos (a polynomial within an ulp or two of libm's), by fused multiply-adds and by one
+reciprocal in place of three divisions, each a rounding-level change.  So every float output must
+agree to 1e-12 of its column's scale and every discrete output (status, recontact, steps) exactly.
 """
 
 from __future__ import annotations
