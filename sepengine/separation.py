@@ -910,11 +910,12 @@ def _checked(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: 
     return params, springs, points
 
 
-#: Which kernel runs a chunk: "auto" sends paper-model cases without time histories to the
-#: lane kernel (`lanes.py`) when there are at least LANES_FROM of them, everything else to the
-#: scalar kernel above; "scalar" and "lanes" force one (for tests and benchmarks).
+#: Which kernel runs a case: "auto" sends every paper-model case of a call without time histories
+#: to the lane kernel (`lanes.py`), whatever the batch size, so that a case's result never depends
+#: on how many cases share its call (a lone case pays for a group of padding lanes: ~0.3 ms); the
+#: contact model and calls with histories run on the scalar kernel above.  "scalar" and "lanes"
+#: force one (tests, benchmarks).
 KERNELS = ("auto", "scalar", "lanes")
-LANES_FROM = 4
 
 
 def _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases,
@@ -948,8 +949,6 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
             on_lanes = np.zeros(p.shape[0], dtype=bool)
             if kernel != "scalar" and history_rows == 0:
                 on_lanes = p[:, L.SPRING_MODEL] < 0.5
-                if kernel == "auto" and np.count_nonzero(on_lanes) < LANES_FROM:
-                    on_lanes[:] = False
             if on_lanes.all():
                 # one group of LANES cases is a handful of RK4 steps' work or more: hand the
                 # groups to the threads one at a time
