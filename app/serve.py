@@ -1,10 +1,27 @@
-"""Run the whole service: migrations, the API (uvicorn, in this process) and ``SEP_WORKERS``
-worker processes (``python -m app.worker``) under a supervisor that restarts one that dies.
+"""Run the whole service: migrations, ``SEP_API_PROCESSES`` HTTP API processes on one port, and
+``SEP_WORKERS`` worker processes (``python -m app.worker``), under a supervisor (this process)
+that restarts any of them that dies.
 
-Shutdown: SIGTERM or SIGINT stops uvicorn gracefully, then every worker gets SIGTERM (it stops at
-its next checkpoint and hands an unfinished run back to the queue), then SIGKILL after a grace
-period.  Workers are started with ``--parent-pid`` and exit by themselves if this process dies
-without cleaning up (e.g. SIGKILL), so no orphan keeps running.
+Process layout::
+
+    python -m app.serve                     supervisor: migrates, binds the port, supervises
+      ├─ python -m app.serve --api-fd N     API process: uvicorn on its slot's socket  x SEP_API_PROCESSES
+      └─ python -m app.worker               queue worker                               x SEP_WORKERS
+
+One Python process serves one request at a time (the GIL), so with a single API process a burst of
+submits queues behind it however many cores are idle; several processes serve a burst in
+parallel.  The supervisor binds and listens itself - one socket per API slot, all on
+``SEP_HOST:SEP_PORT`` with ``SO_REUSEPORT`` (see ``bind``) - and hands each slot's process its
+socket (``pass_fds``).  A dead API process is replaced like a dead worker; its siblings keep
+serving meanwhile, and the connections the kernel gives its slot wait in the slot's backlog (the
+supervisor keeps the socket open) until the replacement accepts them: late, but not refused.
+
+Shutdown: SIGTERM or SIGINT makes the supervisor SIGTERM every child - an API process finishes
+its requests in flight (uvicorn's graceful shutdown), a worker stops at its next checkpoint and
+hands an unfinished run back to the queue - and SIGKILL what is left after a grace period.
+Children are started with ``--parent-pid`` and ask the kernel for SIGTERM when the supervisor dies
+(``prctl(PR_SET_PDEATHSIG)``, ``app.worker.exit_with_parent``), so a SIGKILLed supervisor leaves no
+orphan either.
 """
 
 from __future__ import annotations
@@ -13,56 +30,82 @@ import json
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from types import FrameType
 
 import uvicorn
 
 from .auth import KeyService, is_loopback
 from .db import Database, upgrade_to_head
-from .main import create_app
 from .settings import Settings
 
 log = logging.getLogger("app.serve")
 
-#: How long a worker may take to stop after SIGTERM before it is killed, s.
+#: How long a child may take to stop after SIGTERM before it is killed, s.
 STOP_GRACE_S = 15.0
-#: Least time between two restarts of the same worker slot, s (a crash loop must not spin).
+#: Least time between two restarts of the same slot, s (a crash loop must not spin).
 RESTART_BACKOFF_S = 2.0
+#: Pending connections the shared socket queues while every API process is busy (uvicorn's default).
+BACKLOG = 2048
+#: How often an API process checks that its supervisor is still its parent (where prctl is missing), s.
+PARENT_CHECK_S = 1.0
 
 
 def settings_env(settings: Settings) -> dict[str, str]:
-    """This process's environment plus every setting as SEP_*, so workers see CLI overrides too."""
+    """This process's environment plus every setting as SEP_*, so children see CLI overrides too."""
     env = dict(os.environ)
     for name, value in settings.model_dump().items():
         env[f"SEP_{name.upper()}"] = json.dumps(value) if isinstance(value, bool) else str(value)
     return env
 
 
-class Supervisor:
-    """Keeps ``settings.workers`` worker processes alive until ``stop``."""
+@dataclass
+class Slot:
+    """One supervised child: an API process or a worker, restarted in place when it exits."""
 
-    def __init__(self, settings: Settings) -> None:
+    kind: str  # "API process" or "worker"
+    index: int
+    cmd: list[str]
+    pass_fds: tuple[int, ...] = ()
+    proc: subprocess.Popen[bytes] | None = None
+    started_at: float = 0.0
+
+    @property
+    def name(self) -> str:
+        return f"{self.kind} slot {self.index}"
+
+
+class Supervisor:
+    """Keeps one API process per listening socket given (``listen_fds``, one per slot: a
+    restarted process takes its slot's socket) and ``settings.workers`` worker processes alive
+    until ``stop``."""
+
+    def __init__(self, settings: Settings, listen_fds: list[int] | None = None) -> None:
         self.settings = settings
         self.env = settings_env(settings)
-        self.procs: list[subprocess.Popen[bytes] | None] = [None] * settings.workers
-        self.started_at: list[float] = [0.0] * settings.workers
+        parent = ["--parent-pid", str(os.getpid())]
+        self.slots: list[Slot] = []
+        self.slots += [Slot("API process", i, [sys.executable, "-m", "app.serve", "--api-fd", str(fd), *parent],
+                            pass_fds=(fd,)) for i, fd in enumerate(listen_fds or [])]
+        self.slots += [Slot("worker", i, [sys.executable, "-m", "app.worker", *parent])
+                       for i in range(settings.workers)]
         self._stopping = threading.Event()
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._watch, name="supervisor", daemon=True)
 
-    def _spawn(self, slot: int) -> None:
-        cmd = [sys.executable, "-m", "app.worker", "--parent-pid", str(os.getpid())]
-        self.procs[slot] = subprocess.Popen(cmd, env=self.env)
-        self.started_at[slot] = time.monotonic()
-        log.info("worker slot %d: started pid %d", slot, self.procs[slot].pid)  # type: ignore[union-attr]
+    def _spawn(self, slot: Slot) -> None:
+        slot.proc = subprocess.Popen(slot.cmd, env=self.env, pass_fds=slot.pass_fds)
+        slot.started_at = time.monotonic()
+        log.info("%s: started pid %d", slot.name, slot.proc.pid)
 
     def start(self) -> None:
         with self._lock:
-            for slot in range(len(self.procs)):
+            for slot in self.slots:
                 self._spawn(slot)
         self._thread.start()
 
@@ -71,23 +114,30 @@ class Supervisor:
             with self._lock:
                 if self._stopping.is_set():
                     return
-                for slot, proc in enumerate(self.procs):
+                for slot in self.slots:
+                    proc = slot.proc
                     if proc is None or proc.poll() is None:
                         continue
-                    if time.monotonic() - self.started_at[slot] < RESTART_BACKOFF_S:
+                    if time.monotonic() - slot.started_at < RESTART_BACKOFF_S:
                         continue
-                    log.warning("worker slot %d: pid %d exited with %s; restarting", slot, proc.pid, proc.returncode)
+                    log.warning("%s: pid %d exited with %s; restarting", slot.name, proc.pid, proc.returncode)
                     self._spawn(slot)
 
-    def pids(self) -> list[int]:
+    def pids(self, kind: str | None = None) -> list[int]:
+        """Pids of the live children (of one kind: "API process" or "worker")."""
         with self._lock:
-            return [p.pid for p in self.procs if p is not None and p.poll() is None]
+            return [s.proc.pid for s in self.slots if s.proc is not None and s.proc.poll() is None
+                    and (kind is None or s.kind == kind)]
+
+    def request_stop(self) -> None:
+        """Stop restarting children (safe from a signal handler: it only sets an event)."""
+        self._stopping.set()
 
     def stop(self) -> None:
-        """SIGTERM every worker, wait for them, SIGKILL whatever is left."""
+        """SIGTERM every child, wait for them all, SIGKILL whatever is left after the grace period."""
         self._stopping.set()
         with self._lock:
-            live = [p for p in self.procs if p is not None and p.poll() is None]
+            live = [s.proc for s in self.slots if s.proc is not None and s.proc.poll() is None]
             for p in live:
                 p.send_signal(signal.SIGTERM)
             deadline = time.monotonic() + STOP_GRACE_S
@@ -95,7 +145,7 @@ class Supervisor:
                 try:
                     p.wait(timeout=max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
-                    log.warning("worker pid %d did not stop in %.0f s; killing it", p.pid, STOP_GRACE_S)
+                    log.warning("pid %d did not stop in %.0f s; killing it", p.pid, STOP_GRACE_S)
                     p.kill()
                     p.wait()
         if self._thread.is_alive():
@@ -112,33 +162,92 @@ def exposed_without_keys(settings: Settings) -> bool:
         db.dispose()
 
 
+def bind(settings: Settings) -> list[socket.socket]:
+    """One listening socket per API process, all on ``SEP_HOST:SEP_PORT`` with ``SO_REUSEPORT``,
+    so the kernel spreads new connections evenly over them (by a hash of the connection's
+    addresses).  One socket shared by every process would not: each connection goes to whichever
+    process wakes first, and with idle processes that is nearly always the same one - a test
+    with 50 keep-alive clients saw 784 submits on one process and 91 on the other.  The
+    supervisor keeps every socket open and listening, so connections that arrive while a slot's
+    process starts or restarts wait in that socket's backlog instead of being refused.  Exits with
+    status 3 if the address is taken (as uvicorn does)."""
+    family = socket.AF_INET6 if ":" in settings.host else socket.AF_INET
+    socks: list[socket.socket] = []
+    port = settings.port
+    try:
+        for _ in range(settings.api_processes):
+            sock = socket.socket(family, socket.SOCK_STREAM)
+            socks.append(sock)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if settings.api_processes > 1:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            sock.bind((settings.host, port))
+            port = sock.getsockname()[1]  # with SEP_PORT=0 the first socket picks, the others follow
+            sock.listen(BACKLOG)
+            sock.set_inheritable(True)
+    except OSError as e:
+        log.error("cannot listen on %s:%d: %s", settings.host, port, e)
+        for sock in socks:
+            sock.close()
+        sys.exit(3)
+    return socks
+
+
 def serve(settings: Settings) -> int:
-    """Apply migrations, start the workers and the API; return when stopped by a signal.  Refuses
-    (exit 2, before binding anything) to listen on a non-loopback address while no key exists."""
+    """Apply migrations, bind the socket, start the API processes and the workers; return when
+    stopped by a signal.  Refuses (exit 2, before binding anything) to listen on a non-loopback
+    address while no key exists."""
     upgrade_to_head(settings.database_url)
     if exposed_without_keys(settings):
         log.error("refusing to listen on %s: it is not a loopback address and no API key exists; create one "
                   "with `sepengine keys create --name NAME` or listen on 127.0.0.1", settings.host)
         return 2
     stopping = threading.Event()
+    socks = bind(settings)
+    supervisor = Supervisor(settings, listen_fds=[s.fileno() for s in socks])
 
     def _on_signal(signum: int, _frame: FrameType | None) -> None:
-        # uvicorn handles the signal while it runs and re-raises it after its graceful shutdown;
-        # this handler then only records it, so the workers are stopped below instead of the
-        # process dying with them still running.
+        supervisor.request_stop()  # first, so no child that exits on the same signal is restarted
         stopping.set()
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    supervisor = Supervisor(settings)
+    log.info("supervisor pid %d: listening on http://%s:%d for %d API process(es); %d worker(s)", os.getpid(),
+             settings.host, socks[0].getsockname()[1], settings.api_processes, settings.workers)
     supervisor.start()
     try:
-        config = uvicorn.Config(create_app(settings), host=settings.host, port=settings.port,
-                                log_level="info", lifespan="on")
-        uvicorn.Server(config).run()
+        while not stopping.wait(3600):
+            pass
     finally:
-        log.info("stopping %d worker(s)", len(supervisor.pids()))
+        log.info("stopping %d API process(es) and %d worker(s)", len(supervisor.pids("API process")),
+                 len(supervisor.pids("worker")))
         supervisor.stop()
+        for sock in socks:
+            sock.close()
+    return 0
+
+
+def serve_api(settings: Settings, fd: int, parent_pid: int | None) -> int:
+    """One API process: uvicorn serving the app on the inherited listening socket ``fd``."""
+    from .main import create_app
+    from .worker import exit_with_parent
+
+    if parent_pid is not None and not exit_with_parent(parent_pid):
+        log.warning("API process: supervisor %d is already gone, not starting", parent_pid)
+        return 1
+    sock = socket.socket(fileno=fd)  # family and type read from the descriptor (AF_INET or AF_INET6)
+    config = uvicorn.Config(create_app(settings), log_level="info", lifespan="on", backlog=BACKLOG)
+    server = uvicorn.Server(config)
+    if parent_pid is not None:
+        def watch_parent() -> None:  # prctl covers Linux; this covers the rest, within a second
+            while not server.should_exit:
+                if os.getppid() != parent_pid:
+                    log.warning("API process: supervisor %d is gone, stopping", parent_pid)
+                    server.should_exit = True
+                time.sleep(PARENT_CHECK_S)
+
+        threading.Thread(target=watch_parent, name="parent-watch", daemon=True).start()
+    server.run(sockets=[sock])
     return 0
 
 
@@ -149,9 +258,18 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="python -m app.serve", description="Run the sepengine service.")
     add_overrides(parser, workers=True)
+    parser.add_argument("--api-processes", type=int,
+                        help="HTTP API processes sharing the port (overrides SEP_API_PROCESSES)")
+    parser.add_argument("--api-fd", type=int, help=argparse.SUPPRESS)  # internal: run one API process
+    parser.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     configure_logging()
-    return serve(settings_from_args(args))
+    settings = settings_from_args(args)
+    if args.api_processes is not None:
+        settings = Settings(**{**settings.model_dump(), "api_processes": args.api_processes})
+    if args.api_fd is not None:
+        return serve_api(settings, args.api_fd, args.parent_pid)
+    return serve(settings)
 
 
 def configure_logging() -> None:

@@ -18,6 +18,14 @@ def _cores() -> int:
     return os.cpu_count() or 1
 
 
+def _api_processes() -> int:
+    """Two where there are two cores or more: one Python process serves one request at a time, so
+    a second one halves the queue a burst of requests meets (measured, docs/reliability.md "Load");
+    more than two buy little before SQLite's single write lock, which every submit takes, is the
+    limit, and each costs memory and start-up time, while the workers want the same cores."""
+    return min(2, _cores())
+
+
 class Settings(BaseSettings):
     """Everything the service reads from its environment."""
 
@@ -28,6 +36,8 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=0, le=65535, description="TCP port the API listens on")
     workers: int = Field(default_factory=_cores, ge=0, le=256,
                          description="worker processes started by `serve` (0 = API only)")
+    api_processes: int = Field(default_factory=_api_processes, ge=1, le=64,
+                               description="HTTP API processes started by `serve`, sharing its port")
 
     max_body_bytes: int = Field(1_048_576, ge=1024, description="largest request body accepted, bytes")
     max_samples: int = Field(1_000_000, ge=2, description="most Monte Carlo samples one run may ask for")

@@ -13,7 +13,7 @@ latency of submits and polls, the submit-to-final turnaround, and errors (non-2x
 transport errors, timeouts), plus any "database is locked" lines in the server's log.
 
     python bench/load.py                      # 50 clients, 60 s, SQLite, 1 worker, polls every 0.5 s
-    python bench/load.py --clients 100 --duration 30 --workers 2
+    python bench/load.py --clients 100 --duration 30 --workers 2 --api-processes 1
     python bench/load.py --database-url postgresql+psycopg://postgres@127.0.0.1:5432/sep_load
 
 ``--check`` exits 1 unless there were no errors and p99 submit latency < ``--p99-submit-ms``
@@ -142,11 +142,14 @@ async def load(base_url: str, clients: int, duration: float, poll_interval: floa
     return stats, time.monotonic() - t0
 
 
-def start_server(db_url: str, workers: int, log: Path, ready_timeout: float) -> tuple[subprocess.Popen[bytes], str]:
+def start_server(db_url: str, workers: int, api_processes: int | None, log: Path,
+                 ready_timeout: float) -> tuple[subprocess.Popen[bytes], str]:
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("SEP_")}
     env.update(SEP_DATABASE_URL=db_url, SEP_HOST="127.0.0.1", SEP_PORT=str(port), SEP_WORKERS=str(workers),
                SEP_READY_REQUIRES_WORKER="true" if workers else "false", SEP_POLL_INTERVAL_S="0.1")
+    if api_processes is not None:
+        env["SEP_API_PROCESSES"] = str(api_processes)
     with log.open("wb") as out:
         proc = subprocess.Popen([sys.executable, "-m", "app.serve"], cwd=REPO, env=env, stdout=out,
                                 stderr=subprocess.STDOUT)
@@ -174,16 +177,25 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def child_pids(pid: int) -> list[int]:
-    out = []
+def child_pids(pid: int) -> dict[str, list[int]]:
+    """The server's children by kind: API processes (``app.serve --api-fd``) and workers."""
+    out: dict[str, list[int]] = {"api": [], "workers": []}
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             try:
                 if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
-                    out.append(int(entry.name))
+                    cmdline = (entry / "cmdline").read_bytes()
+                    out["api" if b"--api-fd" in cmdline else "workers"].append(int(entry.name))
             except (FileNotFoundError, IndexError, ValueError):
                 pass
     return out
+
+
+def machine_cpu() -> tuple[float, float]:
+    """(busy, idle) CPU seconds of the whole machine since boot, from /proc/stat."""
+    fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    idle = fields[3] + fields[4]  # idle + iowait
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK"), idle / os.sysconf("SC_CLK_TCK")
 
 
 def stop_server(proc: subprocess.Popen[bytes]) -> None:
@@ -205,7 +217,7 @@ def summarise(stats: Stats, wall: float, args: argparse.Namespace, db_url: str, 
 
     return {
         "database": db_url.split("://")[0], "clients": args.clients, "duration_s": args.duration,
-        "workers": args.workers, "poll_interval_s": args.poll_interval, "wall_s": wall,
+        "workers": args.workers, "api_processes": args.api_processes, "poll_interval_s": args.poll_interval, "wall_s": wall,
         "requests": requests, "requests_per_s": requests / wall,
         "submits_accepted": stats.submitted, "submits_per_s": stats.submitted / wall,
         "runs_finished": dict(stats.finished), "submit_ms": dist(stats.submit_ms), "poll_ms": dist(stats.poll_ms),
@@ -220,6 +232,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=60.0, help="seconds of load (default 60)")
     p.add_argument("--clients", type=int, default=50, help="concurrent clients (default 50)")
     p.add_argument("--workers", type=int, default=1, help="worker processes of the server (default 1)")
+    p.add_argument("--api-processes", type=int,
+                   help="API processes of the server (default: the service's own, SEP_API_PROCESSES)")
     p.add_argument("--poll-interval", type=float, default=0.5, help="each client's pause between polls, s (default 0.5)")
     p.add_argument("--timeout", type=float, default=30.0, help="per-request timeout, s")
     p.add_argument("--database-url", help="SQLAlchemy URL (default: a fresh SQLite file in a temp dir)")
@@ -234,15 +248,20 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="sep-load-") as tmp:
         db_url = args.database_url or f"sqlite:///{Path(tmp) / 'load.db'}"
         log = Path(tmp) / "serve.log"
-        proc, base = start_server(db_url, args.workers, log, args.ready_timeout)
+        proc, base = start_server(db_url, args.workers, args.api_processes, log, args.ready_timeout)
         # CPU actually obtained during the load, to tell a slow service from a starved one (this
-        # machine may be shared): the API process, its workers, and this load generator.
-        workers = child_pids(proc.pid)
-        api0, wk0, gen0 = cpu_seconds(proc.pid), sum(map(cpu_seconds, workers)), time.process_time()
+        # machine may be shared): the API processes, the workers, the supervisor and this load
+        # generator; and the machine's own busy and idle time, which shows what others took.
+        kids = child_pids(proc.pid)
+        api0 = {p: cpu_seconds(p) for p in kids["api"]}
+        wk0, sup0, gen0 = sum(map(cpu_seconds, kids["workers"])), cpu_seconds(proc.pid), time.process_time()
+        machine0 = machine_cpu()
         try:
             stats, wall = asyncio.run(load(base, args.clients, args.duration, args.poll_interval, args.timeout))
-            cpu = {"api": cpu_seconds(proc.pid) - api0, "workers": sum(map(cpu_seconds, workers)) - wk0,
-                   "load_generator": time.process_time() - gen0}
+            api = {p: cpu_seconds(p) - c for p, c in api0.items()}
+            cpu = {"api": sum(api.values()), "workers": sum(map(cpu_seconds, kids["workers"])) - wk0,
+                   "supervisor": cpu_seconds(proc.pid) - sup0, "load_generator": time.process_time() - gen0}
+            busy, idle = (b - a for a, b in zip(machine0, machine_cpu(), strict=True))
         finally:
             stop_server(proc)
         text = log.read_text(errors="replace")
@@ -251,15 +270,23 @@ def main(argv: list[str] | None = None) -> int:
             stats.error("server traceback", text[text.index("Traceback"):][:500])
     report = summarise(stats, wall, args, db_url, locked)
     report["cpu_s"] = cpu
+    report["cpu_s_per_api_process"] = sorted(api.values(), reverse=True)
+    report["machine_cpu_s"] = {"busy": busy, "idle": idle,
+                               "others": max(0.0, busy - sum(cpu.values()))}
     s, g, t = report["submit_ms"], report["poll_ms"], report["turnaround_s"]
-    print(f"{report['database']}: {args.clients} clients x {wall:.1f} s, {args.workers} worker(s), "
+    print(f"{report['database']}: {args.clients} clients x {wall:.1f} s, {len(api)} API process(es), "
+          f"{args.workers} worker(s), "
           f"poll every {args.poll_interval} s, {report['cpus']} CPUs, load {report['loadavg_at_end'][0]:.1f}")
     print(f"  throughput: {report['requests_per_s']:.1f} req/s ({report['requests']} requests), "
           f"{report['submits_per_s']:.1f} runs submitted/s, finished {report['runs_finished']}")
     print(f"  submit ms : p50 {s['p50']:.1f}  p90 {s['p90']:.1f}  p99 {s['p99']:.1f}  max {s['max']:.1f}  (n={s['n']})")
     print(f"  poll ms   : p50 {g['p50']:.1f}  p90 {g['p90']:.1f}  p99 {g['p99']:.1f}  max {g['max']:.1f}  (n={g['n']})")
     print(f"  submit->final s: p50 {t['p50']:.2f}  p99 {t['p99']:.2f}")
-    print("  CPU used: " + ", ".join(f"{k} {v:.1f} s ({v / wall:.0%})" for k, v in cpu.items()))
+    print("  CPU used: " + ", ".join(f"{k} {v:.1f} s ({v / wall:.0%})" for k, v in cpu.items())
+          + " (API processes: " + " / ".join(f"{v / wall:.0%}" for v in report["cpu_s_per_api_process"]) + ")")
+    m = report["machine_cpu_s"]
+    print(f"  machine: busy {m['busy'] / wall:.0%}, idle {m['idle'] / wall:.0%} of a core; other processes "
+          f"{m['others'] / wall:.0%} of a core; load average {os.getloadavg()[0]:.1f} at the end")
     print(f"  errors: {report['errors'] or 'none'}; 'database is locked' in server log: {locked}")
     for e in report["error_samples"]:
         print("   ", e)

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import os
 from typing import Annotated
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Depends, Response
 from fastapi.responses import JSONResponse
 
 from ..dependencies import Services, app_services
@@ -14,9 +15,16 @@ from ..schemas import Health, Readiness
 router = APIRouter(tags=["health"])
 
 
-@router.get("/healthz", response_model=Health)
-def healthz() -> Health:
+#: Response header of /healthz naming the API process that answered (``serve`` runs
+#: SEP_API_PROCESSES of them on one port), so an operator or a test can tell them apart.
+PROCESS_HEADER = "X-Process-Id"
+
+
+@router.get("/healthz", response_model=Health, responses={200: {"headers": {PROCESS_HEADER: {
+    "description": "pid of the API process that answered", "schema": {"type": "integer"}}}}})
+async def healthz(response: Response) -> Health:
     """The process is up and serving HTTP."""
+    response.headers[PROCESS_HEADER] = str(os.getpid())
     return Health(status="ok")
 
 
