@@ -18,6 +18,7 @@ from sqlalchemy import (
     ColumnElement,
     CursorResult,
     Result,
+    Table,
     and_,
     func,
     insert,
@@ -28,6 +29,11 @@ from sqlalchemy import (
 from sqlalchemy.orm import InstrumentedAttribute, Session
 
 from .models import ApiKey, Case, Run, RunExecution, RunTimeseries, Worker
+
+#: The tables behind the models, for the Core statements of the hot paths (see RunRepository's queue).
+_RUNS = cast(Table, Run.__table__)
+_CASES = cast(Table, Case.__table__)
+_EXECUTIONS = cast(Table, RunExecution.__table__)
 
 
 def _rowcount(result: Result[Any]) -> int:
@@ -203,63 +209,71 @@ class RunRepository:
         return _rowcount(res) == 1
 
     # -- queue -----------------------------------------------------------------------------------
+    # The worker's statements are Core statements on the tables (``_RUNS``, ``_EXECUTIONS``): on
+    # SQLite every one of them runs under the database's single write lock, which the API's
+    # submits wait for, and the ORM's per-statement work (entity loading, synchronising the
+    # session's objects after an UPDATE) cost more than the SQL.  They go through the session, so
+    # it still autoflushes pending objects first.
     def claim(self, worker_id: str, token: str, now: dt.datetime, lease_expires_at: dt.datetime) -> Claim | None:
         """Take the oldest queued run: one UPDATE conditional on it still being queued."""
+        runs = _RUNS.c
         for _ in range(5):
-            run_id = self.s.scalars(
-                select(Run.id).where(Run.status == "queued").order_by(Run.created_at, Run.id)
+            run_id = self.s.execute(
+                select(runs.id).where(runs.status == "queued").order_by(runs.created_at, runs.id)
                 .limit(1).with_for_update(skip_locked=True)
-            ).first()
+            ).scalar()
             if run_id is None:
                 return None
             res = self.s.execute(
-                update(Run).where(Run.id == run_id, Run.status == "queued").values(
+                update(_RUNS).where(runs.id == run_id, runs.status == "queued").values(
                     status="running", lease_token=token, lease_expires_at=lease_expires_at,
-                    attempts=Run.attempts + 1, worker_id=worker_id,
-                    started_at=func.coalesce(Run.started_at, now),
+                    attempts=runs.attempts + 1, worker_id=worker_id,
+                    started_at=func.coalesce(runs.started_at, now),
                 )
             )
             if _rowcount(res) == 1:
                 break
         else:
             return None
-        run = self.s.get(Run, run_id, populate_existing=True)
-        assert run is not None
-        case = self.s.get(Case, run.case_id)
-        assert case is not None
-        self.s.add(RunExecution(run_id=run_id, attempt=run.attempts, token=token, worker_id=worker_id,
-                                claimed_at=now))
-        self.s.flush()
-        return Claim(run_id=run_id, token=token, attempt=run.attempts, case=case.body, analysis=run.analysis)
+        row = self.s.execute(
+            select(runs.attempts, runs.analysis, _CASES.c.body).join(_CASES, _CASES.c.id == runs.case_id)
+            .where(runs.id == run_id)
+        ).one()
+        self.s.execute(insert(_EXECUTIONS).values(run_id=run_id, attempt=row.attempts, token=token,
+                                                  worker_id=worker_id, claimed_at=now))
+        return Claim(run_id=run_id, token=token, attempt=row.attempts, case=row.body, analysis=row.analysis)
 
     def extend_lease(self, run_id: str, token: str, lease_expires_at: dt.datetime,
                      progress: float | None) -> bool | None:
         """Renew the lease (and record progress); returns the cancel flag, or None if the lease is lost."""
+        runs = _RUNS.c
         values: dict[str, Any] = {"lease_expires_at": lease_expires_at}
         if progress is not None:
             values["progress"] = progress
         res = self.s.execute(
-            update(Run).where(Run.id == run_id, Run.lease_token == token, Run.status == "running").values(**values)
+            update(_RUNS).where(runs.id == run_id, runs.lease_token == token, runs.status == "running").values(**values)
         )
         if _rowcount(res) != 1:
             return None
-        return bool(self.s.scalar(select(Run.cancel_requested).where(Run.id == run_id)))
+        return bool(self.s.execute(select(runs.cancel_requested).where(runs.id == run_id)).scalar())
 
     def finish(self, run_id: str, token: str, now: dt.datetime, *, status: str,
                values: dict[str, Any]) -> bool:
         """Publish a terminal state; accepted only while ``token`` still holds the lease."""
+        runs = _RUNS.c
         res = self.s.execute(
-            update(Run).where(Run.id == run_id, Run.lease_token == token, Run.status == "running").values(
+            update(_RUNS).where(runs.id == run_id, runs.lease_token == token, runs.status == "running").values(
                 status=status, finished_at=now, lease_token=None, lease_expires_at=None, **values)
         )
         return _rowcount(res) == 1
 
     def release(self, run_id: str, token: str) -> bool:
         """Give a claimed run back to the queue (worker shutting down); the claim does not count."""
+        runs = _RUNS.c
         res = self.s.execute(
-            update(Run).where(Run.id == run_id, Run.lease_token == token, Run.status == "running").values(
+            update(_RUNS).where(runs.id == run_id, runs.lease_token == token, runs.status == "running").values(
                 status="queued", lease_token=None, lease_expires_at=None, worker_id=None,
-                attempts=Run.attempts - 1)
+                attempts=runs.attempts - 1)
         )
         return _rowcount(res) == 1
 
@@ -267,8 +281,9 @@ class RunRepository:
         self.s.add(RunTimeseries(run_id=run_id, columns=columns))
 
     def close_execution(self, token: str, now: dt.datetime, outcome: str, detail: str | None = None) -> None:
+        ex = _EXECUTIONS.c
         self.s.execute(
-            update(RunExecution).where(RunExecution.token == token, RunExecution.outcome.is_(None))
+            update(_EXECUTIONS).where(ex.token == token, ex.outcome.is_(None))
             .values(finished_at=now, outcome=outcome, detail=detail)
         )
 
