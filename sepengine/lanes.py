@@ -36,8 +36,8 @@ from numba import njit, prange
 from . import layout as L
 from .integrator import RK4
 from .separation import (_AT_CB, _CX_ARMS, _CX_FCOEF, _CX_I, _CX_IINV, _CX_MASS, _CX_MCOEF, _CX_SC, _CX_TCE,
-                         _CX_TEL, _CX_TLB0, _N_SC, _SC_GMOM, _SC_GRAV, _SC_J2, _SC_J3, _SC_J4, _SC_MU, _SC_R, _SC_RE,
-                         _SC_TQ, _SC_V, _SC_W, _TOGGLE_TOL_M, _n_cx, _pack_cx, _setup)
+                         _CX_TEL, _CX_TLB0, _SC_GMOM, _SC_GRAV, _SC_J2, _SC_J3, _SC_J4, _SC_MU, _SC_R, _SC_RE, _SC_TQ,
+                         _SC_V, _SC_W, _TOGGLE_TOL_M, _case_constants, _n_cx)
 from .gravity import _acceleration
 
 #: Cases per group.  Eight doubles fill an AVX-512 register (two AVX2 registers); LLVM picks.
@@ -108,6 +108,30 @@ def _rot(r0: float, r1: float, r2: float, C: np.ndarray, i0: int, i1: int, i2: i
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _t_lpi_to_body(sp: float, cp: float, st: float, ct: float, sf: float,
+                   cf: float) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """T_LPI->body (eq 10, row-major) from the sines and cosines of psi, theta, phi, as
+    frames._t_lpi_to_body_into."""
+    return (cf * ct + sf * sp * st, sf * cp, -cf * st + sf * sp * ct,
+            -sf * ct + cf * sp * st, cf * cp, sf * st + cf * sp * ct,
+            cp * st, -sp, cp * ct)
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _t_cbi_to_body(a0: float, a1: float, a2: float, a3: float, a4: float, a5: float, a6: float, a7: float,
+                   a8: float, C: np.ndarray,
+                   l: int) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """T_CBI->body = T_LB T_LB0^T (row-major) of lane l, from T_LB's entries."""
+    lb = _CX_TLB0
+    return (_rot(a0, a1, a2, C, lb + 0, lb + 1, lb + 2, l), _rot(a0, a1, a2, C, lb + 3, lb + 4, lb + 5, l),
+            _rot(a0, a1, a2, C, lb + 6, lb + 7, lb + 8, l),
+            _rot(a3, a4, a5, C, lb + 0, lb + 1, lb + 2, l), _rot(a3, a4, a5, C, lb + 3, lb + 4, lb + 5, l),
+            _rot(a3, a4, a5, C, lb + 6, lb + 7, lb + 8, l),
+            _rot(a6, a7, a8, C, lb + 0, lb + 1, lb + 2, l), _rot(a6, a7, a8, C, lb + 3, lb + 4, lb + 5, l),
+            _rot(a6, a7, a8, C, lb + 6, lb + 7, lb + 8, l))
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
 def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int, c: float) -> None:
     """d/dt of body b's 12 states of lane l into K (separation._rhs_w for the paper model, whose
     bodies are uncoupled): attitude (eq 10), gravity and its moment (eqs 7-8, 11-13), the
@@ -116,27 +140,10 @@ def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int,
     sp, cp = _sincos(Y[(o + L.PSI) * LANES + l])
     st, ct = _sincos(Y[(o + L.THETA) * LANES + l])
     sf, cf = _sincos(Y[(o + L.PHI) * LANES + l])
-    # eq (10), as frames._t_lpi_to_body_into
-    a0 = cf * ct + sf * sp * st
-    a1 = sf * cp
-    a2 = -cf * st + sf * sp * ct
-    a3 = -sf * ct + cf * sp * st
-    a4 = cf * cp
-    a5 = sf * st + cf * sp * ct
-    a6 = cp * st
-    a7 = -sp
-    a8 = cp * ct
-    # T_CBI->body = T_LB T_LB0^T (entries e<ij>), T_LB T_EL (entries g<ij>)
-    lb, el = _CX_TLB0, _CX_TEL
-    e00 = _rot(a0, a1, a2, C, lb + 0, lb + 1, lb + 2, l)
-    e01 = _rot(a0, a1, a2, C, lb + 3, lb + 4, lb + 5, l)
-    e02 = _rot(a0, a1, a2, C, lb + 6, lb + 7, lb + 8, l)
-    e10 = _rot(a3, a4, a5, C, lb + 0, lb + 1, lb + 2, l)
-    e11 = _rot(a3, a4, a5, C, lb + 3, lb + 4, lb + 5, l)
-    e12 = _rot(a3, a4, a5, C, lb + 6, lb + 7, lb + 8, l)
-    e20 = _rot(a6, a7, a8, C, lb + 0, lb + 1, lb + 2, l)
-    e21 = _rot(a6, a7, a8, C, lb + 3, lb + 4, lb + 5, l)
-    e22 = _rot(a6, a7, a8, C, lb + 6, lb + 7, lb + 8, l)
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = _t_lpi_to_body(sp, cp, st, ct, sf, cf)
+    # T_CBI->body (entries e<ij>) and T_LB T_EL (entries g<ij>)
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = _t_cbi_to_body(a0, a1, a2, a3, a4, a5, a6, a7, a8, C, l)
+    el = _CX_TEL
     g00 = _rot(a0, a1, a2, C, el + 0, el + 3, el + 6, l)
     g01 = _rot(a0, a1, a2, C, el + 1, el + 4, el + 7, l)
     g02 = _rot(a0, a1, a2, C, el + 2, el + 5, el + 8, l)
@@ -268,26 +275,12 @@ def _attitudes(Y: np.ndarray, C: np.ndarray, TCB: np.ndarray, CP: np.ndarray) ->
             sp, cp = _sincos(Y[(o + L.PSI) * LANES + l])
             st, ct = _sincos(Y[(o + L.THETA) * LANES + l])
             sf, cf = _sincos(Y[(o + L.PHI) * LANES + l])
-            a0 = cf * ct + sf * sp * st
-            a1 = sf * cp
-            a2 = -cf * st + sf * sp * ct
-            a3 = -sf * ct + cf * sp * st
-            a4 = cf * cp
-            a5 = sf * st + cf * sp * ct
-            a6 = cp * st
-            a7 = -sp
-            a8 = cp * ct
-            lb = _CX_TLB0
+            a0, a1, a2, a3, a4, a5, a6, a7, a8 = _t_lpi_to_body(sp, cp, st, ct, sf, cf)
             e = 9 * b
-            TCB[(e + 0) * LANES + l] = _rot(a0, a1, a2, C, lb + 0, lb + 1, lb + 2, l)
-            TCB[(e + 1) * LANES + l] = _rot(a0, a1, a2, C, lb + 3, lb + 4, lb + 5, l)
-            TCB[(e + 2) * LANES + l] = _rot(a0, a1, a2, C, lb + 6, lb + 7, lb + 8, l)
-            TCB[(e + 3) * LANES + l] = _rot(a3, a4, a5, C, lb + 0, lb + 1, lb + 2, l)
-            TCB[(e + 4) * LANES + l] = _rot(a3, a4, a5, C, lb + 3, lb + 4, lb + 5, l)
-            TCB[(e + 5) * LANES + l] = _rot(a3, a4, a5, C, lb + 6, lb + 7, lb + 8, l)
-            TCB[(e + 6) * LANES + l] = _rot(a6, a7, a8, C, lb + 0, lb + 1, lb + 2, l)
-            TCB[(e + 7) * LANES + l] = _rot(a6, a7, a8, C, lb + 3, lb + 4, lb + 5, l)
-            TCB[(e + 8) * LANES + l] = _rot(a6, a7, a8, C, lb + 6, lb + 7, lb + 8, l)
+            (TCB[(e + 0) * LANES + l], TCB[(e + 1) * LANES + l], TCB[(e + 2) * LANES + l],
+             TCB[(e + 3) * LANES + l], TCB[(e + 4) * LANES + l], TCB[(e + 5) * LANES + l],
+             TCB[(e + 6) * LANES + l], TCB[(e + 7) * LANES + l],
+             TCB[(e + 8) * LANES + l]) = _t_cbi_to_body(a0, a1, a2, a3, a4, a5, a6, a7, a8, C, l)
             CP[b * LANES + l] = cp
 
 
@@ -338,19 +331,6 @@ def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_
     npts = pts.shape[1]
     ncx = _n_cx(ns)
     # per-case set-up: the scalar kernel's own, one lane at a time
-    mass = np.empty(2)
-    inertia = np.zeros((2, 3, 3))
-    inv_inertia = np.empty((2, 3, 3))
-    t_el = np.empty((3, 3))
-    t_lb0 = np.empty((3, 3))
-    t_cbi_eci = np.empty((3, 3))
-    arms = np.empty((2, ns, 3))
-    kap = np.empty(ns)
-    lfree = np.empty(ns)
-    engaged = np.empty(ns)
-    fcoef = np.empty(2)
-    mcoef = np.empty((2, 3))
-    sc = np.empty(_N_SC)
     pt_arms = np.empty((max(npts, 1), 2, 3))
     y = np.empty(24)
     cx = np.empty(ncx)
@@ -391,9 +371,7 @@ def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_
 
     for l in range(LANES):
         src = min(l, n - 1)
-        _setup(p[src], spr[src], pts[src], y, mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree,
-               engaged, fcoef, mcoef, sc, pt_arms)
-        _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged, fcoef, mcoef, sc, cx)
+        _case_constants(p[src], spr[src], pts[src], y, pt_arms, cx)
         for i in range(ncx):
             C[i * LANES + l] = cx[i]
         for i in range(24):
@@ -402,7 +380,7 @@ def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_
             for b in range(2):
                 for i in range(3):
                     P[(6 * k + 3 * b + i) * LANES + l] = pt_arms[k, b, i]
-        tq[l] = sc[_SC_TQ]
+        tq[l] = cx[_CX_SC + _SC_TQ]
         h[l] = step * tq[l]
         coast[l] = p[src, L.COAST_S]
         tfin[l] = tq[l] + coast[l]

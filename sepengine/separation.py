@@ -251,7 +251,7 @@ _W_Y, _W_YN, _W_YT, _W_K, _W_ATY, _W_ATN, _W_ATS = 0, 24, 48, 72, 168, 168 + 2 *
 _N_W = 168 + 6 * _N_ATT
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)  # called by the lane kernel: see _case_constants
 def _n_cx(ns: int) -> int:
     return _CX_ARMS + 9 * ns
 
@@ -284,6 +284,35 @@ def _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfre
         cx[_CX_ARMS + 6 * ns + j] = kap[j]
         cx[_CX_ARMS + 7 * ns + j] = lfree[j]
         cx[_CX_ARMS + 8 * ns + j] = engaged[j]
+
+
+# fastmath=False explicitly: numba compiles a callee with its caller's fastmath flags unless the
+# callee sets its own, and caches that one overload for every caller.  The lane kernel (which
+# allows contraction) calls this; without the explicit flag, whichever kernel compiled it first
+# decided whether the scalar kernel's set-up used fused multiply-adds (seen: the contact model's
+# results moved by 1e-12 with the order in which a process first ran the two kernels).
+@njit(cache=True, fastmath=False)
+def _case_constants(p: np.ndarray, spr: np.ndarray, pts: np.ndarray, y0: np.ndarray, pt_arms: np.ndarray,
+                    cx: np.ndarray) -> None:
+    """A case's initial state y0, critical-pair arms pt_arms (m, 2, 3) and packed constants cx
+    (length _n_cx(n_springs)): _setup then _pack_cx, with their scratch."""
+    ns = spr.shape[0]
+    mass = np.empty(2)
+    inertia = np.zeros((2, 3, 3))
+    inv_inertia = np.empty((2, 3, 3))
+    t_el = np.empty((3, 3))
+    t_lb0 = np.empty((3, 3))
+    t_cbi_eci = np.empty((3, 3))
+    arms = np.empty((2, ns, 3))
+    kap = np.empty(ns)
+    lfree = np.empty(ns)
+    engaged = np.empty(ns)
+    fcoef = np.empty(2)
+    mcoef = np.empty((2, 3))
+    sc = np.empty(_N_SC)
+    _setup(p, spr, pts, y0, mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged,
+           fcoef, mcoef, sc, pt_arms)
+    _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged, fcoef, mcoef, sc, cx)
 
 
 @njit(cache=True, inline='always', error_model='numpy')
@@ -598,32 +627,17 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
               gap_out, flags_out, hist, hist_n) -> None:
     ns = spr.shape[0]
     npts = pts.shape[0]
-    mass = np.empty(2)
-    inertia = np.zeros((2, 3, 3))
-    inv_inertia = np.empty((2, 3, 3))
-    t_el = np.empty((3, 3))
-    t_lb0 = np.empty((3, 3))
-    t_cbi_eci = np.empty((3, 3))
-    arms = np.empty((2, ns, 3))
-    kap = np.empty(ns)
-    lfree = np.empty(ns)
-    engaged = np.empty(ns)
-    fcoef = np.empty(2)
-    mcoef = np.empty((2, 3))
-    sc = np.empty(_N_SC)
     pt_arms = np.empty((max(npts, 1), 2, 3))
     g_old = np.empty(ns)
     g_new = np.empty(ns)
     w = np.empty(_N_W)
     y = w[_W_Y:_W_Y + 24]  # views for the bookkeeping outside the step
     ynew = w[_W_YN:_W_YN + 24]
-    _setup(p, spr, pts, y, mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged,
-           fcoef, mcoef, sc, pt_arms)
     cx = np.empty(_n_cx(ns))
-    _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged, fcoef, mcoef, sc, cx)
+    _case_constants(p, spr, pts, y, pt_arms, cx)
     eng = _CX_ARMS + 8 * ns  # engaged flags live in cx
-    contact = sc[_SC_MODEL] > 0.5
-    tq = sc[_SC_TQ]
+    contact = cx[_CX_SC + _SC_MODEL] > 0.5
+    tq = cx[_CX_SC + _SC_TQ]
     h = step * tq
     coast = p[L.COAST_S]
     y0_out[:] = y
@@ -786,7 +800,6 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
                 released = True
                 t_release = t
                 t_final = t + coast
-                sc[_SC_PHASE] = 1.0
                 cx[_CX_SC + _SC_PHASE] = 1.0
                 y_rel[:] = y
                 for kk in range(npts):
@@ -1025,24 +1038,8 @@ def _rhs_batch(t, y, params, springs, out) -> None:
     ns = springs.shape[1]
     for i in range(y.shape[0]):
         y0 = np.empty(24)
-        mass = np.empty(2)
-        inertia = np.zeros((2, 3, 3))
-        inv_inertia = np.empty((2, 3, 3))
-        t_el = np.empty((3, 3))
-        t_lb0 = np.empty((3, 3))
-        t_cbi_eci = np.empty((3, 3))
-        arms = np.empty((2, ns, 3))
-        kap = np.empty(ns)
-        lfree = np.empty(ns)
-        engaged = np.empty(ns)
-        fcoef = np.empty(2)
-        mcoef = np.empty((2, 3))
-        sc = np.empty(_N_SC)
-        pt_arms = np.empty((1, 2, 3))
-        _setup(params[i], springs[i], np.empty((0, 6)), y0, mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci,
-               arms, kap, lfree, engaged, fcoef, mcoef, sc, pt_arms)
         cx = np.empty(_n_cx(ns))
-        _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged, fcoef, mcoef, sc, cx)
+        _case_constants(params[i], springs[i], np.empty((0, 6)), y0, np.empty((1, 2, 3)), cx)
         w = np.empty(_N_W)
         w[_W_Y:_W_Y + 24] = y[i]
         _att(w, _W_Y, _W_ATY, cx)

@@ -139,3 +139,21 @@ def test_lanes_are_independent_of_grouping():
         one = simulate(a.params[k:k + 1], a.springs[k:k + 1], a.points[k:k + 1], 0.02, kernel="lanes")
         np.testing.assert_array_equal(one.y_final[0], whole.y_final[k])
         np.testing.assert_array_equal(one.pairs[0], whole.pairs[k])
+
+
+def test_scalar_functions_the_lane_kernel_calls_keep_their_own_float_semantics():
+    """Numba compiles a callee with its caller's fastmath flags unless the callee sets its own, and
+    keeps one overload per signature for every caller: a scalar-kernel function first compiled
+    from the lane kernel (which allows contraction) would give the scalar kernel fused
+    multiply-adds, depending on which kernel a process ran first.  Every compiled function the lane
+    kernel takes from separation.py must therefore set fastmath itself."""
+    from numba.core.registry import CPUDispatcher
+
+    from sepengine import lanes, separation
+
+    shared = [name for name, obj in vars(lanes).items()
+              if isinstance(obj, CPUDispatcher) and getattr(separation, name, None) is obj]
+    assert "_case_constants" in shared
+    for name in shared:
+        opts = getattr(separation, name).targetoptions
+        assert opts.get("inline") == "always" or "fastmath" in opts, name
