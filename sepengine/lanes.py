@@ -346,7 +346,8 @@ def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_
     K2 = np.empty(24 * LANES)
     K3 = np.empty(24 * LANES)
     TCB = np.empty(18 * LANES)
-    CP = np.empty(2 * LANES)
+    CP = np.empty(2 * LANES)  # cos psi of both bodies, this state and the previous one
+    CPP = np.empty(2 * LANES)
     D = np.empty((max(npts, 1)) * LANES)
     G = np.empty((max(ns, 1)) * LANES)
     t = np.zeros(LANES)
@@ -411,6 +412,8 @@ def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_
         for i in range(24):
             for l in range(LANES):
                 Y[i * LANES + l] = YN[i * LANES + l] if act[l] > 0.5 else Y[i * LANES + l]
+        for i in range(2 * LANES):
+            CPP[i] = CP[i]
         _attitudes(Y, C, TCB, CP)
         _pair_distances(Y, TCB, P, npts, D)
         need_g = False
@@ -425,8 +428,9 @@ def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_
             for i in range(24):
                 if not math.isfinite(Y[i * LANES + l]):
                     st = L.STATUS_NONFINITE
-            if st == L.STATUS_OK and (abs(CP[0 * LANES + l]) < 1e-9 or abs(CP[1 * LANES + l]) < 1e-9):
-                st = L.STATUS_GIMBAL
+            if st == L.STATUS_OK and (abs(CP[0 * LANES + l]) < 1e-9 or abs(CP[1 * LANES + l]) < 1e-9
+                                      or CPP[l] * CP[l] <= 0.0 or CPP[LANES + l] * CP[LANES + l] <= 0.0):
+                st = L.STATUS_GIMBAL  # at or across psi = +-90 deg (separation._run_case)
             if st != L.STATUS_OK:
                 status[l] = st
                 act[l] = 0.0

@@ -59,7 +59,7 @@ STATUS_EVENT = 4
 STATUS_MESSAGES = {
     STATUS_OK: "ok",
     STATUS_NONFINITE: "the state became non-finite (the integration diverged)",
-    STATUS_GIMBAL: "yaw attitude reached +-90 deg, the singularity of the Euler kinematics (eq 6)",
+    STATUS_GIMBAL: "yaw attitude reached or crossed +-90 deg, the singularity of the Euler kinematics (eq 6)",
     STATUS_NO_RELEASE: "the springs did not release within 50 quarter periods",
     STATUS_EVENT: "a spring release could not be located within the step",
 }

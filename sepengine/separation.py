@@ -762,11 +762,17 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
                     status = L.STATUS_EVENT
                     break
         t = t + h_done
+        # the Euler kinematics (eq 6) are singular at psi = +-90 deg: a step across it (cos psi
+        # changing sign) integrated through the singularity, and its result is not to be trusted
+        crossed = (w[_W_ATY + _AT_CP] * w[_W_ATN + _AT_CP] <= 0.0
+                   or w[_W_ATY + _N_ATT + _AT_CP] * w[_W_ATN + _N_ATT + _AT_CP] <= 0.0)
         _accept(w)
         if need_g:
             g_old[:] = g_new
         nsteps += 1
         status = _ok_w(w)
+        if status == L.STATUS_OK and crossed:
+            status = L.STATUS_GIMBAL
         if status != L.STATUS_OK:
             break
         if released and not contact:

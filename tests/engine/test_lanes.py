@@ -113,6 +113,23 @@ def test_failures_are_per_lane():
     _agree(lanes, scalar, "failures")
 
 
+@pytest.mark.parametrize("kernel", ["scalar", "lanes"])
+def test_a_step_across_the_euler_singularity_is_a_gimbal_failure(kernel):
+    """psi = +-90 deg is the singularity of eq (6); a yaw rate that carries psi across it within a
+    step must stop the case with the gimbal status (before, only |cos psi| < 1e-9 at the end of a
+    step did, which a finite step practically never lands on), on both kernels at the same step."""
+    a = _dispersed(LANES)
+    p = a.params.copy()
+    p[2, L.PSI0] = math.radians(85.0)
+    p[2, L.R0] = math.radians(400.0)  # psi passes 90 deg about 12 ms after the start
+    r = simulate(p, a.springs, a.points, 0.02, kernel=kernel)
+    assert r.status[2] == L.STATUS_GIMBAL
+    assert 0 < r.steps[2] < 50 and math.degrees(r.y_final[2, L.PSI]) > 90.0
+    assert np.count_nonzero(r.status) == 1
+    other = simulate(p, a.springs, a.points, 0.02, kernel="lanes" if kernel == "scalar" else "scalar")
+    assert other.steps[2] == r.steps[2] and other.status[2] == r.status[2]
+
+
 def test_auto_dispatch_mixes_models_and_keeps_histories_on_the_scalar_kernel():
     a = _dispersed(3 * LANES)
     p = a.params.copy()
