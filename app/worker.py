@@ -182,9 +182,10 @@ def execute_shard(shards: ShardQueue, claim: ShardClaim, settings: Settings, sto
             if ex.timed_out.is_set():
                 # Like an unsharded run: the shard fails, which fails its run with the same code
                 # (ShardQueue._settle), rather than going back to the queue to time out again.
-                shards.fail(claim, "time_limit", f"the shard exceeded SEP_MAX_RUN_SECONDS ({settings.max_run_seconds:g} s) "
-                            "and was stopped at its next checkpoint; ask for less work (e.g. fewer samples, or a "
-                            "smaller SEP_SHARD_SAMPLES)")
+                shards.fail(claim, "time_limit",
+                            f"the shard exceeded SEP_MAX_RUN_SECONDS ({settings.max_run_seconds:g} s) and was "
+                            "stopped at its next checkpoint; ask for less work (e.g. fewer samples, or a smaller "
+                            "SEP_SHARD_SAMPLES)")
                 return "failed"
             if ex.cancel.is_set():
                 shards.cancelled(claim)
