@@ -121,7 +121,9 @@ def test_a_stored_case_is_validated_again_when_run(database: Database, settings:
 
 def test_a_diverging_case_is_a_failed_run_with_its_result(database: Database, settings: Settings,
                                                           client: TestClient, cheap_case: dict) -> None:
-    """A real engine divergence (an absurd 1e6 deg/s initial pitch rate at a coarse step)."""
+    """A real engine failure (an absurd 1e6 deg/s initial pitch rate at a coarse step).  The first
+    step carries psi across +-90 deg, which the kernel reports as gimbal_lock (it used to
+    integrate on through the singularity of eq (6) until the state overflowed: "diverged")."""
     case = _integration(cheap_case, step=0.5)
     case["mission"] = {**case["mission"], "q_deg_s": {**case["mission"]["q_deg_s"], "nominal": 1e6}}
     rid = client.post("/v1/runs", json={"case": case}).json()["id"]
@@ -129,7 +131,7 @@ def test_a_diverging_case_is_a_failed_run_with_its_result(database: Database, se
     run = client.get(f"/v1/runs/{rid}").json()
     assert run["status"] == "failed"
     assert run["error"] == {"code": "numerical_failure", "message": run["result"]["reason"]}
-    assert run["result"]["status"] == "diverged" and "diverged" in run["result"]["reason"]
+    assert run["result"]["status"] == "gimbal_lock" and "90 deg" in run["result"]["reason"]
     assert client.get(f"/v1/runs/{rid}/timeseries").status_code == 409
 
 
