@@ -216,13 +216,15 @@ def warm_up(analyze: Analyze) -> None:
     """Run a tiny nominal case before reporting alive: the first engine call in a process loads
     (or, after an engine change, compiles) the Numba kernels, which can take from a second to
     several minutes; done here, /readyz only counts a worker once it can compute, and that time is
-    not charged to a user's run."""
+    not charged to a user's run.  Twice: without a history (the lane kernel, which statistics
+    runs use) and with one (the scalar kernel, which nominal runs use)."""
     case = examples.jeyakumar2006().model_copy(deep=True)
     case.integration.step = 0.5
     t0 = time.monotonic()
     _warming.set()
     try:
         analyze(case, AnalysisSpec(history=False))
+        analyze(case, AnalysisSpec(history=True))
     finally:
         _warming.clear()
     log.info("engine warm-up took %.1f s", time.monotonic() - t0)
