@@ -37,6 +37,7 @@ import threading
 import time
 from dataclasses import dataclass
 from types import FrameType
+from typing import Any
 
 import uvicorn
 
@@ -227,6 +228,48 @@ def serve(settings: Settings) -> int:
     return 0
 
 
+#: Requests an API process answers itself, in-process, before it accepts connections; none
+#: writes anything (an unknown run, an empty list page, an invalid submission).
+#: The submission names both a case and a case id, so it is refused (422) after the case itself
+#: was validated.
+WARM_UP = (("GET", "/healthz", None), ("GET", "/readyz", None), ("GET", "/v1/runs?limit=1", None),
+           ("GET", "/v1/runs/warm-up", None), ("GET", "/v1/cases?limit=1", None), ("POST", "/v1/runs", "case"))
+
+
+def warm_up(app: Any) -> None:
+    """Serve a few requests in-process before accepting connections.  A fresh process builds
+    FastAPI's routes, pydantic's validators, SQLAlchemy's compiled statements and its first
+    database connection on its first requests (a first submit took 175 ms here, the next 8 ms);
+    with 50 clients arriving at once, that cold start made the first seconds after a (re)start the
+    slowest of all.  Failures are logged, never fatal: the process then just starts cold."""
+    import asyncio
+
+    import httpx
+
+    from sepengine.examples import jeyakumar2006
+
+    async def requests() -> None:
+        transport = httpx.ASGITransport(app=app, client=("127.0.0.1", 0))
+        async with httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1") as client:
+            for method, path, body in WARM_UP:
+                if body == "case":
+                    body = {"case_id": "warm-up", "case": jeyakumar2006().model_dump(mode="json")}
+                await client.request(method, path, json=body)
+
+    t0 = time.monotonic()
+    quiet = logging.getLogger("httpx")  # it logs every request at INFO
+    level = quiet.level
+    quiet.setLevel(logging.WARNING)
+    try:
+        asyncio.run(requests())
+    except Exception as e:  # noqa: BLE001 - a warm-up that fails must not keep the API down
+        log.warning("API process: warm-up failed (%s: %s); starting cold", type(e).__name__, e)
+        return
+    finally:
+        quiet.setLevel(level)
+    log.info("API process: warmed up in %.0f ms", (time.monotonic() - t0) * 1000)
+
+
 def serve_api(settings: Settings, fd: int, parent_pid: int | None) -> int:
     """One API process: uvicorn serving the app on the inherited listening socket ``fd``."""
     from .main import create_app
@@ -236,7 +279,9 @@ def serve_api(settings: Settings, fd: int, parent_pid: int | None) -> int:
         log.warning("API process: supervisor %d is already gone, not starting", parent_pid)
         return 1
     sock = socket.socket(fileno=fd)  # family and type read from the descriptor (AF_INET or AF_INET6)
-    config = uvicorn.Config(create_app(settings), log_level="info", lifespan="on", backlog=BACKLOG)
+    app = create_app(settings)
+    warm_up(app)
+    config = uvicorn.Config(app, log_level="info", lifespan="on", backlog=BACKLOG)
     server = uvicorn.Server(config)
     if parent_pid is not None:
         def watch_parent() -> None:  # prctl covers Linux; this covers the rest, within a second
