@@ -16,10 +16,9 @@ no vector maths library here), so this module has its own branch-free sin/cos (`
 fdlibm / FreeBSD kernels with Cody-Waite reduction, within an ulp or two of libm), and every
 per-case decision (the step that lands on t_q, release, the end of the coast, divergence) is a
 per-lane mask.  Each lane evaluates the scalar kernel's expressions in the same order, except
-that multiply-adds are fused (``fastmath={"contract"}``, nothing else of fast-math) and the
-gravity-gradient unit vector takes one reciprocal instead of three divisions; with the trig these
-are rounding-level differences, and the two kernels agree to ~1e-14 of each output's scale
-(tests/engine/test_lanes.py requires 1e-12; docs/performance.md has the figures).
+that the gravity-gradient unit vector takes one reciprocal instead of three divisions; with the
+trig these are rounding-level differences, and the two kernels agree to ~1e-14 of each output's
+scale (tests/engine/test_lanes.py requires 1e-12; docs/performance.md has the figures).
 
 What stays on the scalar kernel (``separation.simulate`` dispatches): the contact model (its
 springs couple the bodies and its events are located per case) and any call that asks for time
@@ -43,9 +42,12 @@ from .gravity import _acceleration
 #: Cases per group.  Eight doubles fill an AVX-512 register (two AVX2 registers); LLVM picks.
 LANES = 16
 
-#: Floating-point contraction only (a * b + c as one fused multiply-add); no other fast-math
-#: licence (no reassociation, no finite-math assumption: NaN and inf must still propagate).
-_FM = {"contract"}
+#: No fast-math, not even contraction into fused multiply-adds: with contraction allowed (1.25x
+#: faster) the kernel freshly compiled in a process and the same kernel loaded from numba's
+#: on-disk cache gave results differing in the last bit (measured: 9e-19 on the final states), so
+#: a worker's result depended on whether it had compiled the kernel itself.  Set explicitly so
+#: that callees compiled from here inherit it (see separation._case_constants).
+_FM = False
 
 _B0, _B1, _B2, _B3 = (float(b) for b in RK4.b)
 assert np.array_equal(RK4.c, np.array([0, 0.5, 0.5, 1.0])), "the unrolled step below is the classical RK4 tableau"

@@ -287,10 +287,10 @@ def _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfre
 
 
 # fastmath=False explicitly: numba compiles a callee with its caller's fastmath flags unless the
-# callee sets its own, and caches that one overload for every caller.  The lane kernel (which
-# allows contraction) calls this; without the explicit flag, whichever kernel compiled it first
-# decided whether the scalar kernel's set-up used fused multiply-adds (seen: the contact model's
-# results moved by 1e-12 with the order in which a process first ran the two kernels).
+# callee sets its own, and caches that one overload for every caller.  The lane kernel calls
+# this; while it allowed contraction, whichever kernel compiled this first decided whether the
+# scalar kernel's set-up used fused multiply-adds (seen: the contact model's results moved by
+# 1e-12 with the order in which a process first ran the two kernels).
 @njit(cache=True, fastmath=False)
 def _case_constants(p: np.ndarray, spr: np.ndarray, pts: np.ndarray, y0: np.ndarray, pt_arms: np.ndarray,
                     cx: np.ndarray) -> None:

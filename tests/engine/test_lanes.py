@@ -1,8 +1,8 @@
 """The lane kernel (sepengine/lanes.py) against the scalar kernel, and its sin/cos against libm.
 
 The two kernels evaluate the same expressions in the same order; the lane kernel differs by its
-own sin/cos (a polynomial within an ulp or two of libm's), by fused multiply-adds and by one
-reciprocal in place of three divisions, each a rounding-level change.  So every float output must
+own sin/cos (a polynomial within an ulp or two of libm's) and by one reciprocal in place of three
+divisions, each a rounding-level change.  So every float output must
 agree to 1e-12 of its column's scale and every discrete output (status, recontact, steps) exactly.
 """
 
@@ -161,9 +161,10 @@ def test_lanes_are_independent_of_grouping():
 def test_scalar_functions_the_lane_kernel_calls_keep_their_own_float_semantics():
     """Numba compiles a callee with its caller's fastmath flags unless the callee sets its own, and
     keeps one overload per signature for every caller: a scalar-kernel function first compiled
-    from the lane kernel (which allows contraction) would give the scalar kernel fused
-    multiply-adds, depending on which kernel a process ran first.  Every compiled function the lane
-    kernel takes from separation.py must therefore set fastmath itself."""
+    from a lane-kernel function with other float flags would carry them into the scalar kernel,
+    depending on which kernel a process ran first (seen while the lane kernel allowed
+    contraction).  Every compiled function the lane kernel takes from separation.py therefore sets
+    fastmath itself."""
     from numba.core.registry import CPUDispatcher
 
     from sepengine import lanes, separation
