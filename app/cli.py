@@ -21,10 +21,13 @@ def add_overrides(parser: argparse.ArgumentParser, *, workers: bool) -> None:
         parser.add_argument("--host", help="listen address (overrides SEP_HOST)")
         parser.add_argument("--port", type=int, help="listen port (overrides SEP_PORT)")
         parser.add_argument("--workers", type=int, help="worker processes, 0 = API only (overrides SEP_WORKERS)")
+        parser.add_argument("--api-processes", type=int,
+                            help="HTTP API processes sharing the port (overrides SEP_API_PROCESSES)")
 
 
 def settings_from_args(args: argparse.Namespace) -> Settings:
-    overrides: dict[str, Any] = {k: getattr(args, k) for k in ("database_url", "host", "port", "workers")
+    overrides: dict[str, Any] = {k: getattr(args, k) for k in ("database_url", "host", "port", "workers",
+                                                                "api_processes")
                                  if getattr(args, k, None) is not None}
     return Settings(**overrides)
 

@@ -303,15 +303,11 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="python -m app.serve", description="Run the sepengine service.")
     add_overrides(parser, workers=True)
-    parser.add_argument("--api-processes", type=int,
-                        help="HTTP API processes sharing the port (overrides SEP_API_PROCESSES)")
     parser.add_argument("--api-fd", type=int, help=argparse.SUPPRESS)  # internal: run one API process
     parser.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     configure_logging()
     settings = settings_from_args(args)
-    if args.api_processes is not None:
-        settings = Settings(**{**settings.model_dump(), "api_processes": args.api_processes})
     if args.api_fd is not None:
         return serve_api(settings, args.api_fd, args.parent_pid)
     return serve(settings)
