@@ -50,30 +50,6 @@ def _answering(base_url: str, want: set[int]) -> set[int]:
     return seen
 
 
-def children(pid: int, needle: str) -> list[int]:
-    """Live child processes of ``pid`` whose command line contains ``needle`` (from /proc)."""
-    out = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except (FileNotFoundError, ProcessLookupError, PermissionError):
-            continue
-        if int(fields[1]) == pid and fields[0] != "Z" and needle in cmdline:
-            out.append(int(entry.name))
-    return sorted(out)
-
-
-def sigkill(pid: int) -> bool:
-    try:
-        os.kill(pid, signal.SIGKILL)
-    except ProcessLookupError:
-        return False
-    return True
-
-
 def _api(srv_pid: int) -> list[int]:
     """The supervisor's API processes (``python -m app.serve --api-fd N``)."""
     return children(srv_pid, "--api-fd")
