@@ -1,4 +1,4 @@
-"""The paper spring model's separation kernel with eight cases per SIMD register ("lanes").
+"""The paper spring model's separation kernel, sixteen cases in lock-step ("lanes") in SIMD code.
 
 Same physics, same step sequence and same outputs as ``separation._run_case`` for a case with
 the paper's prescribed spring force (eqs 14-15): gravity with J2-J4 (eqs 7-8, 11-12) and its
@@ -39,7 +39,9 @@ from .separation import (_AT_CB, _CX_ARMS, _CX_FCOEF, _CX_I, _CX_IINV, _CX_MASS,
                          _SC_V, _SC_W, _TOGGLE_TOL_M, _case_constants, _n_cx)
 from .gravity import _acceleration
 
-#: Cases per group.  Eight doubles fill an AVX-512 register (two AVX2 registers); LLVM picks.
+#: Cases per group.  16, not 8: LLVM vectorises a loop of constant trip count that needs run-time
+#: alias checks only from 16 iterations on (with 8 the lane loops stayed scalar; numba runs no SLP
+#: vectoriser either).  On this CPU LLVM uses 4-double (256-bit) vectors.
 LANES = 16
 
 #: No fast-math, not even contraction into fused multiply-adds: with contraction allowed (1.25x
