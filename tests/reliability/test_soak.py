@@ -35,10 +35,12 @@ RUNS = 200
 LANDED = 20  # kills that must hit a worker while it holds a run
 MAX_KILLS = 30  # a kill can miss (the run finished between choosing and killing); each costs a restart
 WORKERS = 3
-# ~0.2 s per run here (mostly fixed cost; more on a loaded machine): long enough that a kill
-# often lands mid-computation, short enough that 200 runs plus ~25 worker restarts (each ~2 s of
-# CPU for imports and the engine warm-up) stay around a minute per backend on 2 cores.
-SAMPLES = 2_000
+# ~0.2 s per run here (more on a loaded machine): long enough that a kill often lands
+# mid-computation, short enough that 200 runs plus ~25 worker restarts (each ~2 s of CPU for
+# imports and the engine warm-up) stay around a minute per backend on 2 cores.  (2,000 samples
+# took 0.2 s on the scalar kernel; on the lane kernel they take 25 ms, the queue drained after 14
+# to 16 landed kills, and the test failed its own 20-kill requirement: 16,000 take ~0.18 s.)
+SAMPLES = 16_000
 ENV = {"SEP_LEASE_SECONDS": "2", "SEP_REAP_INTERVAL_S": "0.5", "SEP_POLL_INTERVAL_S": "0.1",
        # 25 kills over 200 runs can hit one run 3 times; 6 claims keep "every run succeeds" a
        # property of the queue rather than of luck (the lease_expired limit is tested elsewhere).
