@@ -4,7 +4,3 @@ The physics follows Jeyakumar & Nageswara Rao, "Dynamics of satellite separation
 """
 
 __version__ = "0.1.0"
-
-from . import _jitcache
-
-_jitcache.refresh()  # before any kernel is loaded from numba's cache (see _jitcache.py)

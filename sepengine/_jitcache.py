@@ -5,8 +5,9 @@ files (`lanes.py` calls the set-up code of `separation.py`, which inlines `gravi
 `frames.py`), so after an edit of one file a cached kernel of another would silently keep the old
 code: a stale physics result, not an error.  This module stores a hash of all kernel sources
 beside the cache and, when the sources have changed, deletes the cached kernels of every one of
-those modules before any is loaded, so they are all recompiled together.  It is called once, from
-``sepengine/__init__.py``; it never raises (a cache it cannot manage is left to numba).
+those modules before any is loaded, so they are all recompiled together.  It is called once, when
+``separation.py`` is imported (every kernel that calls across files imports it first); it never
+raises (a cache it cannot manage is left to numba).
 """
 
 from __future__ import annotations

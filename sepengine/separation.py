@@ -24,10 +24,16 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from . import _jitcache
 from . import layout as L
 from .frames import _geocentric_latitude, _matmul3_into, _matmul3t_into, _t_eci_to_lpi_into, _t_lpi_to_body_into
 from .gravity import _acceleration
 from .integrator import RK4
+
+# Before any kernel is loaded from numba's cache: the kernels that call across files (this module,
+# lanes.py) import this one first.  Here rather than in the package's __init__, so that importing
+# the schema or the HTTP client costs neither numba nor the hash.
+_jitcache.refresh()
 
 _A = RK4.a
 _B = RK4.b
@@ -937,6 +943,16 @@ def _checked(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: 
 KERNELS = ("auto", "scalar", "lanes")
 
 
+def _on_lanes(lanes, p, s, q, step, outs) -> None:
+    """lanes.run_lanes with the groups handed to the threads one at a time (a group of LANES cases
+    is a handful of RK4 steps' work or more), then the scalar kernel's block size again."""
+    numba.set_parallel_chunksize(1)
+    try:
+        lanes.run_lanes(p, s, q, float(step), *outs)
+    finally:
+        numba.set_parallel_chunksize(PARALLEL_BLOCK)
+
+
 def _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases,
                  kernel="auto") -> BatchResult:
     from . import lanes  # lanes.py imports this module's set-up code
@@ -969,18 +985,12 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
             if kernel != "scalar" and history_rows == 0:
                 on_lanes = p[:, L.SPRING_MODEL] < 0.5
             if on_lanes.all():
-                # one group of LANES cases is a handful of RK4 steps' work or more: hand the
-                # groups to the threads one at a time
-                numba.set_parallel_chunksize(1)
-                lanes.run_lanes(p, s, q, float(step), *(o[sl] for o in outs))
-                numba.set_parallel_chunksize(PARALLEL_BLOCK)
+                _on_lanes(lanes, p, s, q, step, tuple(o[sl] for o in outs))
                 continue
             if on_lanes.any():
                 idx = np.flatnonzero(on_lanes) + a
                 sub = tuple(np.empty((idx.size,) + o.shape[1:], dtype=o.dtype) for o in outs)
-                numba.set_parallel_chunksize(1)
-                lanes.run_lanes(p[on_lanes], s[on_lanes], q[on_lanes], float(step), *sub)
-                numba.set_parallel_chunksize(PARALLEL_BLOCK)
+                _on_lanes(lanes, p[on_lanes], s[on_lanes], q[on_lanes], step, sub)
                 for o, r in zip(outs, sub):
                     o[idx] = r
                 idx = np.flatnonzero(~on_lanes) + a

@@ -34,6 +34,8 @@ def test_an_edit_of_one_kernel_source_clears_every_kernel_cache(tmp_path):
 def test_the_package_cache_is_stamped_with_the_current_sources():
     from numba.core.caching import FunctionCache
 
+    import sepengine.separation  # noqa: F401 - importing the kernels refreshes the cache
+
     stamp = Path(FunctionCache(_jitcache._probe)._cache_path) / _jitcache._STAMP
     assert stamp.is_file()
-    assert _jitcache.refresh() is False  # importing sepengine already refreshed it
+    assert _jitcache.refresh() is False  # importing the kernels already refreshed it
