@@ -8,6 +8,12 @@ one gets "database is locked" at once, ignoring busy_timeout.  The recipe is SQL
 documented one for pysqlite (disable the driver's own BEGIN, emit ours from the ``begin`` event).
 Read-only sessions (``read_sessions``) use a plain deferred ``BEGIN`` so polling clients do not
 queue behind the write lock.
+
+The processes of one service also queue for that lock in front of SQLite (``WriteGate``): waiting
+in SQLite's own busy handler is unfair.  It polls with sleeps that grow to 100 ms, so a writer that
+commits and begins again at once (a worker finishing one run and claiming the next) keeps the lock
+while the sleepers miss every release: under load, submits waited up to a second for a lock that
+was free half the time (docs/reliability.md).
 """
 
 from __future__ import annotations
@@ -15,6 +21,9 @@ from __future__ import annotations
 import fcntl
 import logging
 import os
+import sqlite3
+import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -27,6 +36,7 @@ from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import Connection, make_url
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 #: The Alembic scripts live at the repository root, next to alembic.ini; an installed package (the
@@ -77,6 +87,85 @@ def make_engine(url: str, *, sqlite_busy_timeout_ms: int = 30_000) -> Engine:
     return engine
 
 
+class WriteGate:
+    """The queue of this service's write transactions on one SQLite file, in front of SQLite's own
+    write lock: one thread per process at a time (a ``threading.Lock``), and one process at a time
+    (an exclusive ``flock`` on ``<database file>.write.lock``, which the kernel drops when a
+    process dies, so a crash never leaves it held).
+
+    A waiting thread sleeps on the in-process lock and is woken by its release; a waiting process
+    polls the file lock every 0.1-1 ms.  So the wait for the lock is the time it is really held, not
+    a busy-handler sleep of up to 100 ms, and with one poller per process no process can keep the
+    lock by beginning again before the others wake.  The gate is a courtesy among this service's
+    processes: a writer that does not take it (Alembic, the ``sqlite3`` shell) is still kept out
+    by SQLite's lock and ``busy_timeout``.  A wait longer than ``timeout_s`` raises the
+    ``OperationalError`` SQLite would have raised ("database is locked"): the API answers it 503
+    and a worker retries."""
+
+    #: Bounds of the pause between two tries of the file lock, s (doubling from the first).
+    POLL_MIN_S = 0.0001
+    POLL_MAX_S = 0.001
+
+    def __init__(self, path: Path, timeout_s: float) -> None:
+        self.path = path
+        self.timeout_s = timeout_s
+        self._threads = threading.Lock()
+        self._fd: int | None = None
+        self._fd_pid = -1
+
+    def _file(self) -> int:
+        # A descriptor per process: a child made by fork() must not share its parent's (flock
+        # belongs to the open file description, which fork shares).
+        if self._fd is None or self._fd_pid != os.getpid():
+            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            self._fd_pid = os.getpid()
+        return self._fd
+
+    def _timeout(self) -> OperationalError:
+        return OperationalError("BEGIN IMMEDIATE", None, sqlite3.OperationalError(
+            f"database is locked (no write slot within {self.timeout_s:g} s)"))
+
+    @contextmanager
+    def hold(self) -> Iterator[None]:
+        deadline = time.monotonic() + self.timeout_s
+        if not self._threads.acquire(timeout=max(self.timeout_s, 0.0)):
+            raise self._timeout()
+        try:
+            fd = self._file()
+            pause = self.POLL_MIN_S
+            while True:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if time.monotonic() >= deadline:
+                        raise self._timeout() from None
+                    time.sleep(pause)
+                    pause = min(pause * 2.0, self.POLL_MAX_S)
+            try:
+                yield
+            finally:
+                fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            self._threads.release()
+
+    def close(self) -> None:
+        if self._fd is not None and self._fd_pid == os.getpid():
+            os.close(self._fd)
+        self._fd = None
+
+
+def write_gate(url: str, timeout_s: float) -> WriteGate | None:
+    """The gate of a SQLite database file; None for PostgreSQL (row locks, no single write lock)
+    and for an in-memory SQLite database (private to its process)."""
+    u = make_url(url)
+    if u.get_backend_name() != "sqlite" or not u.database or u.database == ":memory:":
+        return None
+    path = Path(u.database)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return WriteGate(path.with_name(path.name + ".write.lock"), timeout_s)
+
+
 @dataclass(frozen=True)
 class Database:
     """The engine plus its two session factories (write: BEGIN IMMEDIATE on SQLite; read: deferred)."""
@@ -84,6 +173,7 @@ class Database:
     engine: Engine
     write_sessions: sessionmaker[Session]
     read_sessions: sessionmaker[Session]
+    gate: WriteGate | None = None
 
     @classmethod
     def connect(cls, url: str, *, sqlite_busy_timeout_ms: int = 30_000) -> Database:
@@ -93,12 +183,18 @@ class Database:
             engine=engine,
             write_sessions=sessionmaker(engine, expire_on_commit=False),
             read_sessions=sessionmaker(reader, expire_on_commit=False),
+            gate=write_gate(url, sqlite_busy_timeout_ms / 1000.0),
         )
 
     @contextmanager
     def write(self) -> Iterator[Session]:
-        """One write transaction: committed when the block ends, rolled back on an exception."""
-        with self.write_sessions.begin() as session:
+        """One write transaction: committed when the block ends, rolled back on an exception.  On
+        SQLite it is taken through the ``WriteGate``; keep it short, it holds the only write lock."""
+        if self.gate is None:
+            with self.write_sessions.begin() as session:
+                yield session
+            return
+        with self.gate.hold(), self.write_sessions.begin() as session:
             yield session
 
     @contextmanager
@@ -109,6 +205,8 @@ class Database:
 
     def dispose(self) -> None:
         self.engine.dispose()
+        if self.gate is not None:
+            self.gate.close()
 
 
 def alembic_config(url: str) -> Config:

@@ -51,7 +51,8 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     authenticated = (cases.router, runs.router, plots.router, reports.router, ui.router)
     _refuse_unscoped(authenticated)
     for router in authenticated:
-        app.include_router(router, dependencies=[Depends(authenticate)], responses=problems.responses(401))
+        # Each of their operations reads the database (authentication does), so each may answer 503.
+        app.include_router(router, dependencies=[Depends(authenticate)], responses=problems.responses(401, 503))
     _document_optional_auth(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     return app

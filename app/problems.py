@@ -204,10 +204,18 @@ _RESPONSE_DESCRIPTIONS = {
     409: "Conflict",
     413: "Body too large",
     422: "Invalid request (problem with field errors)",
+    503: "The database is unavailable for now (restarting, failing over, or its write lock busy past the "
+         "timeout); retry after Retry-After seconds (a submission with an Idempotency-Key is safe to retry)",
+}
+
+#: Headers documented with a status (a 503 always says when to retry).
+_RESPONSE_HEADERS: dict[int, dict[str, Any]] = {
+    503: {"Retry-After": {"description": "seconds to wait before retrying", "schema": {"type": "integer"}}},
 }
 
 
 def responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI ``responses`` entries documenting problem bodies for the given statuses."""
     return {s: {"model": ProblemDetail, "content": {PROBLEM_JSON: {}},
-                "description": _RESPONSE_DESCRIPTIONS.get(s, "Error")} for s in statuses}
+                "description": _RESPONSE_DESCRIPTIONS.get(s, "Error"),
+                **({"headers": _RESPONSE_HEADERS[s]} if s in _RESPONSE_HEADERS else {})} for s in statuses}

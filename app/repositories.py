@@ -214,6 +214,11 @@ class RunRepository:
     # submits wait for, and the ORM's per-statement work (entity loading, synchronising the
     # session's objects after an UPDATE) cost more than the SQL.  They go through the session, so
     # it still autoflushes pending objects first.
+    def any_queued(self) -> bool:
+        """Whether some run is queued (a read: the claim's cheap first look)."""
+        runs = _RUNS.c
+        return self.s.execute(select(runs.id).where(runs.status == "queued").limit(1)).first() is not None
+
     def claim(self, worker_id: str, token: str, now: dt.datetime, lease_expires_at: dt.datetime) -> Claim | None:
         """Take the oldest queued run: one UPDATE conditional on it still being queued."""
         runs = _RUNS.c

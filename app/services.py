@@ -443,6 +443,10 @@ class QueueService:
         return now + dt.timedelta(seconds=self.settings.lease_seconds)
 
     def claim(self, worker_id: str) -> Claim | None:
+        # An idle worker polls: a read tells it the queue is empty without a write transaction.
+        with self.db.read() as s:
+            if not RunRepository(s).any_queued():
+                return None
         now = utcnow()
         with self.db.write() as s:
             return RunRepository(s).claim(worker_id, secrets.token_hex(16), now, self._expiry(now))

@@ -88,6 +88,10 @@ class ShardRepository:
     def plan(self, run_id: str) -> McPlan | None:
         return self.s.get(McPlan, run_id)
 
+    def any_queued(self) -> bool:
+        """Whether some shard is queued (a read: the claim's cheap first look)."""
+        return self.s.execute(select(McShard.id).where(McShard.status == "queued").limit(1)).first() is not None
+
     def claim(self, worker_id: str, token: str, now: dt.datetime, lease_expires_at: dt.datetime) -> ShardClaim | None:
         """Take the first queued shard of the oldest running, uncancelled run: one UPDATE
         conditional on the shard still being queued (the run claim's discipline)."""

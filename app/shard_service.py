@@ -102,6 +102,11 @@ class ShardQueue:
         return "sharded" if ok else "lost"
 
     def claim(self, worker_id: str) -> ShardClaim | None:
+        # A worker looks for shards before every run it takes, and there rarely are any: a read
+        # answers that without the write transaction (on SQLite, the database's only write lock).
+        with self.db.read() as s:
+            if not ShardRepository(s).any_queued():
+                return None
         now = utcnow()
         with self.db.write() as s:
             return ShardRepository(s).claim(worker_id, secrets.token_hex(16), now, self._expiry(now))

@@ -49,7 +49,10 @@ log = logging.getLogger("app.worker")
 
 Analyze = Callable[..., dict[str, Any]]
 
-#: Shortest pause between two progress writes from the progress callback, s.
+#: Shortest pause between two progress writes from the progress callback, s.  The first one comes
+#: this long after the claim, and none is forced at the end: the claim already says ``running`` and
+#: the publish writes 1.0, so a run shorter than this (most nominal runs) writes twice, claim and
+#: result, not four times; each write holds SQLite's only write lock, which submits wait for.
 PROGRESS_WRITE_INTERVAL_S = 0.25
 
 
@@ -68,7 +71,7 @@ class _Execution:
         self.lost = threading.Event()
         self.done = threading.Event()
         self.timed_out = threading.Event()
-        self._last_write = 0.0
+        self._last_write = time.monotonic()
         self._deadline = time.monotonic() + max_seconds
 
     def _beat(self, progress: float | None) -> None:
@@ -92,7 +95,7 @@ class _Execution:
     def progress(self, fraction: float) -> None:
         """The engine's checkpoint: record progress, learn about cancellation, stop if asked."""
         now = time.monotonic()
-        if now - self._last_write >= PROGRESS_WRITE_INTERVAL_S or fraction >= 1.0:
+        if now - self._last_write >= PROGRESS_WRITE_INTERVAL_S:
             self._last_write = now
             self._beat(min(max(float(fraction), 0.0), 1.0))
         if self.should_cancel():
@@ -216,8 +219,9 @@ def warm_up(analyze: Analyze) -> None:
     """Run a tiny nominal case before reporting alive: the first engine call in a process loads
     (or, after an engine change, compiles) the Numba kernels, which can take from a second to
     several minutes; done here, /readyz only counts a worker once it can compute, and that time is
-    not charged to a user's run.  Twice: without a history (the lane kernel, which statistics
-    runs use) and with one (the scalar kernel, which nominal runs use)."""
+    not charged to a user's run.  Three times, once per kernel a run may use: a lone case
+    without a history (the lane kernel on the calling thread), with one (the scalar kernel), and a
+    small Monte Carlo run (the lane kernel on the threads, which statistics runs use)."""
     case = examples.jeyakumar2006().model_copy(deep=True)
     case.integration.step = 0.5
     t0 = time.monotonic()
@@ -225,6 +229,7 @@ def warm_up(analyze: Analyze) -> None:
     try:
         analyze(case, AnalysisSpec(history=False))
         analyze(case, AnalysisSpec(history=True))
+        analyze(case, AnalysisSpec(method="montecarlo", samples=40, seed=0))
     finally:
         _warming.clear()
     log.info("engine warm-up took %.1f s", time.monotonic() - t0)

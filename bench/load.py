@@ -66,6 +66,7 @@ class Stats:
     submit_ms: list[float] = field(default_factory=list)
     poll_ms: list[float] = field(default_factory=list)
     turnaround_s: list[float] = field(default_factory=list)
+    loop_lag_ms: list[float] = field(default_factory=list)
     errors: Counter[str] = field(default_factory=Counter)
     error_samples: list[str] = field(default_factory=list)
     submitted: int = 0
@@ -85,9 +86,9 @@ def run_body() -> dict:
     return {"case": case, "analysis": {"method": "nominal", "history": False}}
 
 
-async def one_client(base_url: str, body: dict, deadline: float, poll_interval: float, timeout: float,
+async def one_client(c: httpx.AsyncClient, body: dict, deadline: float, poll_interval: float,
                      stats: Stats) -> None:
-    async with httpx.AsyncClient(base_url=base_url, timeout=timeout) as c:
+    async with c:
         while time.monotonic() < deadline:
             key = str(uuid.uuid4())
             t0 = time.monotonic()
@@ -128,17 +129,32 @@ async def one_client(base_url: str, body: dict, deadline: float, poll_interval: 
                     break
 
 
+async def event_loop_lag(deadline: float, lag_ms: list[float], period_s: float = 0.01) -> None:
+    """How late this generator's own event loop wakes up from a ``period_s`` sleep: a client's
+    latency includes the time its answer waits for the loop, so this is the part of every figure
+    that is the generator's, not the service's."""
+    while time.monotonic() < deadline:
+        t = time.monotonic()
+        await asyncio.sleep(period_s)
+        lag_ms.append((time.monotonic() - t - period_s) * 1000.0)
+
+
 async def load(base_url: str, clients: int, duration: float, poll_interval: float, timeout: float) -> tuple[Stats, float]:
     stats = Stats()
     body = run_body()
+    # The clients are made before the clock starts: each httpx client builds an SSL context
+    # (~10-20 ms of CPU, even for http://), and making 50 of them inside the measured window blocked
+    # this event loop for up to 0.8 s, which every submit of the first second then counted as the
+    # service's latency (all of the 40 slowest submits of a 40 s run were in its first second).
+    pool = [httpx.AsyncClient(base_url=base_url, timeout=timeout) for _ in range(clients)]
     t0 = time.monotonic()
     deadline = t0 + duration
     # Clients start spread over one poll interval, so the first second is not one burst of N POSTs.
     async def staggered(i: int) -> None:
         await asyncio.sleep(poll_interval * i / clients)
-        await one_client(base_url, body, deadline, poll_interval, timeout, stats)
+        await one_client(pool[i], body, deadline, poll_interval, stats)
 
-    await asyncio.gather(*(staggered(i) for i in range(clients)))
+    await asyncio.gather(event_loop_lag(deadline, stats.loop_lag_ms), *(staggered(i) for i in range(clients)))
     return stats, time.monotonic() - t0
 
 
@@ -221,7 +237,8 @@ def summarise(stats: Stats, wall: float, args: argparse.Namespace, db_url: str, 
         "requests": requests, "requests_per_s": requests / wall,
         "submits_accepted": stats.submitted, "submits_per_s": stats.submitted / wall,
         "runs_finished": dict(stats.finished), "submit_ms": dist(stats.submit_ms), "poll_ms": dist(stats.poll_ms),
-        "turnaround_s": dist(stats.turnaround_s), "errors": dict(stats.errors),
+        "turnaround_s": dist(stats.turnaround_s), "generator_loop_lag_ms": dist(stats.loop_lag_ms),
+        "errors": dict(stats.errors),
         "error_samples": stats.error_samples, "log_database_is_locked": locked,
         "cpus": os.cpu_count(), "loadavg_at_end": os.getloadavg(),
     }
@@ -282,6 +299,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  submit ms : p50 {s['p50']:.1f}  p90 {s['p90']:.1f}  p99 {s['p99']:.1f}  max {s['max']:.1f}  (n={s['n']})")
     print(f"  poll ms   : p50 {g['p50']:.1f}  p90 {g['p90']:.1f}  p99 {g['p99']:.1f}  max {g['max']:.1f}  (n={g['n']})")
     print(f"  submit->final s: p50 {t['p50']:.2f}  p99 {t['p99']:.2f}")
+    lag = report["generator_loop_lag_ms"]
+    print(f"  generator event-loop lag ms: p50 {lag['p50']:.1f}  p99 {lag['p99']:.1f}  max {lag['max']:.1f} "
+          "(part of every latency above)")
     print("  CPU used: " + ", ".join(f"{k} {v:.1f} s ({v / wall:.0%})" for k, v in cpu.items())
           + " (API processes: " + " / ".join(f"{v / wall:.0%}" for v in report["cpu_s_per_api_process"]) + ")")
     m = report["machine_cpu_s"]

@@ -510,3 +510,18 @@ def run_lanes(params, springs, points, step, y0, y_rel, y_fin, times, status, pa
         b = min(n, a + LANES)
         _run_group(params[a:b], springs[a:b], points[a:b], step, y0[a:b], y_rel[a:b], y_fin[a:b], times[a:b],
                    status[a:b], pairs[a:b], gaps[a:b], flags[a:b])
+
+
+@njit(cache=True)
+def run_lanes_serial(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags) -> None:
+    """run_lanes on the calling thread, for a batch of one group (a lone nominal case).  One group
+    cannot be shared out, and a parallel region costs more than its launch: the OpenMP threads
+    numba starts spin for milliseconds after it ends (measured: 4.6 ms of a second core's CPU
+    per lone case, which a worker serving nominal runs then took from the API's processes).
+    Each group is the same ``_run_group`` call on either path, so results are identical."""
+    n = params.shape[0]
+    for g in range((n + LANES - 1) // LANES):
+        a = g * LANES
+        b = min(n, a + LANES)
+        _run_group(params[a:b], springs[a:b], points[a:b], step, y0[a:b], y_rel[a:b], y_fin[a:b], times[a:b],
+                   status[a:b], pairs[a:b], gaps[a:b], flags[a:b])

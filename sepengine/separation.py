@@ -945,7 +945,11 @@ KERNELS = ("auto", "scalar", "lanes")
 
 def _on_lanes(lanes, p, s, q, step, outs) -> None:
     """lanes.run_lanes with the groups handed to the threads one at a time (a group of LANES cases
-    is a handful of RK4 steps' work or more), then the scalar kernel's block size again."""
+    is a handful of RK4 steps' work or more), then the scalar kernel's block size again; a batch
+    of one group runs on the calling thread (``lanes.run_lanes_serial``)."""
+    if p.shape[0] <= lanes.LANES:
+        lanes.run_lanes_serial(p, s, q, float(step), *outs)
+        return
     numba.set_parallel_chunksize(1)
     try:
         lanes.run_lanes(p, s, q, float(step), *outs)

@@ -149,7 +149,9 @@ def test_auto_dispatch_mixes_models_and_keeps_histories_on_the_scalar_kernel():
 
 
 def test_lanes_are_independent_of_grouping():
-    """A case's result does not depend on which cases share its group (or on padding)."""
+    """A case's result does not depend on which cases share its group (or on padding), nor on the
+    thread that runs it: a lone case runs on the calling thread (``run_lanes_serial``), a batch
+    of several groups on numba's threads (``run_lanes``)."""
     a = _dispersed(2 * LANES + 3)
     whole = simulate(a.params, a.springs, a.points, 0.02, kernel="lanes")
     for k in (0, LANES - 1, LANES + 2):
@@ -175,3 +177,20 @@ def test_scalar_functions_the_lane_kernel_calls_keep_their_own_float_semantics()
     for name in shared:
         opts = getattr(separation, name).targetoptions
         assert opts.get("inline") == "always" or "fastmath" in opts, name
+
+
+def test_one_group_on_the_calling_thread_equals_it_on_the_threads():
+    from sepengine import lanes
+
+    a = _dispersed(LANES)
+    outs = []
+    for run in (lanes.run_lanes, lanes.run_lanes_serial):
+        n, ns, npt = a.params.shape[0], a.springs.shape[1], a.points.shape[1]
+        out = (np.empty((n, 24)), np.empty((n, 24)), np.empty((n, 24)), np.empty((n, 3)),
+               np.zeros((n, 1), dtype=np.int64), np.empty((n, npt, 6)), np.empty((n, ns)),
+               np.zeros((n, 3), dtype=np.int64))
+        run(np.ascontiguousarray(a.params), np.ascontiguousarray(a.springs), np.ascontiguousarray(a.points),
+            0.02, *out)
+        outs.append(out)
+    for got, want in zip(outs[1], outs[0], strict=True):
+        np.testing.assert_array_equal(got, want)

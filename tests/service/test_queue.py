@@ -17,7 +17,7 @@ from app.schemas import RunCreate
 from app.services import LeaseLost, QueueService, RunService
 from app.settings import Settings
 from app.worker import execute, run_worker
-from sepengine.analysis import AnalysisSpec
+from sepengine.analysis import AnalysisSpec, run_analysis
 from sepengine.case import SeparationCase
 
 from .helpers import work_one
@@ -312,3 +312,56 @@ def test_stop_signal_abandons_a_slow_warm_up(database: Database, settings: Setti
     with database.read() as s:
         assert WorkerRepository(s).all() == []  # it never reported alive
 
+
+
+def test_a_short_run_takes_two_write_transactions_and_an_idle_poll_none(
+        database: Database, settings: Settings, cheap_case: dict, monkeypatch: pytest.MonkeyPatch) -> None:
+    """On SQLite every write transaction holds the database's only write lock, which submits wait
+    for: a run shorter than the progress interval writes its claim and its result, nothing more,
+    and a worker finding nothing queued (no run, no shard) writes nothing."""
+    from contextlib import contextmanager
+
+    from app.shard_service import ShardQueue
+    from app.worker import _step
+
+    writes: list[str] = []
+    original = Database.write
+
+    @contextmanager
+    def counted(self: Database):  # type: ignore[no-untyped-def]
+        writes.append("write")
+        with original(self) as s:
+            yield s
+
+    rid = _submit(database, settings, cheap_case)
+    monkeypatch.setattr(Database, "write", counted)
+    queue, shards = QueueService(database, settings), ShardQueue(database, settings)
+    _, idle = _step(database, queue, shards, settings, threading.Event(), run_analysis, "w1", time.monotonic())
+    assert not idle and _run(database, rid).status == "succeeded"
+    assert len(writes) == 2
+    assert _run(database, rid).progress == 1.0
+    writes.clear()
+    _, idle = _step(database, queue, shards, settings, threading.Event(), run_analysis, "w1", time.monotonic())
+    assert idle and writes == []
+
+
+def test_a_long_run_still_reports_progress(database: Database, settings: Settings, cheap_case: dict) -> None:
+    """Progress is written at most every PROGRESS_WRITE_INTERVAL_S, the first one that long after
+    the claim (not at once): a run that reports progress for longer shows it while it runs."""
+    from app.worker import PROGRESS_WRITE_INTERVAL_S
+
+    rid = _submit(database, settings, cheap_case)
+    seen: list[float] = []
+
+    def slow(case: SeparationCase, spec: AnalysisSpec, *, progress: Any, should_cancel: Any) -> dict:
+        t0 = time.monotonic()
+        progress(0.0)
+        seen.append(_run(database, rid).progress)  # nothing written yet: the claim's 0
+        while time.monotonic() - t0 < 2.5 * PROGRESS_WRITE_INTERVAL_S:
+            time.sleep(0.01)
+            progress(0.4)
+        seen.append(_run(database, rid).progress)
+        return run_analysis(case, spec)
+
+    assert work_one(database, settings, slow) == (rid, "succeeded")
+    assert seen == [0.0, 0.4]
