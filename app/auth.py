@@ -28,7 +28,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from .db import Database
 from .models import ApiKey
 from .problems import NotFound, Unauthorized
-from .repositories import ApiKeyRepository
+from .repositories import ApiKeyRepository, KeyLookupRepository
 
 KEY_PREFIX = "sep_"
 
@@ -115,13 +115,13 @@ class KeyService:
             return _info(row)
 
     def any_active(self) -> bool:
-        with self.db.read() as s:
-            return ApiKeyRepository(s).any_active()
+        with self.db.read_connection() as conn:
+            return KeyLookupRepository(conn).any_active()
 
     def viewer(self, key: str) -> Viewer | None:
         """The viewer a presented key stands for; None for an unknown or revoked key."""
-        with self.db.read() as s:
-            found = ApiKeyRepository(s).active_by_hash(hash_key(key))
+        with self.db.read_connection() as conn:
+            found = KeyLookupRepository(conn).active_by_hash(hash_key(key))
             return None if found is None else Viewer(key_id=found[0], admin=found[1])
 
 

@@ -174,6 +174,7 @@ class Database:
     write_sessions: sessionmaker[Session]
     read_sessions: sessionmaker[Session]
     gate: WriteGate | None = None
+    reader: Engine | None = None
 
     @classmethod
     def connect(cls, url: str, *, sqlite_busy_timeout_ms: int = 30_000) -> Database:
@@ -184,6 +185,7 @@ class Database:
             write_sessions=sessionmaker(engine, expire_on_commit=False),
             read_sessions=sessionmaker(reader, expire_on_commit=False),
             gate=write_gate(url, sqlite_busy_timeout_ms / 1000.0),
+            reader=reader,
         )
 
     @contextmanager
@@ -202,6 +204,14 @@ class Database:
         """One read transaction (nothing is committed)."""
         with self.read_sessions() as session, session.begin():
             yield session
+
+    @contextmanager
+    def read_connection(self) -> Iterator[Connection]:
+        """One read transaction on a bare Core connection, without an ORM session: for the small
+        statements every request makes (authentication), where the session's machinery cost more
+        than the query."""
+        with (self.reader or self.engine.execution_options(**{_READ_ONLY: True})).connect() as conn, conn.begin():
+            yield conn
 
     def dispose(self) -> None:
         self.engine.dispose()

@@ -20,12 +20,14 @@ from sqlalchemy import (
     Result,
     Table,
     and_,
+    bindparam,
     func,
     insert,
     or_,
     select,
     update,
 )
+from sqlalchemy.engine import Connection
 from sqlalchemy.orm import InstrumentedAttribute, Session
 
 from .models import ApiKey, Case, Run, RunExecution, RunTimeseries, Worker
@@ -214,11 +216,6 @@ class RunRepository:
     # submits wait for, and the ORM's per-statement work (entity loading, synchronising the
     # session's objects after an UPDATE) cost more than the SQL.  They go through the session, so
     # it still autoflushes pending objects first.
-    def any_queued(self) -> bool:
-        """Whether some run is queued (a read: the claim's cheap first look)."""
-        runs = _RUNS.c
-        return self.s.execute(select(runs.id).where(runs.status == "queued").limit(1)).first() is not None
-
     def claim(self, worker_id: str, token: str, now: dt.datetime, lease_expires_at: dt.datetime) -> Claim | None:
         """Take the oldest queued run: one UPDATE conditional on it still being queued."""
         runs = _RUNS.c
@@ -364,6 +361,51 @@ class WorkerRepository:
         return list(self.s.scalars(select(Worker).order_by(Worker.started_at)))
 
 
+_KEYS = cast(Table, ApiKey.__table__)
+#: The two statements every authenticated request runs, built once: per request SQLAlchemy then
+#: only finds them in its compiled cache instead of building the expression again.
+_ANY_ACTIVE_KEY = select(_KEYS.c.id).where(_KEYS.c.revoked_at.is_(None)).limit(1)
+_ACTIVE_BY_HASH = select(_KEYS.c.id, _KEYS.c.is_admin).where(_KEYS.c.key_hash == bindparam("key_hash"),
+                                                            _KEYS.c.revoked_at.is_(None))
+
+
+_ANY_QUEUED_RUN = select(_RUNS.c.id).where(_RUNS.c.status == "queued").limit(1)
+
+
+def any_queued_run(conn: Connection) -> bool:
+    """Whether some run is queued: the claim's first look, a read on a bare connection
+    (``Database.read_connection``), so that a worker finding nothing takes no write lock."""
+    return conn.execute(_ANY_QUEUED_RUN).first() is not None
+
+
+_RUN_LEASE = select(_RUNS.c.cancel_requested).where(
+    _RUNS.c.id == bindparam("run_id"), _RUNS.c.lease_token == bindparam("token"), _RUNS.c.status == "running")
+
+
+def run_lease_state(conn: Connection, run_id: str, token: str) -> bool | None:
+    """``extend_lease``'s answer without the write: the cancel flag while ``token`` holds the
+    run's lease, None once it does not."""
+    row = conn.execute(_RUN_LEASE, {"run_id": run_id, "token": token}).first()
+    return None if row is None else bool(row[0])
+
+
+class KeyLookupRepository:
+    """The key lookups of authentication, on a bare connection (``Database.read_connection``):
+    every request makes one, and through an ORM session (its transaction, identity map and
+    events) it cost 293 us here against 115 us this way."""
+
+    def __init__(self, conn: Connection) -> None:
+        self.c = conn
+
+    def any_active(self) -> bool:
+        return self.c.execute(_ANY_ACTIVE_KEY).first() is not None
+
+    def active_by_hash(self, key_hash: str) -> tuple[str, bool] | None:
+        """(id, is_admin) of the unrevoked key with this hash, or None."""
+        row = self.c.execute(_ACTIVE_BY_HASH, {"key_hash": key_hash}).first()
+        return None if row is None else (row[0], bool(row[1]))
+
+
 class ApiKeyRepository:
     def __init__(self, session: Session) -> None:
         self.s = session
@@ -377,19 +419,6 @@ class ApiKeyRepository:
 
     def all(self) -> list[ApiKey]:
         return list(self.s.scalars(select(ApiKey).order_by(ApiKey.created_at, ApiKey.id)))
-
-    # The two lookups every authenticated request makes run as Core statements on the session's
-    # connection: the ORM's execution path (entity loading, identity map) costs more than the query.
-    def active_by_hash(self, key_hash: str) -> tuple[str, bool] | None:
-        """(id, is_admin) of the unrevoked key with this hash, or None."""
-        row = self.s.connection().execute(
-            select(ApiKey.id, ApiKey.is_admin).where(ApiKey.key_hash == key_hash, ApiKey.revoked_at.is_(None))
-        ).first()
-        return None if row is None else (row[0], bool(row[1]))
-
-    def any_active(self) -> bool:
-        stmt = select(ApiKey.id).where(ApiKey.revoked_at.is_(None)).limit(1)
-        return self.s.connection().execute(stmt).first() is not None
 
     def revoke(self, key_id: str, now: dt.datetime) -> None:
         """Revoke a key (revoking twice keeps the first time)."""

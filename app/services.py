@@ -44,6 +44,8 @@ from .repositories import (
     RunFilter,
     RunRepository,
     WorkerRepository,
+    any_queued_run,
+    run_lease_state,
 )
 from .schemas import (
     CaseOut,
@@ -444,8 +446,8 @@ class QueueService:
 
     def claim(self, worker_id: str) -> Claim | None:
         # An idle worker polls: a read tells it the queue is empty without a write transaction.
-        with self.db.read() as s:
-            if not RunRepository(s).any_queued():
+        with self.db.read_connection() as conn:
+            if not any_queued_run(conn):
                 return None
         now = utcnow()
         with self.db.write() as s:
@@ -456,6 +458,15 @@ class QueueService:
         now = utcnow()
         with self.db.write() as s:
             flag = RunRepository(s).extend_lease(claim.run_id, claim.token, self._expiry(now), progress)
+        if flag is None:
+            raise LeaseLost(claim.run_id)
+        return flag
+
+    def look(self, claim: Claim) -> bool:
+        """``heartbeat``'s answer from a read (nothing renewed): whether cancellation was
+        requested; raises LeaseLost."""
+        with self.db.read_connection() as conn:
+            flag = run_lease_state(conn, claim.run_id, claim.token)
         if flag is None:
             raise LeaseLost(claim.run_id)
         return flag

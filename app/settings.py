@@ -57,6 +57,9 @@ class Settings(BaseSettings):
                                      description="/readyz wants a worker heartbeat at most this old, s")
     ready_requires_worker: bool = Field(True, description="whether /readyz needs a live worker at all")
     sqlite_busy_timeout_ms: int = Field(30_000, ge=0, description="SQLite busy_timeout, ms")
+    worker_nice: int = Field(10, ge=0, le=19, description=(
+        "niceness added to each worker process: a worker's computing yields the CPU to the API processes, "
+        "so a machine busy with runs still answers requests at once (0: the same priority)"))
 
     @property
     def heartbeat_interval_s(self) -> float:

@@ -18,7 +18,8 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import func, select, update
+from sqlalchemy import bindparam, func, select, update
+from sqlalchemy.engine import Connection
 from sqlalchemy.orm import Session
 
 from .models import Case, McPlan, McShard, Run, RunExecution
@@ -58,6 +59,26 @@ class ExpiredShard:
     attempts: int
 
 
+_ANY_QUEUED_SHARD = select(McShard.id).where(McShard.status == "queued").limit(1)
+
+
+def any_queued_shard(conn: Connection) -> bool:
+    """Whether some shard is queued: the shard claim's first look (see ``any_queued_run``)."""
+    return conn.execute(_ANY_QUEUED_SHARD).first() is not None
+
+
+_SHARD_LEASE = (select(Run.status, Run.cancel_requested).join(McShard, McShard.run_id == Run.id)
+                .where(McShard.id == bindparam("shard_id"), McShard.lease_token == bindparam("token"),
+                       McShard.status == "running"))
+
+
+def shard_lease_state(conn: Connection, shard_id: int, token: str) -> bool | None:
+    """``ShardRepository.extend_lease``'s answer without the write: whether the shard should stop
+    while ``token`` holds its lease, None once it does not."""
+    row = conn.execute(_SHARD_LEASE, {"shard_id": shard_id, "token": token}).first()
+    return None if row is None else bool(row.cancel_requested) or row.status != "running"
+
+
 class ShardRepository:
     def __init__(self, session: Session) -> None:
         self.s = session
@@ -87,10 +108,6 @@ class ShardRepository:
 
     def plan(self, run_id: str) -> McPlan | None:
         return self.s.get(McPlan, run_id)
-
-    def any_queued(self) -> bool:
-        """Whether some shard is queued (a read: the claim's cheap first look)."""
-        return self.s.execute(select(McShard.id).where(McShard.status == "queued").limit(1)).first() is not None
 
     def claim(self, worker_id: str, token: str, now: dt.datetime, lease_expires_at: dt.datetime) -> ShardClaim | None:
         """Take the first queued shard of the oldest running, uncancelled run: one UPDATE

@@ -38,7 +38,7 @@ from .models import McPlan
 from .repositories import CaseRepository, Claim, RunRepository
 from .services import LeaseLost, denormalised, utcnow
 from .settings import Settings
-from .shard_repository import ExpiredShard, ShardClaim, ShardRepository
+from .shard_repository import ExpiredShard, ShardClaim, ShardRepository, any_queued_shard, shard_lease_state
 
 log = logging.getLogger("app.shard_service")
 
@@ -104,8 +104,8 @@ class ShardQueue:
     def claim(self, worker_id: str) -> ShardClaim | None:
         # A worker looks for shards before every run it takes, and there rarely are any: a read
         # answers that without the write transaction (on SQLite, the database's only write lock).
-        with self.db.read() as s:
-            if not ShardRepository(s).any_queued():
+        with self.db.read_connection() as conn:
+            if not any_queued_shard(conn):
                 return None
         now = utcnow()
         with self.db.write() as s:
@@ -116,6 +116,14 @@ class ShardQueue:
         with self.db.write() as s:
             stop = ShardRepository(s).extend_lease(claim.shard_id, claim.run_id, claim.token,
                                                    self._expiry(utcnow()))
+        if stop is None:
+            raise LeaseLost(claim.run_id)
+        return stop
+
+    def look(self, claim: ShardClaim) -> bool:
+        """``heartbeat``'s answer from a read (nothing renewed); raises LeaseLost."""
+        with self.db.read_connection() as conn:
+            stop = shard_lease_state(conn, claim.shard_id, claim.token)
         if stop is None:
             raise LeaseLost(claim.run_id)
         return stop

@@ -27,6 +27,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
@@ -52,7 +53,8 @@ Analyze = Callable[..., dict[str, Any]]
 #: Shortest pause between two progress writes from the progress callback, s.  The first one comes
 #: this long after the claim, and none is forced at the end: the claim already says ``running`` and
 #: the publish writes 1.0, so a run shorter than this (most nominal runs) writes twice, claim and
-#: result, not four times; each write holds SQLite's only write lock, which submits wait for.
+#: result, not four times; each write holds SQLite's only write lock, which submits wait for.  The
+#: engine's first checkpoint still learns at once of a cancel that came after the claim, by a read.
 PROGRESS_WRITE_INTERVAL_S = 0.25
 
 
@@ -60,11 +62,13 @@ class _Execution:
     """The flags shared by the engine thread (progress/should_cancel) and the lease thread.
 
     ``heartbeat(progress)`` renews the claim's lease (a run's or a shard's), returns whether the
-    work should stop (cancelled) and raises ``LeaseLost``."""
+    work should stop (cancelled) and raises ``LeaseLost``; ``look()`` answers the same from a
+    read, without renewing anything (the first checkpoint's question, before any write is due)."""
 
     def __init__(self, heartbeat: Callable[[float | None], bool], label: str, stop_event: threading.Event,
-                 max_seconds: float = math.inf) -> None:
+                 max_seconds: float = math.inf, look: Callable[[], bool] | None = None) -> None:
         self.heartbeat = heartbeat
+        self.look = look
         self.label = label
         self.stop_event = stop_event
         self.cancel = threading.Event()
@@ -72,11 +76,15 @@ class _Execution:
         self.done = threading.Event()
         self.timed_out = threading.Event()
         self._last_write = time.monotonic()
+        self._looked = look is None
         self._deadline = time.monotonic() + max_seconds
 
     def _beat(self, progress: float | None) -> None:
+        self._ask(lambda: self.heartbeat(progress))
+
+    def _ask(self, question: Callable[[], bool]) -> None:
         try:
-            if self.heartbeat(progress):
+            if question():
                 self.cancel.set()
         except LeaseLost:
             self.lost.set()
@@ -97,7 +105,11 @@ class _Execution:
         now = time.monotonic()
         if now - self._last_write >= PROGRESS_WRITE_INTERVAL_S:
             self._last_write = now
+            self._looked = True
             self._beat(min(max(float(fraction), 0.0), 1.0))
+        elif not self._looked and self.look is not None:
+            self._looked = True
+            self._ask(self.look)
         if self.should_cancel():
             raise Cancelled(self.label)
 
@@ -114,7 +126,7 @@ def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: t
     run of more than one shard is only planned here (FOSM and plan, once) and split into shard
     jobs (outcome ``sharded``); ``execute_shard`` runs those."""
     ex = _Execution(lambda progress: queue.heartbeat(claim, progress), claim.run_id, stop_event,
-                    settings.max_run_seconds)
+                    settings.max_run_seconds, look=lambda: queue.look(claim))
     lease = threading.Thread(target=ex.keep_lease, args=(settings.heartbeat_interval_s,),
                              name=f"lease-{claim.run_id[:8]}", daemon=True)
     lease.start()
@@ -167,7 +179,7 @@ def execute_shard(shards: ShardQueue, claim: ShardClaim, settings: Settings, sto
     """Run one claimed shard's blocks and publish its partial (``reduced`` when it was the last
     shard and its transaction wrote the run's result); returns the outcome's name."""
     ex = _Execution(lambda _progress: shards.heartbeat(claim), f"{claim.run_id} shard {claim.index}", stop_event,
-                    settings.max_run_seconds)
+                    settings.max_run_seconds, look=lambda: shards.look(claim))
     lease = threading.Thread(target=ex.keep_lease, args=(settings.heartbeat_interval_s,),
                              name=f"lease-{claim.run_id[:8]}-{claim.index}", daemon=True)
     lease.start()
@@ -448,6 +460,25 @@ def install_stop_signals(stop: threading.Event) -> None:
     signal.signal(signal.SIGINT, _handler)
 
 
+def lower_priority(nice: int) -> None:
+    """Add ``nice`` to the niceness of every thread of this process (SEP_WORKER_NICE).  On Linux
+    niceness belongs to each thread: threads started later (the heartbeat, the lease keepers,
+    numba's) inherit the starting thread's, but the ones that importing numpy already started
+    (OpenBLAS's pool) must be reniced one by one.  A worker is batch work beside the API
+    processes, whose latency is what clients see: under bench/load.py, nice 10 cut the submit p99
+    by about a quarter (docs/reliability.md) and left the runs' turnaround as it was, because a
+    nice worker still has every CPU cycle the API does not want."""
+    if nice <= 0:
+        return
+    tasks = Path("/proc/self/task")
+    tids = [int(t.name) for t in tasks.iterdir()] if tasks.is_dir() else [0]
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
+        except OSError as e:  # a thread that just ended; or not permitted (it only lowers priority)
+            log.debug("could not lower thread %d's priority: %s", tid, e)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m app.worker", description="Run one sepengine queue worker.")
     parser.add_argument("--database-url", help="overrides SEP_DATABASE_URL")
@@ -456,6 +487,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s[%(process)d] %(message)s")
     overrides = {"database_url": args.database_url} if args.database_url else {}
     settings = Settings(**overrides)
+    lower_priority(settings.worker_nice)
     stop = threading.Event()
     install_stop_signals(stop)
     run_worker(settings, stop, parent_pid=args.parent_pid)

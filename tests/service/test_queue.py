@@ -365,3 +365,15 @@ def test_a_long_run_still_reports_progress(database: Database, settings: Setting
 
     assert work_one(database, settings, slow) == (rid, "succeeded")
     assert seen == [0.0, 0.4]
+
+
+def test_a_cancel_between_claim_and_start_is_honoured_at_the_first_checkpoint(
+        database: Database, settings: Settings, cheap_case: dict) -> None:
+    """The first checkpoint comes before any progress write is due, and reads the cancel flag."""
+    rid = _submit(database, settings, cheap_case)
+    queue = QueueService(database, settings)
+    claim = queue.claim("w1")
+    assert claim is not None
+    assert RunService(database, settings).cancel(rid).cancel_requested
+    assert execute(queue, claim, settings, threading.Event()) == "cancelled"
+    assert _run(database, rid).status == "cancelled"

@@ -69,3 +69,28 @@ def test_four_workers_execute_each_of_200_runs_exactly_once(database: Database, 
     assert len(busy) >= 2, f"the work was not shared between processes: {busy}"
     for f in logs:
         assert "Traceback" not in Path(f.name).read_text()
+
+
+@pytest.mark.parametrize("nice", ["7", "0"])
+def test_a_worker_process_runs_at_the_configured_niceness(tmp_path: Path, nice: str) -> None:
+    """SEP_WORKER_NICE is added to the worker's niceness, for all its threads, also those that
+    importing numpy started before the worker's code ran (checked on each thread's /proc entry:
+    Linux keeps niceness per thread)."""
+    import os
+
+    url = f"sqlite:///{tmp_path / 'w.db'}"
+    log = tmp_path / "worker.log"
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    with log.open("wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "app.worker"], cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
+                                env=service_env(url, SEP_WORKER_NICE=nice))
+    try:
+        # Once it has started, the worker has all its threads: numpy's, numba's (the warm-up ran
+        # the parallel kernel) and its own.
+        wait_until(lambda: "started on" in log.read_text(), timeout=300, what="the worker to start")
+        tasks = Path(f"/proc/{proc.pid}/task")
+        # field 19 of stat, the 17th after the parenthesised name, is the niceness
+        nices = [int((t / "stat").read_text().rsplit(")", 1)[1].split()[16]) for t in tasks.iterdir()]
+        assert len(nices) >= 2 and set(nices) == {min(19, base + int(nice))}, nices
+    finally:
+        stop_processes([proc])
