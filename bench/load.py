@@ -184,6 +184,21 @@ def start_server(db_url: str, workers: int, api_processes: int | None, log: Path
     raise SystemExit(f"server not ready after {ready_timeout:.0f} s; log: {log}")
 
 
+def cpu_reference_s(repeats: int = 3) -> float:
+    """Best-of-``repeats`` time of a fixed pure-Python loop, s: the speed of this machine's CPU at
+    the moment.  This machine is shared, and the same loop took from 0.69 to 1.07 s (x1.5) within
+    one hour here, with the load figures following it; the report gives it before and after the
+    load, so that a run on a slow machine can be told from a slow service."""
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        total = 0
+        for i in range(2_000_000):
+            total += i
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def cpu_seconds(pid: int) -> float:
     """User + system CPU time of ``pid`` so far (from /proc), s; 0 if it is gone."""
     try:
@@ -265,6 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="sep-load-") as tmp:
         db_url = args.database_url or f"sqlite:///{Path(tmp) / 'load.db'}"
         log = Path(tmp) / "serve.log"
+        reference_before = cpu_reference_s()
         proc, base = start_server(db_url, args.workers, args.api_processes, log, args.ready_timeout)
         # CPU actually obtained during the load, to tell a slow service from a starved one (this
         # machine may be shared): the API processes, the workers, the supervisor and this load
@@ -281,11 +297,13 @@ def main(argv: list[str] | None = None) -> int:
             busy, idle = (b - a for a, b in zip(machine0, machine_cpu(), strict=True))
         finally:
             stop_server(proc)
+        reference_after = cpu_reference_s()
         text = log.read_text(errors="replace")
         locked = text.lower().count("database is locked")
         if "Traceback" in text:
             stats.error("server traceback", text[text.index("Traceback"):][:500])
     report = summarise(stats, wall, args, db_url, locked)
+    report["cpu_reference_s"] = {"before": reference_before, "after": reference_after}
     report["cpu_s"] = cpu
     report["cpu_s_per_api_process"] = sorted(api.values(), reverse=True)
     report["machine_cpu_s"] = {"busy": busy, "idle": idle,
@@ -307,6 +325,8 @@ def main(argv: list[str] | None = None) -> int:
     m = report["machine_cpu_s"]
     print(f"  machine: busy {m['busy'] / wall:.0%}, idle {m['idle'] / wall:.0%} of a core; other processes "
           f"{m['others'] / wall:.0%} of a core; load average {os.getloadavg()[0]:.1f} at the end")
+    print(f"  CPU speed reference (a fixed Python loop, best of 3; larger = slower machine): "
+          f"{reference_before:.3f} s before, {reference_after:.3f} s after")
     print(f"  errors: {report['errors'] or 'none'}; 'database is locked' in server log: {locked}")
     for e in report["error_samples"]:
         print("   ", e)

@@ -1,7 +1,8 @@
 """A transient database error during a progress checkpoint must not fail the user's run.
 
-The worker's progress callback (``app.worker._Execution.progress``) writes a heartbeat through
-``QueueService.heartbeat``; ``_Execution._beat`` catches only ``LeaseLost``.  A dropped connection
+The worker's progress callback (``app.worker._Execution.progress``) reads the cancel flag at the
+first checkpoint (``QueueService.look``) and later writes heartbeats through
+``QueueService.heartbeat``; this test was written when ``_Execution._beat`` caught only ``LeaseLost``.  A dropped connection
 (PostgreSQL restart or failover, a network blip, a SQLite write lock held past busy_timeout) raises
 ``sqlalchemy.exc.OperationalError`` there instead, which propagates out of the engine and is caught
 by ``execute``'s generic ``except Exception``: the run is published as ``failed`` /
@@ -32,15 +33,24 @@ from sepengine.examples import jeyakumar2006
 
 
 class FlakyQueue(QueueService):
-    """A queue whose first progress heartbeat fails the way a dropped connection does."""
+    """A queue whose first checkpoint question fails the way a dropped connection does: the read
+    of the cancel flag at the engine's first checkpoint (``look``) or, in a run long enough for
+    one, a progress heartbeat."""
 
     failed_once = False
 
-    def heartbeat(self, claim: Claim, progress: float | None = None) -> bool:
-        if progress is not None and not self.failed_once:
+    def _fail_once(self, statement: str) -> None:
+        if not self.failed_once:
             self.failed_once = True
-            raise OperationalError("UPDATE runs SET lease_expires_at=...", {},
-                                   Exception("server closed the connection unexpectedly"))
+            raise OperationalError(statement, {}, Exception("server closed the connection unexpectedly"))
+
+    def look(self, claim: Claim) -> bool:
+        self._fail_once("SELECT runs.cancel_requested FROM runs ...")
+        return super().look(claim)
+
+    def heartbeat(self, claim: Claim, progress: float | None = None) -> bool:
+        if progress is not None:
+            self._fail_once("UPDATE runs SET lease_expires_at=...")
         return super().heartbeat(claim, progress)
 
 
@@ -54,7 +64,7 @@ def test_one_failed_heartbeat_does_not_fail_the_run(db_url: str, db: Database) -
     claim = queue.claim("flaky-worker")
     assert claim is not None and claim.run_id == run.id
     outcome = execute(queue, claim, settings, threading.Event())
-    assert queue.failed_once, "the fault was never injected: the engine made no progress call"
+    assert queue.failed_once, "the fault was never injected: the engine made no checkpoint call"
     with db.read() as s:
         stored = RunRepository(s).get(run.id)
         assert stored is not None
