@@ -159,13 +159,14 @@ async def load(base_url: str, clients: int, duration: float, poll_interval: floa
 
 
 def start_server(db_url: str, workers: int, api_processes: int | None, log: Path,
-                 ready_timeout: float) -> tuple[subprocess.Popen[bytes], str]:
+                 ready_timeout: float, extra_env: dict[str, str] | None = None) -> tuple[subprocess.Popen[bytes], str]:
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("SEP_")}
     env.update(SEP_DATABASE_URL=db_url, SEP_HOST="127.0.0.1", SEP_PORT=str(port), SEP_WORKERS=str(workers),
                SEP_READY_REQUIRES_WORKER="true" if workers else "false", SEP_POLL_INTERVAL_S="0.1")
     if api_processes is not None:
         env["SEP_API_PROCESSES"] = str(api_processes)
+    env.update(extra_env or {})
     with log.open("wb") as out:
         proc = subprocess.Popen([sys.executable, "-m", "app.serve"], cwd=REPO, env=env, stdout=out,
                                 stderr=subprocess.STDOUT)
@@ -248,7 +249,7 @@ def summarise(stats: Stats, wall: float, args: argparse.Namespace, db_url: str, 
 
     return {
         "database": db_url.split("://")[0], "clients": args.clients, "duration_s": args.duration,
-        "workers": args.workers, "api_processes": args.api_processes, "poll_interval_s": args.poll_interval, "wall_s": wall,
+        "workers": args.workers, "api_processes": args.api_processes, "settings": args.set, "poll_interval_s": args.poll_interval, "wall_s": wall,
         "requests": requests, "requests_per_s": requests / wall,
         "submits_accepted": stats.submitted, "submits_per_s": stats.submitted / wall,
         "runs_finished": dict(stats.finished), "submit_ms": dist(stats.submit_ms), "poll_ms": dist(stats.poll_ms),
@@ -270,18 +271,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--timeout", type=float, default=30.0, help="per-request timeout, s")
     p.add_argument("--database-url", help="SQLAlchemy URL (default: a fresh SQLite file in a temp dir)")
     p.add_argument("--ready-timeout", type=float, default=300.0, help="how long to wait for /readyz, s")
+    p.add_argument("--set", action="append", default=[], metavar="SEP_NAME=VALUE",
+                   help="a setting for the server (repeatable), e.g. --set SEP_WORKER_NICE=0")
     p.add_argument("--json", type=Path, help="also write the report here")
     p.add_argument("--check", action="store_true", help="exit 1 unless no errors and p99 submit < --p99-submit-ms")
     p.add_argument("--p99-submit-ms", type=float, default=100.0)
     args = p.parse_args(argv)
     if not (0 < args.duration <= 3600 and 0 < args.clients <= 1000):
         p.error("--duration must be in (0, 3600] s and --clients in (0, 1000]")
+    extra_env = dict(item.split("=", 1) for item in args.set if "=" in item)
+    if len(extra_env) != len(args.set) or not all(k.startswith("SEP_") for k in extra_env):
+        p.error("--set takes SEP_NAME=VALUE")
 
     with tempfile.TemporaryDirectory(prefix="sep-load-") as tmp:
         db_url = args.database_url or f"sqlite:///{Path(tmp) / 'load.db'}"
         log = Path(tmp) / "serve.log"
         reference_before = cpu_reference_s()
-        proc, base = start_server(db_url, args.workers, args.api_processes, log, args.ready_timeout)
+        proc, base = start_server(db_url, args.workers, args.api_processes, log, args.ready_timeout, extra_env)
         # CPU actually obtained during the load, to tell a slow service from a starved one (this
         # machine may be shared): the API processes, the workers, the supervisor and this load
         # generator; and the machine's own busy and idle time, which shows what others took.
