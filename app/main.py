@@ -7,7 +7,6 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
-import anyio.to_thread
 from fastapi import APIRouter, Depends, FastAPI
 from fastapi.dependencies.models import Dependant
 
@@ -39,11 +38,6 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
-        # The handlers are plain functions, run in anyio's thread pool (40 threads by default).
-        # Python runs one thread at a time, so more threads add no throughput, only contention: a
-        # handler inside a write transaction, whose every SQLite call gives up the GIL, waited
-        # behind up to 40 others to get it back, holding the database's write lock meanwhile.
-        anyio.to_thread.current_default_thread_limiter().total_tokens = settings.api_threads
         yield
         if database is None:
             db.dispose()

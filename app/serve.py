@@ -51,9 +51,6 @@ log = logging.getLogger("app.serve")
 STOP_GRACE_S = 15.0
 #: Least time between two restarts of the same slot, s (a crash loop must not spin).
 RESTART_BACKOFF_S = 2.0
-#: The API processes' GIL switch interval, s (Python's default is 0.005; see serve_api).
-API_SWITCH_INTERVAL_S = 0.0005
-
 #: Pending connections the shared socket queues while every API process is busy (uvicorn's default).
 BACKLOG = 2048
 #: How often an API process checks that its supervisor is still its parent (where prctl is missing), s.
@@ -283,10 +280,6 @@ def serve_api(settings: Settings, fd: int, parent_pid: int | None) -> int:
         return 1
     sock = socket.socket(fileno=fd)  # family and type read from the descriptor (AF_INET or AF_INET6)
     app = create_app(settings)
-    # Python hands the GIL to a waiting thread after 5 ms by default, tuned for throughput; here a
-    # thread back from a SQLite call, holding the database's write lock, waited up to that long
-    # per call for the threads parsing and validating other requests.
-    sys.setswitchinterval(API_SWITCH_INTERVAL_S)
     warm_up(app)
     config = uvicorn.Config(app, log_level="info", lifespan="on", backlog=BACKLOG)
     server = uvicorn.Server(config)

@@ -38,9 +38,6 @@ class Settings(BaseSettings):
                          description="worker processes started by `serve` (0 = API only)")
     api_processes: int = Field(default_factory=_api_processes, ge=1, le=64,
                                description="HTTP API processes started by `serve`, sharing its port")
-    api_threads: int = Field(8, ge=1, le=256, description=(
-        "threads per API process for the request handlers that block (every database call does); "
-        "more requests than this wait their turn in order, instead of all contending for Python's GIL"))
 
     max_body_bytes: int = Field(1_048_576, ge=1024, description="largest request body accepted, bytes")
     max_samples: int = Field(1_000_000, ge=2, description="most Monte Carlo samples one run may ask for")

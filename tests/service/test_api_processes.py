@@ -184,13 +184,3 @@ def test_an_app_with_a_route_on_the_unscoped_ui_service_is_refused(settings: Set
         _refuse_unscoped((router,))
     app = create_app(settings)
     assert not app.dependency_overrides, "an override makes FastAPI rebuild every request's dependencies"
-
-
-def test_request_handlers_get_the_configured_number_of_threads(tmp_path: Path) -> None:
-    import anyio.to_thread
-    from fastapi.testclient import TestClient
-
-    settings = Settings(database_url=f"sqlite:///{tmp_path / 'x.db'}", workers=0, api_threads=3)
-    with TestClient(create_app(settings)) as c:
-        assert c.portal is not None
-        assert c.portal.call(lambda: anyio.to_thread.current_default_thread_limiter().total_tokens) == 3
