@@ -25,11 +25,14 @@ from .support import audit, children, holders, sigkill
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
-# 20 000 Monte Carlo samples of the paper's case take ~2.5 s here: long enough to be killed
-# mid-run, short enough for the retry.  A 3 s lease with 0.5 s reaping gets the run back in ~4 s.
-SPEC = {"method": "montecarlo", "samples": 20_000, "seed": 1}
+# 60 000 Monte Carlo samples of the paper's case take ~1.5 s here on the lane kernel (~40 000
+# samples/s with the statistics): long enough to be killed after the first progress write, which
+# comes 0.25 s after the claim (20 000 samples, ~0.5 s, were too short for it to be seen reliably),
+# short enough for the retry.  One claim, not shards.  A 3 s lease with 0.5 s reaping gets the run
+# back in ~4 s.
+SPEC = {"method": "montecarlo", "samples": 60_000, "seed": 1}
 ENV = {"SEP_LEASE_SECONDS": "3", "SEP_REAP_INTERVAL_S": "0.5", "SEP_POLL_INTERVAL_S": "0.1",
-       "SEP_MAX_ATTEMPTS": "2"}
+       "SEP_MAX_ATTEMPTS": "2", "SEP_SHARD_SAMPLES": "1000000"}
 
 
 def _kill_mid_run(c: httpx.Client, db: Database, server_pid: int, run_id: str, attempt: int) -> int:
