@@ -24,11 +24,11 @@ import os
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 from alembic import command
 from alembic.config import Config
@@ -166,6 +166,88 @@ def write_gate(url: str, timeout_s: float) -> WriteGate | None:
     return WriteGate(path.with_name(path.name + ".write.lock"), timeout_s)
 
 
+T = TypeVar("T")
+
+
+class _Job(Generic[T]):
+    __slots__ = ("work", "result", "error", "done", "lead")
+
+    def __init__(self, work: Callable[[Session], T]) -> None:
+        self.work = work
+        self.result: T | None = None
+        self.error: BaseException | None = None
+        self.done = threading.Event()
+        self.lead = False
+
+
+class GroupCommit:
+    """Group commit of small write jobs: the jobs that threads of this process hand in while a
+    transaction is being made or waited for share the next one, so a burst of N submits takes
+    the write lock about twice, not N times, and no submit queues behind N-1 others.
+
+    The first thread to arrive leads: it takes whatever jobs are waiting, runs them in one write
+    transaction, each in a savepoint of its own (so that one job's error - an Idempotency-Key
+    already taken - rolls back that job only and is raised in its own thread), commits, and wakes
+    their threads.  Then it hands the lead to the next waiting thread, if any, and returns: no
+    thread works on for others after its own job is done.  If the transaction fails as a whole
+    (the commit, the lock's timeout), every job of it raises that error: none is reported done
+    that was not committed."""
+
+    def __init__(self, write: Callable[[], AbstractContextManager[Session]]) -> None:
+        self._write = write
+        self._mutex = threading.Lock()
+        self._waiting: list[_Job[Any]] = []
+        self._leading = False
+
+    def run(self, work: Callable[[Session], T]) -> T:
+        job: _Job[T] = _Job(work)
+        with self._mutex:
+            self._waiting.append(job)
+            job.lead = not self._leading
+            self._leading = True
+        if not job.lead:
+            job.done.wait()
+        if job.lead:  # first in, or handed the lead by the previous leader
+            self._lead()
+        if job.error is not None:
+            raise job.error
+        return job.result  # type: ignore[return-value]
+
+    def _lead(self) -> None:
+        with self._mutex:
+            batch, self._waiting = self._waiting, []
+        try:
+            self._commit(batch)
+        finally:
+            with self._mutex:
+                if self._waiting:
+                    successor = self._waiting[0]
+                    successor.lead = True
+                    successor.done.set()
+                else:
+                    self._leading = False
+            for job in batch:
+                job.lead = False
+                job.done.set()
+
+    def _commit(self, batch: list[_Job[Any]]) -> None:
+        try:
+            with self._write() as session:
+                if len(batch) == 1:  # alone: its error ends the transaction, as a plain write would
+                    batch[0].result = batch[0].work(session)
+                    return
+                for job in batch:
+                    try:
+                        with session.begin_nested():
+                            job.result = job.work(session)
+                    except Exception as e:  # noqa: BLE001 - raised again in the job's own thread
+                        job.error = e
+        except BaseException as e:
+            for job in batch:
+                if job.error is None:
+                    job.error, job.result = e, None
+
+
 @dataclass(frozen=True)
 class Database:
     """The engine plus its two session factories (write: BEGIN IMMEDIATE on SQLite; read: deferred)."""
@@ -175,18 +257,31 @@ class Database:
     read_sessions: sessionmaker[Session]
     gate: WriteGate | None = None
     reader: Engine | None = None
+    batcher: GroupCommit | None = field(default=None, compare=False)
 
     @classmethod
     def connect(cls, url: str, *, sqlite_busy_timeout_ms: int = 30_000) -> Database:
         engine = make_engine(url, sqlite_busy_timeout_ms=sqlite_busy_timeout_ms)
         reader = engine.execution_options(**{_READ_ONLY: True})
-        return cls(
+        db = cls(
             engine=engine,
             write_sessions=sessionmaker(engine, expire_on_commit=False),
             read_sessions=sessionmaker(reader, expire_on_commit=False),
             gate=write_gate(url, sqlite_busy_timeout_ms / 1000.0),
             reader=reader,
         )
+        if db.gate is not None:  # SQLite's one write lock is what batching saves; PostgreSQL has none
+            object.__setattr__(db, "batcher", GroupCommit(db.write))
+        return db
+
+    def write_job(self, work: Callable[[Session], T]) -> T:
+        """``work(session)`` in a write transaction, committed before this returns; on SQLite the
+        transaction may be shared with other threads' jobs (``GroupCommit``), so ``work`` must do
+        its database work only, and keep it short."""
+        if self.batcher is None:
+            with self.write() as session:
+                return work(session)
+        return self.batcher.run(work)
 
     @contextmanager
     def write(self) -> Iterator[Session]:

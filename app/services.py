@@ -21,6 +21,7 @@ from typing import Any
 from pydantic import ValidationError
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
 
 from sepengine.case import SeparationCase
 
@@ -242,7 +243,8 @@ class RunService:
         owner = self.viewer.key_id
         case_row = dict(id=new_id(), name=req.case.name, parent_id=None, content_hash=content_hash,
                         body=body, created_at=utcnow(), owner_id=owner)
-        with self.db.write() as s:
+
+        def insert(s: Session) -> dict[str, Any]:
             cases = CaseRepository(s)
             case_id = cases.id_by_hash(content_hash, owner)
             if case_id is None:
@@ -250,7 +252,11 @@ class RunService:
                 case_id = case_row["id"]
             values = self._new_run(req, case_id, key, request_hash)
             RunRepository(s).insert(values)
-        return _run_out(Run(**values))
+            return values
+
+        # Concurrent submits share a transaction on SQLite (Database.write_job): a burst takes the
+        # write lock about twice instead of once per submit.
+        return _run_out(Run(**self.db.write_job(insert)))
 
     def _submit_stored(self, req: RunCreate, key: str | None, request_hash: str) -> tuple[RunOut, bool]:
         """A run of a stored case: a replay is answered before the case is validated again."""

@@ -93,7 +93,10 @@ def test_api_sigkill_loses_no_accepted_run_and_leaves_nothing_half_made(db_url: 
             t.join(20)
         stop.set()
         assert not any(t.is_alive() for t in threads)
-        assert not any(alive(p) for p in api)
+        # A SIGKILLed process is gone once the kernel has torn down its threads, which is not
+        # instantaneous: the client threads can notice the reset connections first (seen once in
+        # CI, on PostgreSQL).  Bounded, so a process that survives the kill still fails the test.
+        wait_until(lambda: not any(alive(p) for p in api), 10, interval=0.05, what="the killed API processes to be gone")
         assert srv.proc.poll() is None, "the supervisor died with its API processes"
 
         assert other == [], f"non-202 answers before the kill: {other[:5]}"
