@@ -25,7 +25,7 @@ import sqlite3
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import AbstractContextManager, contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Generic, TypeVar
@@ -161,8 +161,7 @@ def write_gate(url: str, timeout_s: float) -> WriteGate | None:
     u = make_url(url)
     if u.get_backend_name() != "sqlite" or not u.database or u.database == ":memory:":
         return None
-    path = Path(u.database)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    path = Path(u.database)  # its directory: made by make_engine
     return WriteGate(path.with_name(path.name + ".write.lock"), timeout_s)
 
 
@@ -227,7 +226,6 @@ class GroupCommit:
                 else:
                     self._leading = False
             for job in batch:
-                job.lead = False
                 job.done.set()
 
     def _commit(self, batch: list[_Job[Any]]) -> None:
@@ -253,10 +251,12 @@ class Database:
     """The engine plus its two session factories (write: BEGIN IMMEDIATE on SQLite; read: deferred)."""
 
     engine: Engine
+    #: ``engine`` with the read-only option (deferred BEGIN): ``read_sessions`` and
+    #: ``read_connection`` run on it.
+    reader: Engine
     write_sessions: sessionmaker[Session]
     read_sessions: sessionmaker[Session]
     gate: WriteGate | None = None
-    reader: Engine | None = None
     batcher: GroupCommit | None = field(default=None, compare=False)
 
     @classmethod
@@ -265,10 +265,10 @@ class Database:
         reader = engine.execution_options(**{_READ_ONLY: True})
         db = cls(
             engine=engine,
+            reader=reader,
             write_sessions=sessionmaker(engine, expire_on_commit=False),
             read_sessions=sessionmaker(reader, expire_on_commit=False),
             gate=write_gate(url, sqlite_busy_timeout_ms / 1000.0),
-            reader=reader,
         )
         if db.gate is not None:  # SQLite's one write lock is what batching saves; PostgreSQL has none
             object.__setattr__(db, "batcher", GroupCommit(db.write))
@@ -287,11 +287,7 @@ class Database:
     def write(self) -> Iterator[Session]:
         """One write transaction: committed when the block ends, rolled back on an exception.  On
         SQLite it is taken through the ``WriteGate``; keep it short, it holds the only write lock."""
-        if self.gate is None:
-            with self.write_sessions.begin() as session:
-                yield session
-            return
-        with self.gate.hold(), self.write_sessions.begin() as session:
+        with self.gate.hold() if self.gate is not None else nullcontext(), self.write_sessions.begin() as session:
             yield session
 
     @contextmanager
@@ -305,7 +301,7 @@ class Database:
         """One read transaction on a bare Core connection, without an ORM session: for the small
         statements every request makes (authentication), where the session's machinery cost more
         than the query."""
-        with (self.reader or self.engine.execution_options(**{_READ_ONLY: True})).connect() as conn, conn.begin():
+        with self.reader.connect() as conn, conn.begin():
             yield conn
 
     def dispose(self) -> None:

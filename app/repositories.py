@@ -257,7 +257,7 @@ class RunRepository:
         )
         if _rowcount(res) != 1:
             return None
-        return bool(self.s.execute(select(runs.cancel_requested).where(runs.id == run_id)).scalar())
+        return run_lease_state(self.s.connection(), run_id, token)  # the same answer as the read, `look`
 
     def finish(self, run_id: str, token: str, now: dt.datetime, *, status: str,
                values: dict[str, Any]) -> bool:

@@ -155,8 +155,7 @@ class ShardRepository:
         )
         if _rowcount(res) != 1:
             return None
-        row = self.s.execute(select(Run.status, Run.cancel_requested).where(Run.id == run_id)).one()
-        return bool(row.cancel_requested) or row.status != "running"
+        return shard_lease_state(self.s.connection(), shard_id, token)  # the same answer as the read, `look`
 
     def finish(self, shard_id: int, token: str, now: dt.datetime, *, status: str, values: dict[str, Any]) -> bool:
         """Give a shard a terminal state; accepted only while ``token`` still holds its lease."""

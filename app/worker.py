@@ -76,7 +76,7 @@ class _Execution:
         self.done = threading.Event()
         self.timed_out = threading.Event()
         self._last_write = time.monotonic()
-        self._looked = look is None
+        self._looked = False  # the first checkpoint has asked (a look or a beat)
         self._deadline = time.monotonic() + max_seconds
 
     def _beat(self, progress: float | None) -> None:
@@ -107,7 +107,7 @@ class _Execution:
             self._last_write = now
             self._looked = True
             self._beat(min(max(float(fraction), 0.0), 1.0))
-        elif not self._looked and self.look is not None:
+        elif self.look is not None and not self._looked:
             self._looked = True
             self._ask(self.look)
         if self.should_cancel():
