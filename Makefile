@@ -17,6 +17,11 @@ install: $(STAMP)
 serve: $(STAMP)
 	$(VENV)/bin/sepengine serve
 
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
+	$(VENV)/bin/lint-imports
+
 test: $(STAMP)
 	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q $(PYTEST_ARGS)

@@ -240,7 +240,7 @@ class GroupCommit:
                             job.result = job.work(session)
                     except Exception as e:  # noqa: BLE001 - raised again in the job's own thread
                         job.error = e
-        except BaseException as e:
+        except BaseException as e:  # noqa: BLE001 - every job of a failed transaction fails with it
             for job in batch:
                 if job.error is None:
                     job.error, job.result = e, None

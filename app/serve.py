@@ -252,9 +252,10 @@ def warm_up(app: Any) -> None:
         transport = httpx.ASGITransport(app=app, client=("127.0.0.1", 0))
         async with httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1") as client:
             for method, path, body in WARM_UP:
+                payload: Any = body
                 if body == "case":
-                    body = {"case_id": "warm-up", "case": jeyakumar2006().model_dump(mode="json")}
-                await client.request(method, path, json=body)
+                    payload = {"case_id": "warm-up", "case": jeyakumar2006().model_dump(mode="json")}
+                await client.request(method, path, json=payload)
 
     t0 = time.monotonic()
     quiet = logging.getLogger("httpx")  # it logs every request at INFO

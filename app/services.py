@@ -249,7 +249,7 @@ class RunService:
             case_id = cases.id_by_hash(content_hash, owner)
             if case_id is None:
                 cases.insert(case_row)
-                case_id = case_row["id"]
+                case_id = str(case_row["id"])
             values = self._new_run(req, case_id, key, request_hash)
             RunRepository(s).insert(values)
             return values
@@ -339,7 +339,8 @@ class RunService:
             ordered = [runs[i] for i in run_ids]
             cases = CaseRepository(s).get_many({r.case_id for r in ordered})
             return compare_runs(
-                [CompareRun(id=r.id, case_id=r.case_id, method=r.method, status=r.status) for r in ordered],
+                [CompareRun.model_validate({"id": r.id, "case_id": r.case_id, "method": r.method, "status": r.status})
+                 for r in ordered],
                 [r.result for r in ordered], [cases[r.case_id].body for r in ordered])
 
 

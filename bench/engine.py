@@ -48,12 +48,12 @@ if "--root" in sys.argv:
     ROOT = Path(sys.argv[sys.argv.index("--root") + 1]).resolve()
 sys.path.insert(0, str(ROOT))
 
-from sepengine import layout as L  # noqa: E402
-from sepengine.batch import pack, tile  # noqa: E402
-from sepengine.case import Integration  # noqa: E402
-from sepengine.examples import jeyakumar2006  # noqa: E402
-from sepengine.results import release_outputs  # noqa: E402
-from sepengine.separation import rhs, simulate  # noqa: E402
+from sepengine import layout as L
+from sepengine.batch import pack, tile
+from sepengine.case import Integration
+from sepengine.examples import jeyakumar2006
+from sepengine.results import release_outputs
+from sepengine.separation import rhs, simulate
 
 _FIRST_CALL = """
 import time, sys

@@ -14,9 +14,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sepengine.batch import pack, tile  # noqa: E402
-from sepengine.examples import jeyakumar2006  # noqa: E402
-from sepengine.separation import simulate  # noqa: E402
+from sepengine.batch import pack, tile
+from sepengine.examples import jeyakumar2006
+from sepengine.separation import simulate
 
 
 def main() -> None:

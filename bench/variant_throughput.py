@@ -15,10 +15,10 @@ import time
 root = sys.argv[1]
 sys.path.insert(0, root)
 
-from sepengine import layout as L  # noqa: E402
-from sepengine.batch import pack, tile  # noqa: E402
-from sepengine.examples import jeyakumar2006  # noqa: E402
-from sepengine.separation import simulate  # noqa: E402
+from sepengine import layout as L
+from sepengine.batch import pack, tile
+from sepengine.examples import jeyakumar2006
+from sepengine.separation import simulate
 
 a1 = pack(jeyakumar2006())
 c0 = time.process_time()

@@ -36,7 +36,7 @@ def refresh(cache_dir: Path | None = None, source_dir: Path | None = None) -> bo
         if cache_dir is None:
             from numba.core.caching import FunctionCache
 
-            cache_dir = Path(FunctionCache(_probe)._cache_path)
+            cache_dir = Path(FunctionCache(_probe)._cache_path)  # noqa: SLF001 - numba has no public accessor
         stamp = cache_dir / _STAMP
         if stamp.is_file() and stamp.read_text().strip() == want:
             return False

@@ -43,6 +43,6 @@ def run_analysis(case: SeparationCase, spec: AnalysisSpec, *, progress: Progress
         if progress:
             progress(1.0)
         return out
-    from . import statistics  # noqa: PLC0415 - statistics is heavier; nominal runs do not need it
+    from . import statistics
 
     return statistics.analyze(case, spec, progress=progress, should_cancel=should_cancel)

@@ -102,7 +102,7 @@ class _QuantityFields(_Model):
         return out
 
 
-def q(nominal: float, tolerance: float = 0.0, kind: str = "absolute") -> Quantity:
+def q(nominal: float, tolerance: float = 0.0, kind: Literal["absolute", "percent"] = "absolute") -> Quantity:
     """Shorthand constructor used by examples and tests."""
     return Quantity(nominal=nominal, tolerance=tolerance, tolerance_kind=kind)
 

@@ -105,7 +105,7 @@ def convergence_study(case: SeparationCase, steps: Sequence[float] = (0.1, 0.01,
     ref, ref_n, ref_status = run(h_ref)
     if ref_status != L.STATUS_OK:
         raise ValueError(f"the reference run failed: {L.STATUS_MESSAGES[ref_status]}")
-    rows = []
+    rows: list[dict[str, Any]] = []
     for h in steps:
         vals, n, status = run(h)
         errs = {}

@@ -33,11 +33,35 @@ import numpy as np
 from numba import njit, prange
 
 from . import layout as L
-from .integrator import RK4
-from .separation import (_AT_CB, _CX_ARMS, _CX_FCOEF, _CX_I, _CX_IINV, _CX_MASS, _CX_MCOEF, _CX_SC, _CX_TCE,
-                         _CX_TEL, _CX_TLB0, _SC_GMOM, _SC_GRAV, _SC_J2, _SC_J3, _SC_J4, _SC_MU, _SC_R, _SC_RE, _SC_TQ,
-                         _SC_V, _SC_W, _TOGGLE_TOL_M, _case_constants, _n_cx)
 from .gravity import _acceleration
+from .integrator import RK4
+from .separation import (
+    _AT_CB,
+    _CX_ARMS,
+    _CX_FCOEF,
+    _CX_I,
+    _CX_IINV,
+    _CX_MASS,
+    _CX_MCOEF,
+    _CX_SC,
+    _CX_TCE,
+    _CX_TEL,
+    _CX_TLB0,
+    _SC_GMOM,
+    _SC_GRAV,
+    _SC_J2,
+    _SC_J3,
+    _SC_J4,
+    _SC_MU,
+    _SC_R,
+    _SC_RE,
+    _SC_TQ,
+    _SC_V,
+    _SC_W,
+    _TOGGLE_TOL_M,
+    _case_constants,
+    _n_cx,
+)
 
 #: Cases per group.  16, not 8: LLVM vectorises a loop of constant trip count that needs run-time
 #: alias checks only from 16 iterations on (with 8 the lane loops stayed scalar; numba runs no SLP

@@ -37,6 +37,7 @@ def run_nominal(case: SeparationCase, *, history: bool = True) -> dict[str, Any]
     the decimated time history as columns."""
     arrays = pack(case)
     integ = case.integration
+    assert integ.step is not None  # SeparationCase fills the model's default step
     names = [p.name for p in case.critical_pairs]
     rows = 0
     if history:

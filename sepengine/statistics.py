@@ -159,13 +159,13 @@ def fosm(func: Callable[[np.ndarray], np.ndarray], x0: Sequence[float], sigma: S
     """Eqs (21)-(22) for any vectorised ``func``: (B, n) parameter rows -> (B, K) outputs, called
     once on the 2n+1 points with h_i = h_over_sigma * sigma_i (parameters with sigma 0 are not
     differenced: their terms are 0)."""
-    x0 = np.asarray(x0, dtype=float)
-    sigma = np.asarray(sigma, dtype=float)
-    h = np.where(sigma > 0.0, h_over_sigma * sigma, 1.0)
-    psi = np.asarray(func(fosm_design(x0, h)), dtype=float)
+    x0_a = np.asarray(x0, dtype=float)
+    sigma_a = np.asarray(sigma, dtype=float)
+    h = np.where(sigma_a > 0.0, h_over_sigma * sigma_a, 1.0)
+    psi = np.asarray(func(fosm_design(x0_a, h)), dtype=float)
     if psi.ndim == 1:
         psi = psi[:, None]
-    return fosm_from_evaluations(psi, sigma**2, h)
+    return fosm_from_evaluations(psi, sigma_a**2, h)
 
 
 def norm_postprocess(mean: np.ndarray, variance: np.ndarray) -> tuple[float, float]:
@@ -206,6 +206,7 @@ def engine_outputs(case: SeparationCase, params: Sequence[Parameter], values: np
     the (B, K) outputs ``names`` (NaN where a case failed) and the (B,) kernel status."""
     base = batch.pack(case) if base is None else base
     arrays = dispersion.apply(base, params, values)
+    assert case.integration.step is not None  # SeparationCase fills the model's default step
     res = simulate(arrays.params, arrays.springs, arrays.points, case.integration.step)
     out = outputs(arrays.params, res, [p.name for p in case.critical_pairs])
     return np.stack([out[n] for n in names], axis=1), res.status

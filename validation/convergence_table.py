@@ -15,8 +15,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sepengine.convergence import convergence_study  # noqa: E402
-from sepengine.examples import jeyakumar2006  # noqa: E402
+from sepengine.convergence import convergence_study
+from sepengine.examples import jeyakumar2006
 
 LADDER = (0.2, 0.1, 0.05, 0.04, 0.03, 0.025, 0.02, 0.015, 0.01, 0.005, 0.002, 0.001)
 REF = 0.001 / 16

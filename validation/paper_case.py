@@ -26,13 +26,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from paper_data import DOF, TABLE3, TABLE4_MEAN, TABLE4_STD, TEXT  # noqa: E402
+from paper_data import DOF, TABLE3, TABLE4_MEAN, TABLE4_STD, TEXT
 
-from sepengine import layout as L  # noqa: E402
-from sepengine.batch import CaseArrays, pack  # noqa: E402
-from sepengine.examples import jeyakumar2006  # noqa: E402
-from sepengine.frames import t_cbi_to_body  # noqa: E402
-from sepengine.separation import simulate  # noqa: E402
+from sepengine import layout as L
+from sepengine.batch import CaseArrays, pack
+from sepengine.examples import jeyakumar2006
+from sepengine.frames import t_cbi_to_body
+from sepengine.separation import simulate
 
 DEG = math.pi / 180.0
 STEP = 0.001
@@ -195,7 +195,7 @@ def verdict(ours: float, paper: float, initial: float = 0.0) -> str:
     return "MISMATCH"
 
 
-def initial_value(run: "Run", b: int, k: str) -> float:
+def initial_value(run: Run, b: int, k: str) -> float:
     if k not in OFFSET_QUANTITIES:
         return 0.0
     if k == "z_m":

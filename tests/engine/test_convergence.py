@@ -5,13 +5,11 @@ from __future__ import annotations
 import json
 
 import pytest
+from enginecases import make_case, run
 
-from sepengine import layout as L
 from sepengine.case import DEFAULT_STEP
 from sepengine.convergence import convergence_study, table3_rows
 from sepengine.examples import jeyakumar2006
-
-from enginecases import make_case, run
 
 
 def test_study_is_json_ready_and_shaped_like_table3():

@@ -10,13 +10,12 @@ import math
 
 import numpy as np
 import pytest
+from enginecases import M_ONGOING, M_SPENT, inertia, make_case, run, t_cbi_to_body_state
 from scipy.integrate import solve_ivp
 
 from sepengine import gravity
 from sepengine import layout as L
-from sepengine.frames import t_cbi_to_eci, t_eci_to_lpi, t_lpi_to_body, geocentric_latitude
-
-from enginecases import M_ONGOING, M_SPENT, inertia, make_case, run, t_cbi_to_body_state
+from sepengine.frames import geocentric_latitude, t_cbi_to_eci, t_eci_to_lpi, t_lpi_to_body
 
 DEG = math.pi / 180.0
 

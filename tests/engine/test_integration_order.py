@@ -6,14 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from enginecases import make_case
 
 from sepengine import integrator
 from sepengine import layout as L
 from sepengine.batch import pack
 from sepengine.examples import jeyakumar2006
 from sepengine.separation import rhs, simulate
-
-from enginecases import make_case
 
 
 def _errors(case, steps, h_ref):

@@ -14,8 +14,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "validation"))
 
-import paper_case as pc  # noqa: E402
-from paper_data import TABLE3, TABLE4_MEAN  # noqa: E402
+import paper_case as pc
+from paper_data import TABLE3, TABLE4_MEAN
 
 
 @pytest.fixture(scope="module")

@@ -13,12 +13,21 @@ import math
 
 import numpy as np
 import pytest
+from enginecases import (
+    KAPPA,
+    M_ONGOING,
+    M_SPENT,
+    N_SPRINGS,
+    XI,
+    ideal_release_speed,
+    make_case,
+    momenta_cbi,
+    reduced_mass,
+    run,
+)
 
 from sepengine import layout as L
 from sepengine.results import outputs
-
-from enginecases import (KAPPA, M_ONGOING, M_SPENT, N_SPRINGS, XI, ideal_release_speed, make_case, momenta_cbi,
-                         reduced_mass, run)
 
 RTOL = 1e-9
 

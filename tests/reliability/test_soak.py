@@ -104,7 +104,7 @@ def test_soak_random_worker_kills(db_url: str, db: Database, backend: str, tmp_p
                             if held_now:
                                 landed.append((pid, held_now[0]))
                     stop.wait(rng.uniform(0.3, 0.9))
-            except BaseException as e:  # noqa: BLE001 - reported by the main thread
+            except BaseException as e:
                 errors.append(e)
 
         kt = threading.Thread(target=killer, name="killer")

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import threading
 
-import pytest
 from sqlalchemy.exc import OperationalError
 
 from app.db import Database

@@ -75,16 +75,16 @@ def test_jobs_that_wait_share_one_transaction_and_an_error_stays_with_its_job(sq
     def submit(name: str, work) -> None:  # type: ignore[no-untyped-def]
         try:
             results[name] = db.write_job(work)
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:
             errors[name] = e
 
     first = threading.Thread(target=submit, args=("a", slow_first))
     first.start()
-    _until(lambda: db.batcher._leading)  # noqa: SLF001 - the test needs the leader in place
+    _until(lambda: db.batcher._leading)
     others = [threading.Thread(target=submit, args=(n, failing if n == "c" else _key(n))) for n in "bcd"]
     for t in others:
         t.start()
-    _until(lambda: len(db.batcher._waiting) == 3)  # noqa: SLF001
+    _until(lambda: len(db.batcher._waiting) == 3)
     release.set()
     for t in [first, *others]:
         t.join(10)
@@ -105,7 +105,7 @@ def test_a_failed_transaction_fails_every_job_in_it(sqlite_db) -> None:  # type:
         def submit(name: str) -> None:
             try:
                 db.write_job(_key(name))
-            except Exception as e:  # noqa: BLE001
+            except Exception as e:
                 errors.append(e)
 
         threads = [threading.Thread(target=submit, args=(n,)) for n in "xyz"]

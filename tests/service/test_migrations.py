@@ -66,7 +66,7 @@ def test_sqlite_writers_wait_for_each_other_instead_of_failing(tmp_path) -> None
                     inside.set()
                     threading.Event().wait(0.3)
                 s.execute(update(Worker).where(Worker.id == "w").values(pid=pid + 1))
-        except BaseException as e:  # noqa: BLE001 - collected for the assertion below
+        except BaseException as e:
             errors.append(e)
 
     first = threading.Thread(target=bump, args=(True,))

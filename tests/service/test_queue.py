@@ -229,7 +229,7 @@ def test_concurrent_submits_with_one_idempotency_key_make_one_run(database: Data
         try:
             out, created = svc.submit(req, "same-key")
             results.append((out.id, created))
-        except BaseException as e:  # noqa: BLE001 - collected for the assertion below
+        except BaseException as e:
             errors.append(e)
 
     threads = [threading.Thread(target=submit) for _ in range(4)]

@@ -180,7 +180,7 @@ def test_last_two_shards_landing_together_reduce_exactly_once(database: Database
     def publish(claim: ShardClaim) -> None:
         try:
             outcomes.append(shards.succeed(claim, parts[claim.index]))
-        except BaseException as e:  # noqa: BLE001 - reported by the assertion below
+        except BaseException as e:
             errors.append(e)
 
     threads = [threading.Thread(target=publish, args=(c,)) for c in (claims[0], claims[2])]
