@@ -221,7 +221,7 @@ class ShardQueue:
         if counts["succeeded"] == plan.shards:
             try:
                 result = self._reduce(s, run_id, plan)
-            except Exception as e:
+            except Exception as e:  # an engine error in the reduction ends the run, once
                 log.exception("run %s: reducing the shards failed", run_id)
                 repo.finish_run(run_id, now, status="failed", values={"error": {
                     "code": "engine_error", "message": f"Monte Carlo reduction failed: {type(e).__name__}: {e}"}})

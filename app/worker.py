@@ -161,7 +161,7 @@ def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: t
             queue.fail(claim, "method_unavailable",
                        f"analysis method {claim.analysis.get('method')!r} is not available in this engine: {e}")
             return "failed"
-        except Exception as e:
+        except Exception as e:  # any engine error ends this run, not the worker
             log.exception("run %s failed", claim.run_id)
             queue.fail(claim, "engine_error", f"{type(e).__name__}: {e}")
             return "failed"
@@ -207,7 +207,7 @@ def execute_shard(shards: ShardQueue, claim: ShardClaim, settings: Settings, sto
                 return "cancelled"
             shards.release(claim)
             return "released"
-        except Exception as e:
+        except Exception as e:  # any engine error ends this shard (and its run), not the worker
             log.exception("run %s shard %d failed", claim.run_id, claim.index)
             shards.fail(claim, "engine_error", f"{type(e).__name__}: {e}")
             return "failed"
