@@ -4,25 +4,68 @@ Run plots (``RUN_PLOTS``) take the JSON-ready report of ``run_nominal`` (with it
 ``sensitivity`` and ``histogram`` take a FOSM / Monte Carlo result of ``statistics.analyze`` and one
 of ``MAIN_OUTPUTS``; ``COMPARE_PLOTS`` overlay the time histories of several runs.  Every function
 returns a ``matplotlib.figure.Figure`` (never pyplot, so no global state is shared between threads
-of a server); ``render`` turns one into PNG or SVG bytes.  Axis labels carry units; titles name the
-case and the run.
+of a server); ``render`` turns one into PNG or SVG bytes.
+
+What a reader sees is set here once: axis labels are the names and units of ``sepengine.labels``;
+a title says what is plotted on its first line and the case and run on its second, each wrapped to
+the figure's width; tick labels are plain numbers (no offset such as ``+1.4218e2``, no ``1e-3``
+multiplier); the axis of a histogram covers its samples, and never goes below 0 for a magnitude.
 """
 
 from __future__ import annotations
 
 import io
 import itertools
+import textwrap
 from collections.abc import Callable
 from typing import Any
 
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.ticker import ScalarFormatter
+
+from . import labels
 
 Report = dict[str, Any]
 
+#: Average glyph width of the default sans-serif font as a fraction of its size: titles are wrapped
+#: at the figure width divided by this (a slight over-estimate, so a wrapped line fits).
+_GLYPH_EM = 0.62
+_TITLE_SIZE = 10.0
+_TIME = labels.text("t_s")
+
+
+def _wrap(text: str, width_in: float, fontsize: float = _TITLE_SIZE) -> str:
+    """``text`` wrapped (line by line) to what fits in ``width_in`` inches at ``fontsize`` points."""
+    chars = max(20, int(0.94 * width_in * 72.0 / (_GLYPH_EM * fontsize)))
+    return "\n".join(textwrap.fill(line, chars, break_on_hyphens=False) for line in text.split("\n"))
+
 
 def _title(report: Report, what: str, run_label: str | None) -> str:
-    label = f" - run {run_label}" if run_label else ""
-    return f"{report.get('case', 'case')}{label}: {what}"
+    run = f" - run {run_label}" if run_label else ""
+    return f"{what}\n{report.get('case', 'case')}{run}"
+
+
+def _set_title(fig: Figure, ax: Axes | None, title: str) -> None:
+    """A title wrapped to the figure: the axes' title, or the figure's when ``ax`` is None."""
+    text = _wrap(title, fig.get_figwidth())
+    if ax is None:
+        fig.suptitle(text, fontsize=_TITLE_SIZE)
+    else:
+        ax.set_title(text, fontsize=_TITLE_SIZE)
+
+
+def _plain_ticks(fig: Figure) -> None:
+    """Plain tick labels on every axis: an offset (``+1.4218e2``) or a ``1e-3`` multiplier is read
+    past by most people, so a reader takes 0.0002 for the attitude instead of 142.1802."""
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            # only numeric axes: a FixedFormatter holds category names (the share bars' parameters)
+            if axis.get_scale() != "linear" or not isinstance(axis.get_major_formatter(), ScalarFormatter):
+                continue
+            fmt = ScalarFormatter(useOffset=False)
+            fmt.set_scientific(False)
+            axis.set_major_formatter(fmt)
 
 
 def _release_line(ax, report: Report) -> None:
@@ -38,26 +81,31 @@ def _history(report: Report, values: list[float], label: str, ylabel: str, what:
     ax = fig.add_subplot()
     ax.plot(report["timeseries"]["t_s"], values, label=label)
     _release_line(ax, report)
-    ax.set_xlabel("time since separation (s)")
+    ax.set_xlabel(_TIME)
     ax.set_ylabel(ylabel)
-    ax.set_title(_title(report, what, run_label))
+    _set_title(fig, ax, _title(report, what, run_label))
     ax.legend()
     ax.grid(alpha=0.3)
+    _plain_ticks(fig)
     return fig
+
+
+_DISTANCE_INCREASE = f"increase of the {labels.label('relative_distance_m').name.split(' (')[0]} since t = 0 (mm)"
 
 
 def distance(report: Report, run_label: str | None = None) -> Figure:
     d = report["timeseries"]["relative_distance_m"]
-    return _history(report, [1e3 * (x - d[0]) for x in d], "d_R - d_R(0) (eq 20)", "CG distance increase (mm)",
-                    "relative distance", run_label)
+    return _history(report, [1e3 * (x - d[0]) for x in d], "d_R - d_R(0) (eq 20)", _DISTANCE_INCREASE,
+                    "relative distance of the CGs", run_label)
 
 
 def velocity(report: Report, run_label: str | None = None) -> Figure:
-    return _history(report, report["timeseries"]["relative_velocity_m_s"], "v_R (eq 19)", "relative velocity (m/s)",
-                    "relative velocity", run_label)
+    key = "relative_velocity_m_s"
+    return _history(report, report["timeseries"][key], "v_R (eq 19)", labels.text(key), "relative velocity",
+                    run_label)
 
 
-def _per_body(report: Report, names: tuple[str, ...], unit: str, what: str, run_label: str | None) -> Figure:
+def _per_body(report: Report, names: tuple[str, ...], what: str, run_label: str | None) -> Figure:
     ts = report["timeseries"]
     fig = Figure(figsize=(8, 6), layout="constrained")
     axes = fig.subplots(len(names), 2, sharex=True, squeeze=False)
@@ -66,21 +114,26 @@ def _per_body(report: Report, names: tuple[str, ...], unit: str, what: str, run_
             ax = axes[row][col]
             ax.plot(ts["t_s"], ts[f"{body}.{name}"])
             _release_line(ax, report)
-            ax.set_ylabel(f"{name.split('_')[0]} ({unit})")
+            ax.set_ylabel(labels.label(f"{body}.{name}").short)
             ax.grid(alpha=0.3)
             if row == 0:
-                ax.set_title(body)
-        axes[-1][col].set_xlabel("time since separation (s)")
-    fig.suptitle(_title(report, what, run_label))
+                ax.set_title(f"{body} body", fontsize=_TITLE_SIZE)
+        axes[-1][col].set_xlabel(_TIME)
+    _set_title(fig, None, _title(report, what, run_label))
+    _plain_ticks(fig)
     return fig
 
 
 def body_rates(report: Report, run_label: str | None = None) -> Figure:
-    return _per_body(report, ("r_deg_s", "q_deg_s", "p_deg_s"), "deg/s", "body rates (body axes)", run_label)
+    return _per_body(report, ("r_deg_s", "q_deg_s", "p_deg_s"), "body rates about the yaw, pitch and roll axes",
+                     run_label)
 
 
 def attitude(report: Report, run_label: str | None = None) -> Figure:
-    return _per_body(report, ("psi_deg", "theta_deg", "phi_deg"), "deg", "attitude w.r.t. LPI", run_label)
+    return _per_body(report, ("psi_deg", "theta_deg", "phi_deg"), "attitude (Euler angles w.r.t. LPI)", run_label)
+
+
+_CLEARANCE_MM = "clearance between critical points (mm)"
 
 
 def clearance(report: Report, run_label: str | None = None) -> Figure:
@@ -95,12 +148,13 @@ def clearance(report: Report, run_label: str | None = None) -> Figure:
             if cp.get("min_m") is not None:
                 ax.plot([cp["min_time_s"]], [1e3 * cp["min_m"]], "v", color=line.get_color())
     _release_line(ax, report)
-    ax.set_xlabel("time since separation (s)")
-    ax.set_ylabel("distance between critical points (mm)")
-    ax.set_title(_title(report, "critical-point clearance (minimum marked)", run_label))
+    ax.set_xlabel(_TIME)
+    ax.set_ylabel(_CLEARANCE_MM)
+    _set_title(fig, ax, _title(report, "critical-point clearance (minimum marked)", run_label))
     if pairs:
         ax.legend()
     ax.grid(alpha=0.3)
+    _plain_ticks(fig)
     return fig
 
 
@@ -134,46 +188,40 @@ MAIN_OUTPUTS: tuple[str, ...] = (
     "gap_m",
 )
 
-#: Axis label (with unit) of each main output.
-OUTPUT_LABELS: dict[str, str] = {
-    "relative_velocity_m_s": "relative velocity v_R (m/s)",
-    "relative_distance_m": "relative distance d_R (m)",
-    "body_rate_deg_s.ongoing": "ongoing body rate |omega| (deg/s)",
-    "body_rate_deg_s.spent": "spent body rate |omega| (deg/s)",
-    "gap_m": "gap at spring release (m)",
-}
-
-#: Parameters shown in a tornado chart; the rest are summed into one bar so the shares still add up.
+#: Parameters shown in a variance-share chart; the rest are summed into one bar so the shares still add up.
 TORNADO_TOP = 12
 TORNADO_MIN_SHARE = 0.001
 
 
 def output_label(name: str) -> str:
-    return OUTPUT_LABELS.get(name, name)
+    """Axis label (name and unit) of an output: ``sepengine.labels``."""
+    return labels.text(name)
 
 
 def sensitivity(result: Report, output: str, run_label: str | None = None) -> Figure:
-    """Tornado chart of the variance shares of ``output`` (the summands of eq 22 over Var),
-    largest at the top.  Raises KeyError when the result has no sensitivity for ``output``."""
+    """Bars of the variance shares of ``output`` (the summands of eq 22 over Var), largest at the
+    top (one-sided shares, not a tornado's low/high swings).  Raises KeyError when the result has
+    no sensitivity for ``output``."""
     rows = result["sensitivity"][output]
     if not rows:
         raise KeyError(f"{output}: no sensitivity (zero or undefined variance)")
     # Bars below TORNADO_MIN_SHARE would be invisible; they join the "others" bar instead.
     top = [r for r in rows[:TORNADO_TOP] if (r["variance_share"] or 0.0) >= TORNADO_MIN_SHARE] or rows[:1]
     rest = sum((r["variance_share"] or 0.0) for r in rows[len(top):])
-    labels = [r["parameter"] for r in top] + ([f"{len(rows) - len(top)} others"] if len(rows) > len(top) else [])
+    names = [r["parameter"] for r in top] + ([f"{len(rows) - len(top)} others"] if len(rows) > len(top) else [])
     shares = [100.0 * (r["variance_share"] or 0.0) for r in top] + ([100.0 * rest] if len(rows) > len(top) else [])
-    fig = Figure(figsize=(8, 0.45 * len(labels) + 1.6), layout="constrained")
+    fig = Figure(figsize=(8, 0.45 * len(names) + 1.9), layout="constrained")
     ax = fig.add_subplot()
-    y = list(range(len(labels)))[::-1]  # largest share at the top
+    y = list(range(len(names)))[::-1]  # largest share at the top
     ax.barh(y, shares, color="tab:blue")
-    ax.set_yticks(y, labels, fontsize=8)
+    ax.set_yticks(y, names, fontsize=8)
     for yi, s in zip(y, shares, strict=True):
         ax.text(s, yi, f" {s:.1f}", va="center", fontsize=8)
     ax.set_xlim(0, max(shares) * 1.15 if max(shares) > 0 else 1)
-    ax.set_xlabel("share of Var(output), eq (22) (%)")
-    ax.set_title(_title(result, f"sensitivity of {output_label(output)}", run_label), fontsize=10)
+    ax.set_xlabel(f"share of Var({labels.label(output).symbol or 'output'}), eq (22) (%)")
+    _set_title(fig, ax, _title(result, f"variance shares of {output_label(output)}", run_label))
     ax.grid(axis="x", alpha=0.3)
+    _plain_ticks(fig)
     return fig
 
 
@@ -200,14 +248,44 @@ def histogram(result: Report, output: str, run_label: str | None = None) -> Figu
         if mc.get(key) is not None:
             ax.axvline(mc[key], color="tab:blue", linestyle=":", linewidth=1.5, label=lab)
     outside = h.get("underflow", 0) + h.get("overflow", 0)
-    if outside:
-        ax.text(0.01, 0.97, f"{outside} sample{'s' if outside != 1 else ''} outside the bins (not drawn)", transform=ax.transAxes, va="top", fontsize=8)
+    notes = [f"{outside} sample{'s' if outside != 1 else ''} outside the bins (not drawn)"] if outside else []
+    lo, hi = _histogram_span(edges, counts, [mc.get("lower"), mc.get("upper"), fosm.get("mean")],
+                             [fosm.get("lower"), fosm.get("upper")], labels.label(output).magnitude)
+    ax.set_xlim(lo, hi)
+    for key, side in (("lower", "below"), ("upper", "above")):
+        end = fosm.get(key)
+        if end is not None and not lo <= end <= hi:
+            notes.append(f"FOSM band {key} end {end:.4g} lies {side} the axis")
+    if notes:
+        ax.text(0.01, 0.97, "\n".join(notes), transform=ax.transAxes, va="top", fontsize=8)
     ax.set_xlabel(output_label(output))
     ax.set_ylabel("samples per bin")
-    ax.set_title(_title(result, f"distribution of {output_label(output)}", run_label), fontsize=10)
-    ax.legend(fontsize=8)
+    _set_title(fig, ax, _title(result, f"distribution of {output_label(output)}", run_label))
+    ax.legend(fontsize=8, loc="upper right")
     ax.grid(alpha=0.3)
+    _plain_ticks(fig)
     return fig
+
+
+def _histogram_span(edges: list[float], counts: list[int], marks: list[float | None],
+                    band: list[float | None], magnitude: bool) -> tuple[float, float]:
+    """The x range of a histogram: its non-empty bins and the Monte Carlo points and FOSM mean,
+    widened to the FOSM band ends when they are near (within a quarter of that span), padded 4 %,
+    and never below 0 for a magnitude.  The bins are laid out from the FOSM band before sampling,
+    so without this a band that is too wide (or negative, for a norm) would set the axis."""
+    filled = [i for i, c in enumerate(counts) if c > 0]
+    xs = [edges[filled[0]], edges[filled[-1] + 1]] if filled else [edges[0], edges[-1]]
+    xs += [x for x in marks if x is not None]
+    lo, hi = min(xs), max(xs)
+    reach = 0.25 * (hi - lo)
+    for x in band:
+        if x is not None and lo - reach <= x <= hi + reach:
+            lo, hi = min(lo, x), max(hi, x)
+    pad = 0.04 * (hi - lo) or 0.04 * max(abs(hi), 1e-12)
+    lo, hi = lo - pad, hi + pad
+    if magnitude:
+        lo = max(lo, 0.0)
+    return lo, hi
 
 
 # -- several runs overlaid (a comparison) ---------------------------------------------------------
@@ -220,34 +298,38 @@ def _overlay_single(runs: list[tuple[str, Report]], column: str, scale: float, y
         ys = ts[column]
         y0 = ys[0] if relative else 0.0
         ax.plot(ts["t_s"], [scale * (v - y0) for v in ys], label=label)
-    ax.set_xlabel("time since separation (s)")
+    ax.set_xlabel(_TIME)
     ax.set_ylabel(ylabel)
-    ax.set_title(f"comparison of {len(runs)} runs: {what}", fontsize=10)
+    _set_title(fig, ax, f"comparison of {len(runs)} runs: {what}")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
+    _plain_ticks(fig)
     return fig
 
 
 def compare_distance(runs: list[tuple[str, Report]]) -> Figure:
-    return _overlay_single(runs, "relative_distance_m", 1e3, "CG distance increase (mm)", "relative distance",
+    return _overlay_single(runs, "relative_distance_m", 1e3, _DISTANCE_INCREASE, "relative distance of the CGs",
                            relative=True)
 
 
 def compare_velocity(runs: list[tuple[str, Report]]) -> Figure:
-    return _overlay_single(runs, "relative_velocity_m_s", 1.0, "relative velocity (m/s)", "relative velocity")
+    key = "relative_velocity_m_s"
+    return _overlay_single(runs, key, 1.0, labels.text(key), "relative velocity")
 
 
 def compare_body_rates(runs: list[tuple[str, Report]]) -> Figure:
     fig = Figure(figsize=(8, 5.5), layout="constrained")
     axes = fig.subplots(2, 1, sharex=True)
     for ax, body in zip(axes, ("ongoing", "spent"), strict=True):
+        key = f"body_rate_deg_s.{body}"
         for label, ts in runs:
-            ax.plot(ts["t_s"], ts[f"body_rate_deg_s.{body}"], label=label)
-        ax.set_ylabel(f"{body} |omega| (deg/s)")
+            ax.plot(ts["t_s"], ts[key], label=label)
+        ax.set_ylabel(_wrap(labels.text(key), 2.5))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    axes[-1].set_xlabel("time since separation (s)")
-    fig.suptitle(f"comparison of {len(runs)} runs: body rate magnitude (eq 18)", fontsize=10)
+    axes[-1].set_xlabel(_TIME)
+    _set_title(fig, None, f"comparison of {len(runs)} runs: body rate magnitude |omega| (eq 18)")
+    _plain_ticks(fig)
     return fig
 
 
@@ -260,12 +342,13 @@ def compare_clearance(runs: list[tuple[str, Report]]) -> Figure:
         for col in ts:
             if col.startswith("clearance.") and col.endswith("_m"):
                 ax.plot(ts["t_s"], [1e3 * v for v in ts[col]], label=f"{label}: {col[10:-2]}")
-    ax.set_xlabel("time since separation (s)")
-    ax.set_ylabel("distance between critical points (mm)")
-    ax.set_title(f"comparison of {len(runs)} runs: critical-point clearance", fontsize=10)
+    ax.set_xlabel(_TIME)
+    ax.set_ylabel(_CLEARANCE_MM)
+    _set_title(fig, ax, f"comparison of {len(runs)} runs: critical-point clearance")
     if ax.lines:
         ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
+    _plain_ticks(fig)
     return fig
 
 
