@@ -3,25 +3,34 @@ renderer of the HTML report.  Jinja2 templates in app/templates, one stylesheet 
 no JavaScript.  Left out of the OpenAPI document: it is for people, not clients.
 
 Every page reads through the same services as the JSON API (``RunService.list`` with the API's
-own ``RunListQuery``, ``RunService.compare``), so a filter or a comparison means one thing."""
+own ``RunListQuery``, ``RunService.compare``, ``RunService.cancel``), so a filter, a comparison or
+a cancellation means one thing.  Outputs are named by ``sepengine.labels``.
+
+The one write, cancelling a run, is a POST form (no JavaScript) guarded against cross-site
+requests by its Origin (or, without one, Referer) header, which must name this host: a token per
+process would not do, because ``sepengine serve`` runs several API processes behind one port and
+the form's next request may reach another one."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
 from typing import Annotated, Any
-from urllib.parse import urlencode
+from urllib.parse import urlencode, urlsplit
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from jinja2 import Environment, FileSystemLoader, select_autoescape
 from pydantic import ValidationError
 
+from sepengine import labels
+
 from .dependencies import Services, caller_ui, services
 from .problems import Problem
 from .routers.runs import RunListQuery
 from .services import MAX_COMPARE
-from .ui_service import Limits, UiService, case_parameters
+from .ui_compare import DEFAULT_THRESHOLD_PERCENT, compare_view
+from .ui_service import Limits, UiService, case_parameters, plot_caption
 
 HERE = Path(__file__).resolve().parent
 CSS_PATH = HERE / "static" / "ui.css"
@@ -62,7 +71,13 @@ env = Environment(loader=FileSystemLoader(HERE / "templates"), autoescape=select
 env.filters["num"] = fmt_number
 env.filters["pct"] = fmt_percent
 env.filters["short"] = lambda s: s[:8]
+env.filters["label"] = labels.label
+env.filters["output_name"] = labels.text
+env.filters["plot_caption"] = plot_caption
 env.globals["differs"] = differs
+
+#: Seconds between reloads of the page of a run that is queued or running.
+REFRESH_SECONDS = 3
 
 
 def page(name: str, status_code: int = 200, **ctx: Any) -> HTMLResponse:
@@ -120,7 +135,37 @@ def run_page(run_id: str, ui: Annotated[UiService, Depends(caller_ui)]) -> HTMLR
         view = ui.run_view(run_id)
     except Problem as e:
         return error_page(e)
-    return page("run.html", v=view, report_query=urlencode({"max_body_rate_deg_s": 2, "min_clearance_m": 0.05}))
+    live = view.run.status in ("queued", "running")
+    return page("run.html", v=view, report_query=urlencode({"max_body_rate_deg_s": 2, "min_clearance_m": 0.05}),
+                refresh_seconds=REFRESH_SECONDS if live else None,
+                can_cancel=live and not view.run.cancel_requested)
+
+
+def same_origin(request: Request) -> bool:
+    """Whether a form POST came from a page of this service: its Origin header (sent by browsers
+    with every POST) or, when absent, its Referer names the host the request was sent to.  A
+    request with neither is refused: a browser sends at least one, and scripts use the API."""
+    source = request.headers.get("origin") or request.headers.get("referer")
+    host = request.headers.get("host")
+    if not source or not host or source == "null":
+        return False
+    parts = urlsplit(source)
+    return parts.scheme in ("http", "https") and parts.netloc == host
+
+
+@router.post("/ui/runs/{run_id}/cancel")
+def cancel_run_form(run_id: str, request: Request, ui: Annotated[UiService, Depends(caller_ui)]) -> Response:
+    """The run page's cancel button: ``RunService.cancel`` (as ``POST /v1/runs/{id}/cancel``),
+    acting for the caller, then back to the run page (303, so a reload does not post again)."""
+    if not same_origin(request):
+        return page("error.html", status_code=403, title="Cross-site request refused",
+                    detail="This form must be sent from this service's own run page (Origin or Referer "
+                           "naming this host). To cancel from a script, POST /v1/runs/{id}/cancel.")
+    try:
+        ui.runs.cancel(run_id)
+    except Problem as e:
+        return error_page(e)
+    return RedirectResponse(f"/ui/runs/{run_id}", status_code=303)
 
 
 @router.get("/ui/cases/{case_id}")
@@ -136,7 +181,10 @@ def case_page(case_id: str, svc: Annotated[Services, Depends(services)]) -> HTML
 @router.get("/ui/compare")
 def compare_page(ui: Annotated[UiService, Depends(caller_ui)],
                  run_id: Annotated[list[str], Query()] = [],  # noqa: B006 - FastAPI copies defaults
-                 only_diff: bool = False) -> HTMLResponse:
+                 threshold: Annotated[float, Query(ge=0.0, le=1e6, description="percent")] =
+                 DEFAULT_THRESHOLD_PERCENT) -> HTMLResponse:
+    """Outputs that differ most first (relative difference to the baseline of at least
+    ``threshold`` percent, largest first), then the inputs that differ, the rest folded."""
     ids = [i for i in dict.fromkeys(s.strip() for s in run_id) if i]  # de-duplicated, form order
     if len(ids) < 2:
         return page("error.html", status_code=422, title="Choose two or more runs",
@@ -145,14 +193,9 @@ def compare_page(ui: Annotated[UiService, Depends(caller_ui)],
         comparison, runs = ui.compare_view(ids)
     except Problem as e:
         return error_page(e)
-    # histogram bins are thousands of leaves; they are compared in the histogram plots instead
-    metrics = [m for m in comparison.metrics if not m.path.startswith("histograms.")]
-    if only_diff:
-        metrics = [m for m in metrics if differs(m.values)]
     overlay = all(r.method == "nominal" and r.status == "succeeded" and r.analysis.history for r in runs)
-    return page("compare.html", comparison=comparison, runs=runs, metrics=metrics, only_diff=only_diff,
-                ids_query=urlencode([("run_id", i) for i in ids]), overlay=overlay,
-                n_differ=sum(differs(m.values) for m in metrics))
+    return page("compare.html", c=compare_view(comparison, runs, threshold), runs=runs, ids=ids,
+                ids_query=urlencode([("run_id", i) for i in ids]), overlay=overlay)
 
 
 def render_report(ui: UiService, run_id: str, limits: Limits) -> str:

@@ -25,7 +25,7 @@ from typing import Any, Literal
 from fastapi import Request
 from matplotlib.figure import Figure
 
-from sepengine import batch, dispersion, plots, statistics
+from sepengine import batch, dispersion, labels, plots, statistics
 from sepengine.case import SeparationCase
 
 from .problems import FieldError, InvalidRequest, NotFound
@@ -127,11 +127,22 @@ class Limits:
 
 
 @dataclass
+class MetricRow:
+    key: str  # the engine's key (``body_rate_deg_s.ongoing``), shown small beside the name
+    label: labels.Label
+    value: Any
+
+
+#: Groups of rows: (group name of ``sepengine.labels``, rows), groups in the table's order.
+Grouped = list[tuple[str, list[MetricRow]]]
+
+
+@dataclass
 class RunView:
     run: RunOut
     case: CaseOut
     plots: list[str]
-    metrics: list[tuple[str, Any]] = field(default_factory=list)
+    metrics: Grouped = field(default_factory=list)
     statistics: list[StatRow] = field(default_factory=list)
     sensitivity: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     parameters: list[dict[str, Any]] = field(default_factory=list)
@@ -139,6 +150,35 @@ class RunView:
     @property
     def title(self) -> str:
         return f"{self.case.name} - run {run_label(self.run)}"
+
+
+def metric_groups(res: dict[str, Any]) -> Grouped:
+    """A nominal result's metrics and final states as named rows, grouped (separation, ongoing
+    body, spent body, critical points, at spring release, timing, separation point)."""
+    values = flatten(res.get("metrics") or {})
+    values.update(flatten(res.get("final_state") or {}))
+    values.update({"at_release." + k: v for k, v in flatten(res.get("release_state") or {}).items()
+                   if "at_release." + k not in values})
+    return [(group, [MetricRow(k, labels.label(k), values[k]) for k in keys])
+            for group, keys in labels.grouped(list(values))]
+
+
+def plot_caption(name: str) -> str:
+    """What a plot shows, for a caption: ``histogram.gap_m`` -> "histogram of gap at spring release (m)"."""
+    if name.startswith(SENSITIVITY):
+        return f"variance shares of {labels.text(name[len(SENSITIVITY):])}"
+    if name.startswith(HISTOGRAM):
+        return f"histogram of {labels.text(name[len(HISTOGRAM):])}"
+    return RUN_PLOT_CAPTIONS.get(name, name)
+
+
+RUN_PLOT_CAPTIONS = {
+    "distance": "relative distance of the CGs",
+    "velocity": "relative velocity",
+    "body_rates": "body rates r, q, p",
+    "attitude": "attitude (Euler angles w.r.t. LPI)",
+    "clearance": "critical-point clearance",
+}
 
 
 def case_parameters(case: SeparationCase, dispersed_only: bool) -> list[dict[str, Any]]:
@@ -253,10 +293,12 @@ class UiService:
         view = RunView(run=run, case=case, plots=self.plot_names(run))
         res = run.result or {}
         if run.method == "nominal":
-            view.metrics = list(flatten(res.get("metrics") or {}).items())
+            view.metrics = metric_groups(res)
             view.parameters = case_parameters(case.case, dispersed_only=True)
         else:
-            view.statistics = self.stat_rows(res)
+            # by group (separation, ongoing body, ...); sorted() is stable, so the main outputs
+            # stay first within their group
+            view.statistics = sorted(self.stat_rows(res), key=lambda r: labels.group_index(r.output))
             view.sensitivity = {o: rows for o, rows in (res.get("sensitivity") or {}).items()
                                 if o in plots.MAIN_OUTPUTS}
             view.parameters = res.get("parameters") or case_parameters(case.case, dispersed_only=True)

@@ -169,29 +169,33 @@ def grouped(keys: list[str]) -> list[tuple[str, list[str]]]:
 
 
 #: Result sections whose leaves are output keys after the section (and, for statistics, before a
-#: moment name): how a dotted path of a whole result (the compare page) maps onto the table.
-_SECTIONS = ("metrics.", "final_state.", "release_state.", "nominal.", "statistics.", "fosm.statistics.",
-             "statistics_postprocessed.", "fosm.statistics_postprocessed.", "comparison.")
-_RELEASE_SECTIONS = ("release_state.",)
+#: moment name): how a dotted path of a whole result (the compare page) maps onto the table.  Each
+#: section's words qualify the output ("" where the label says it all: a nominal run's values).
+_SECTIONS: tuple[tuple[str, str], ...] = (
+    ("metrics.", ""), ("final_state.", ""), ("release_state.", ""), ("nominal.", "nominal"),
+    ("statistics.", ""), ("fosm.statistics.", "FOSM"), ("statistics_postprocessed.", "post-processed"),
+    ("fosm.statistics_postprocessed.", "FOSM post-processed"), ("comparison.", "FOSM vs Monte Carlo"),
+    ("comparison_postprocessed.", "post-processed FOSM vs Monte Carlo"),
+)
 
 
 def describe_path(path: str) -> tuple[Label | None, str]:
     """(label of the output, qualifier) of a dotted path into a whole run result, e.g.
-    ``statistics.gap_m.upper`` -> (gap label, "statistics: upper"); (None, "") when the path is
-    not an output (an engine fact, a sensitivity share, ...)."""
-    for section in _SECTIONS:
+    ``fosm.statistics.gap_m.upper`` -> (gap label, "FOSM upper"); (None, "") when the path is not
+    an output (an engine fact, a sensitivity share, ...)."""
+    for section, words in _SECTIONS:
         if not path.startswith(section):
             continue
         rest = path[len(section):]
-        if section in _RELEASE_SECTIONS:
+        if section == "release_state.":
             rest = "at_release." + rest
         found = lookup(rest)
         if found is not None:
-            return found, section.rstrip(".").replace("_", " ") if section != "metrics." else ""
+            return found, words
         head, _, moment = rest.rpartition(".")
         found = lookup(head)
         if found is not None:
-            return found, f"{section.rstrip('.').replace('_', ' ')}: {moment}"
+            return found, f"{words} {moment}".strip()
     return None, ""
 
 

@@ -291,13 +291,8 @@ def test_compare_page_uses_the_api_comparison(client: TestClient, seeded: Seeded
     assert "springs.stiffness_n_per_m.nominal" in html
     differing = [m["path"] for m in api["metrics"] if any(d not in (None, 0.0) for d in m["abs_diff"])]
     assert differing
-    for path in differing:
-        assert re.search(rf'<tr class="diff"><td><code>{re.escape(path)}</code>', html), path
+    for path in differing:  # every differing result is on the page, highlighted (shown or folded)
+        assert re.search(rf'<tr class="diff"><td>[^<]*<code class="key">{re.escape(path)}</code>', html), path
     assert len(re.findall(r'<img src="/v1/compare/plots/', html)) == len(plots.COMPARE_PLOTS)
-    only = client.get("/ui/compare", params={"run_id": ids, "only_diff": "true"}).text
-    table = only[only.index('id="compare-metrics"'):]
-    rows = re.findall(r"<tr( class=\"diff\")?><td><code>([^<]+)</code>", table)
-    assert rows and all(cls for cls, _ in rows)  # only differing rows, all highlighted
-    assert set(differing) <= {path for _, path in rows}
     assert client.get("/ui/compare", params={"run_id": [seeded.nominal]}).status_code == 422
     assert client.get("/ui/compare", params={"run_id": [seeded.nominal, "nope"]}).status_code == 404

@@ -91,7 +91,11 @@ def test_an_unknown_key_falls_back_to_a_readable_label() -> None:
 
 def test_result_paths_are_described_by_section() -> None:
     lab, qual = labels.describe_path("statistics.gap_m.upper")
-    assert lab == labels.label("gap_m") and qual == "statistics: upper"
+    assert lab == labels.label("gap_m") and qual == "upper"
+    lab, qual = labels.describe_path("fosm.statistics.body_rate_deg_s.spent.lower")
+    assert lab == labels.label("body_rate_deg_s.spent") and qual == "FOSM lower"
+    lab, qual = labels.describe_path("release_state.spent.q_deg_s")
+    assert lab == labels.label("at_release.spent.q_deg_s") and qual == ""
     lab, qual = labels.describe_path("metrics.body_rate_deg_s.spent")
     assert lab == labels.label("body_rate_deg_s.spent") and qual == ""
     lab, _ = labels.describe_path("final_state.ongoing.psi_deg")
