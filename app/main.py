@@ -12,7 +12,7 @@ from fastapi.dependencies.models import Dependant
 
 from sepengine import __version__
 
-from . import problems, ui
+from . import api_docs, problems, ui
 from .auth import KeyService, authenticate
 from .db import Database
 from .dependencies import Services
@@ -42,7 +42,11 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         if database is None:
             db.dispose()
 
-    app = FastAPI(title="sepengine", version=__version__, description=DESCRIPTION, lifespan=lifespan)
+    # docs_url/redoc_url None: FastAPI's pages load Swagger UI and ReDoc from a CDN; api_docs
+    # serves the same pages from packaged files, so they work offline.
+    app = FastAPI(title="sepengine", version=__version__, description=DESCRIPTION, lifespan=lifespan,
+                  docs_url=None, redoc_url=None)
+    api_docs.install(app)
     app.state.services = Services(settings=settings, db=db, cases=CaseService(db), runs=RunService(db, settings),
                                   health=HealthService(db, settings), keys=KeyService(db))
     problems.install(app)

@@ -10,7 +10,9 @@ from __future__ import annotations
 import os
 from collections.abc import Iterator
 from pathlib import Path
+from urllib.parse import urlsplit
 
+import httpx
 import pytest
 from service.procs import running_server
 
@@ -109,3 +111,81 @@ def test_compare_two_runs(page, seeded: Seeded, tmp_path: Path) -> None:  # type
     page.wait_for_function(IMAGES_LOADED)
     assert len(page.evaluate(IMAGE_WIDTHS)) == 4
     page.screenshot(path=str(tmp_path / "compare.png"), full_page=True)
+
+
+def _offline(page) -> list[str]:  # type: ignore[no-untyped-def]
+    """Abort every request that is not to the local server, as on a machine without internet;
+    returns the list the aborted URLs are appended to."""
+    blocked: list[str] = []
+
+    def handle(route) -> None:  # type: ignore[no-untyped-def]
+        host = urlsplit(route.request.url).hostname
+        if host in ("127.0.0.1", "localhost"):
+            route.continue_()
+        else:
+            blocked.append(route.request.url)
+            route.abort()
+
+    page.route("**/*", handle)
+    return blocked
+
+
+def _operations(base_url: str) -> int:
+    """Operations of the served OpenAPI document as both UIs list them: once under each tag."""
+    spec = httpx.get(base_url + "/openapi.json", timeout=10).json()
+    return sum(max(1, len(op.get("tags") or [])) for item in spec["paths"].values()
+               for m, op in item.items() if m in ("get", "post", "put", "patch", "delete"))
+
+
+def test_swagger_ui_renders_the_operations_offline(page, base_url: str, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    blocked = _offline(page)
+    page.goto("/docs")
+    page.wait_for_selector(".opblock-summary", timeout=30_000)
+    n = page.locator(".opblock").count()
+    assert n == _operations(base_url) and n >= 10
+    assert "sepengine" in page.locator(".info .title").inner_text()
+    assert blocked == []  # nothing was even asked of another host
+    page.screenshot(path=str(tmp_path / "docs.png"), full_page=False)
+
+
+def test_redoc_renders_the_operations_offline(page, base_url: str, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    blocked = _offline(page)
+    page.goto("/redoc")
+    page.wait_for_selector("[id^='operation/']", timeout=30_000)
+    assert page.locator("[id^='operation/']").count() == _operations(base_url)
+    assert "sepengine" in page.locator("h1").first.inner_text()
+    # ReDoc's bundle references one remote logo image ("Powered by"); nothing else may be asked
+    assert all(u.startswith("https://cdn.redoc.ly/") for u in blocked), blocked
+    page.screenshot(path=str(tmp_path / "redoc.png"), full_page=False)
+
+
+def test_ui_links_to_the_offline_docs(page) -> None:  # type: ignore[no-untyped-def]
+    blocked = _offline(page)
+    page.goto("/ui/runs")
+    page.click("header nav a:has-text('API docs')")
+    page.wait_for_url("**/docs")
+    page.wait_for_selector(".opblock-summary", timeout=30_000)
+    assert blocked == []
+
+
+def test_queued_run_page_reloads_and_shows_cancel(page, seeded: Seeded) -> None:  # type: ignore[no-untyped-def]
+    page.goto(f"/ui/runs/{seeded.queued}")
+    assert page.locator("#cancel-button").is_visible()
+    assert page.locator("meta[http-equiv=refresh]").count() == 1
+    with page.expect_navigation(timeout=15_000):  # the meta refresh reloads the page by itself
+        pass
+    page.goto(f"/ui/runs/{seeded.nominal}")
+    assert page.locator("#cancel-button").count() == 0 and page.locator("meta[http-equiv=refresh]").count() == 0
+
+
+def test_compare_page_folds_all_but_the_differing_outputs(page, seeded: Seeded, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    page.goto(f"/ui/compare?run_id={seeded.fosm}&run_id={seeded.montecarlo}")
+    assert page.locator("#compare-metrics tbody tr").count() > 0
+    assert not page.locator("#compare-same").is_visible()  # folded in a closed <details>
+    page.click("#compare-same-details > summary")
+    assert page.locator("#compare-same").is_visible()
+    page.fill("input[name=threshold]", "50")
+    page.click("form.filters button")
+    page.wait_for_url("**threshold=50**")
+    assert page.locator("#compare-metrics tbody tr").count() > 0
+    page.screenshot(path=str(tmp_path / "compare-stat.png"), full_page=True)

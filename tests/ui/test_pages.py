@@ -207,3 +207,20 @@ def test_cancel_keeps_the_ownership_rules(fresh: tuple[TestClient, Database]) ->
     r = c.post(f"/ui/runs/{run}/cancel", headers={**SAME, "Authorization": f"Bearer {alice}"},
                follow_redirects=False)
     assert r.status_code == 303
+
+
+# -- offline API docs ------------------------------------------------------------------------------
+@pytest.mark.parametrize("url", ["/docs", "/redoc"])
+def test_api_docs_pages_load_only_local_assets(fresh: tuple[TestClient, Database], url: str) -> None:
+    c, db = fresh
+    KeyService(db).create("alice")  # with keys on, the docs stay open (they describe, they hold no data)
+    page = c.get(url)
+    assert page.status_code == 200 and "text/html" in page.headers["content-type"]
+    refs = re.findall(r'(?:src|href)="([^"]+)"', page.text) + re.findall(r"url: '([^']+)'", page.text)
+    assert refs and all(r.startswith("/") for r in refs), refs  # nothing from a CDN or Google Fonts
+    assert "fonts.googleapis" not in page.text and "cdn.jsdelivr" not in page.text
+    for ref in refs:
+        r = c.get(ref)
+        assert r.status_code == 200 and len(r.content) > 500, ref
+    assert c.get("/docs/assets/../main.py").status_code == 404
+    assert "/docs" not in c.get("/openapi.json").json()["paths"]
