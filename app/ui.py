@@ -55,17 +55,6 @@ def fmt_percent(v: float | None) -> str:
     return "-" if v is None else f"{100.0 * v:.1f} %"
 
 
-def differs(values: list[Any]) -> bool:
-    """Whether a comparison row's values are not all equal (relative 1e-12: round-off is equal)."""
-    nums = [v for v in values if v is not None]
-    if len(nums) != len(values):
-        return len(nums) > 0
-    if not nums:
-        return False
-    base = nums[0]
-    return any(abs(v - base) > 1e-12 * max(abs(base), abs(v), 1e-300) for v in nums)
-
-
 env = Environment(loader=FileSystemLoader(HERE / "templates"), autoescape=select_autoescape(["html"]),
                   trim_blocks=True, lstrip_blocks=True)
 env.filters["num"] = fmt_number
@@ -74,7 +63,6 @@ env.filters["short"] = lambda s: s[:8]
 env.filters["label"] = labels.label
 env.filters["output_name"] = labels.text
 env.filters["plot_caption"] = plot_caption
-env.globals["differs"] = differs
 
 #: Seconds between reloads of the page of a run that is queued or running.
 REFRESH_SECONDS = 3

@@ -256,8 +256,11 @@ def histogram(result: Report, output: str, run_label: str | None = None) -> Figu
         end = fosm.get(key)
         if end is not None and not lo <= end <= hi:
             notes.append(f"FOSM band {key} end {end:.4g} lies {side} the axis")
+    # headroom above the tallest bar for the legend and the notes, so neither hides a bar
+    ax.set_ylim(0, 1.3 * max(max(counts, default=0), 1))
     if notes:
-        ax.text(0.01, 0.97, "\n".join(notes), transform=ax.transAxes, va="top", fontsize=8)
+        ax.text(0.01, 0.97, "\n".join(notes), transform=ax.transAxes, va="top", fontsize=8,
+                bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "none"})
     ax.set_xlabel(output_label(output))
     ax.set_ylabel("samples per bin")
     _set_title(fig, ax, _title(result, f"distribution of {output_label(output)}", run_label))

@@ -4,7 +4,6 @@ leading with the outputs that differ most; a running run's page that reloads its
 from __future__ import annotations
 
 import html as htmllib
-import math
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -124,7 +123,7 @@ def test_compare_threshold_moves_rows_between_shown_and_folded(client: TestClien
     assert 'name="threshold" type="number" min="0" step="any" value="5.0"' in html  # a no-JS form keeps it
     assert len(re.findall(r'<input type="hidden" name="run_id"', html)) == 2
     huge = client.get("/ui/compare", params={"run_id": ids, "threshold": "1e6"}).text
-    assert "No output differs by" in huge and not math.isnan(len(huge))
+    assert "No output differs by" in huge
     assert client.get("/ui/compare", params={"run_id": ids, "threshold": "-1"}).status_code == 422
 
 
