@@ -8,8 +8,25 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from sepengine.analysis import AnalysisSpec
+from sepengine.analysis import MAX_SAMPLES, AnalysisSpec
 from sepengine.case import SeparationCase
+from sepengine.report import ReportDocument
+
+from .settings import Settings
+
+#: The samples a run may ask for with the default ``SEP_MAX_SAMPLES`` (``Settings.max_samples``):
+#: the document advertises the server's limit, not the engine's own (larger) bound, which still
+#: validates (a server configured higher accepts up to it; ``limits.check_run`` refuses above
+#: the configured limit with a 422 naming analysis.samples).
+SERVICE_MAX_SAMPLES: int = Settings.model_fields["max_samples"].default
+
+
+class RunAnalysis(AnalysisSpec):
+    """What to compute: the engine's ``AnalysisSpec`` with the service's sample limit."""
+
+    samples: int = Field(10_000, ge=2, le=MAX_SAMPLES, json_schema_extra={"maximum": SERVICE_MAX_SAMPLES},
+                         description="Monte Carlo sample count; the server refuses more than its SEP_MAX_SAMPLES "
+                         f"(default {SERVICE_MAX_SAMPLES}) with a 422 naming analysis.samples")
 
 RunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 Method = Literal["nominal", "fosm", "montecarlo"]
@@ -43,7 +60,7 @@ class RunCreate(BaseModel):
 
     case_id: str | None = Field(None, description="id of a stored case")
     case: SeparationCase | None = Field(None, description="an inline case (stored, then run)")
-    analysis: AnalysisSpec = Field(default_factory=AnalysisSpec, description="what to compute")
+    analysis: RunAnalysis = Field(default_factory=RunAnalysis, description="what to compute")
 
     @model_validator(mode="after")
     def _one_case(self) -> RunCreate:
@@ -78,9 +95,10 @@ class RunSummary(_Out):
 class RunOut(RunSummary):
     analysis: AnalysisSpec = Field(description="the analysis as run (a Monte Carlo seed is chosen when omitted)")
     error: RunError | None = Field(description="why the run failed (status failed)")
-    result: dict[str, Any] | None = Field(
-        description="the engine's JSON result (metrics, final_state, release_state, statistics, sensitivity, "
-        "engine) without the time history, which is at /v1/runs/{id}/timeseries; units are in the key names")
+    result: ReportDocument | None = Field(
+        description="the engine's result (``sepengine.report``; by ``method``: metrics, final_state, release_state, "
+        "statistics with their bands and flags, sensitivity, rejected samples, engine) without the time history, "
+        "which is at /v1/runs/{id}/timeseries; units are in the key names")
 
 
 class RunPage(BaseModel):

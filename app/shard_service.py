@@ -256,7 +256,8 @@ class ShardQueue:
         assert case_row is not None
         spec = AnalysisSpec.model_validate(run.analysis)
         plan = statistics.restore_plan(SeparationCase.model_validate(case_row.body), spec.samples, plan_row.seed,
-                                       spec.sampling, statistics.array_from_json(plan_row.edges), plan_row.block_size)
+                                       spec.sampling, statistics.array_from_json(plan_row.edges), plan_row.block_size,
+                                       invalid_samples=spec.invalid_samples)
         parts = [statistics.partial_from_json(p) for p in ShardRepository(s).partials(run_id)]
         mc = statistics.finalize(plan, statistics.merge(plan, parts))
         return statistics.montecarlo_result(plan_row.head, plan_row.fosm_ok, mc)

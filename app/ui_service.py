@@ -230,7 +230,8 @@ class UiService:
             raise InvalidRequest(f"offset: the run has {samples} samples",
                                  errors=[FieldError(field="offset", reason=f"must be below {samples}")])
         case = self.cases.get(run.case_id).case
-        plan = statistics.plan_montecarlo(case, samples, int(run.result["seed"]), run.analysis.sampling)
+        plan = statistics.plan_montecarlo(case, samples, int(run.result["seed"]), run.analysis.sampling,
+                                          invalid_samples=run.analysis.invalid_samples)
         cols = statistics.sample_table(plan, offset, min(limit, samples - offset))
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")

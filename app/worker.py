@@ -188,7 +188,8 @@ def execute_shard(shards: ShardQueue, claim: ShardClaim, settings: Settings, sto
             case = SeparationCase.model_validate(claim.case)
             spec = AnalysisSpec.model_validate(claim.analysis)
             plan = statistics.restore_plan(case, spec.samples, claim.seed, spec.sampling,
-                                           statistics.array_from_json(claim.edges), claim.block_size)
+                                           statistics.array_from_json(claim.edges), claim.block_size,
+                                           invalid_samples=spec.invalid_samples)
             part = statistics.run_blocks(plan, claim.block_start, claim.block_stop, progress=ex.progress,
                                          should_cancel=ex.should_cancel)
         except Cancelled:

@@ -410,3 +410,23 @@ def validation_problems(err: object) -> list[dict[str, str]]:
             msg = rest
         out.append({"field": ".".join(loc) or "case", "reason": msg})
     return out
+
+
+#: Most Monte Carlo samples one analysis may ask for (the service may set a lower limit).
+MAX_SAMPLES = 10_000_000
+
+
+class AnalysisSpec(BaseModel):
+    """What to compute for a case (the ``analysis`` object of a run request)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    method: Literal["nominal", "fosm", "montecarlo"] = "nominal"
+    samples: int = Field(10_000, ge=2, le=MAX_SAMPLES, description="Monte Carlo sample count")
+    seed: int | None = Field(None, ge=0, le=2**63 - 1, description="Monte Carlo seed; chosen and stored when omitted")
+    sampling: Literal["random", "lhs"] = Field("random", description="Monte Carlo sampling: plain random or Latin hypercube")
+    invalid_samples: Literal["reject", "resample"] = Field(
+        "reject", description="Monte Carlo draws describing impossible bodies (e.g. an inertia tensor breaking the "
+        "triangle inequality): dropped (reject: fewer valid samples) or replaced by new draws from the seed "
+        "(resample: exactly `samples` valid samples); the statistics are of the truncated distribution either way")
+    history: bool = Field(True, description="keep the nominal time history (nominal runs)")

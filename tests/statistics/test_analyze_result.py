@@ -28,8 +28,12 @@ def test_fosm_result(paper_case) -> None:
     r = run_analysis(paper_case, AnalysisSpec(method="fosm"), progress=seen.append)
     _check_common(r)
     assert r["method"] == "fosm" and r["status"] == "ok" and r["comparison"] is None
-    s = r["statistics"]["relative_distance_m"]
-    assert s["lower"] == pytest.approx(s["mean"] - 3 * s["std"])
+    s = r["statistics"]["gap_m"]
+    assert s["band_method"] == "mean_pm_3sigma" and s["lower"] == pytest.approx(s["mean"] - 3 * s["std"])
+    s = r["statistics"]["relative_distance_m"]  # a norm: the band of |X| for the components' Gaussian
+    assert s["band_method"] == "norm_of_gaussian_components"
+    assert s["direct"]["lower"] == pytest.approx(s["direct"]["mean"] - 3 * s["direct"]["std"])
+    assert all(isinstance(row["fosm_reliable"], bool) for row in r["statistics"].values())
     assert set(r["statistics_postprocessed"]) == {"body_rate_deg_s.ongoing", "body_rate_deg_s.spent",
                                                   "relative_velocity_m_s", "relative_distance_m"}
     assert seen == [1.0]
@@ -49,10 +53,14 @@ def test_montecarlo_result(paper_case) -> None:
     assert seen == sorted(seen) and seen[-1] == 1.0
     row = r["comparison"]["relative_distance_m"]
     assert row["flag"] is False
-    # the FOSM band of the spent |omega| (near zero, far from linear) disagrees with the MC points
-    assert r["comparison"]["body_rate_deg_s.spent"]["flag"] is True
+    # the spent |omega| is near zero, far from linear in its components: the norm band of the
+    # components' Gaussian agrees with the MC points, the paper's post-processed route does not
+    assert r["comparison"]["body_rate_deg_s.spent"]["flag"] is False
+    assert r["fosm"]["statistics"]["body_rate_deg_s.spent"]["fosm_reliable"] is True
     assert set(r["comparison_postprocessed"]) == set(r["fosm"]["statistics_postprocessed"])
     assert r["comparison_postprocessed"]["body_rate_deg_s.spent"]["flag"] is True
+    assert r["rejected"]["count"] == r["invalid_samples"] and r["rejected"]["policy"] == "reject"
+    assert r["rejected"]["fraction"] == pytest.approx(r["invalid_samples"] / 5000)
 
 
 def test_seedless_run_stores_its_seed(paper_case) -> None:

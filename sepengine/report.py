@@ -1,0 +1,290 @@
+"""The typed result of an analysis: pydantic models of the JSON ``run_analysis`` returns, the
+service stores and the API serves as a run's ``result`` (one schema for the engine, the service,
+the OpenAPI document and the client).
+
+``AnalysisReport`` is a union discriminated by ``method``: ``NominalReport`` (eqs 18-20 of
+Jeyakumar & Nageswara Rao 2006 for the nominal case), ``FosmReport`` (eqs 21-22) and
+``MonteCarloReport``.  Units are in the key names, as everywhere in the engine.
+
+Compatibility.  Results are stored as JSON and read back years later, so every model accepts
+keys it does not declare (``extra="allow"``: a newer engine's field survives an older reader) and
+declares almost every field optional (a stored result from before a field existed still
+validates).  Serialisation writes only the keys the document had (``_Part``), so
+``parse_report(d).model_dump(mode="json") == d`` for every result the engine produces: the typed
+result and the stored JSON cannot drift (tests/statistics/test_report.py).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    GetCoreSchemaHandler,
+    SerializerFunctionWrapHandler,
+    TypeAdapter,
+    model_serializer,
+)
+from pydantic_core import core_schema
+
+
+class _Part(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    @model_serializer(mode="wrap")
+    def _only_given(self, handler: SerializerFunctionWrapHandler):  # no return type: the JSON schema stays the model's
+        # a default the document did not carry is not written back (same keys out as in)
+        data = handler(self)
+        keep = self.model_fields_set | set(self.model_extra or {})
+        return {k: v for k, v in data.items() if k in keep}
+
+
+Num = float | None
+
+
+# ----------------------------------------------------------------------------- nominal parts
+
+
+class BodyState(_Part):
+    """The 12 dof of a body: CG velocity and position in CBI axes, body rates r, q, p and Euler
+    angles with respect to LPI."""
+
+    v_x_m_s: Num = None
+    v_y_m_s: Num = None
+    v_z_m_s: Num = None
+    x_m: Num = None
+    y_m: Num = None
+    z_m: Num = None
+    r_deg_s: Num = None
+    q_deg_s: Num = None
+    p_deg_s: Num = None
+    psi_deg: Num = None
+    theta_deg: Num = None
+    phi_deg: Num = None
+
+
+class BodyStates(_Part):
+    ongoing: BodyState | None = None
+    spent: BodyState | None = None
+
+
+class BodyRates(_Part):
+    """|omega| per body (eq 18), deg/s."""
+
+    ongoing: Num = None
+    spent: Num = None
+
+
+class AtRelease(_Part):
+    relative_velocity_m_s: Num = None
+    relative_distance_m: Num = None
+    body_rate_deg_s: BodyRates | None = None
+
+
+class PairClearance(_Part):
+    initial_m: Num = None
+    release_m: Num = None
+    min_m: Num = None
+    min_time_s: Num = None
+    min_after_release_m: Num = None
+    min_after_release_time_s: Num = None
+
+
+class SeparationPoint(_Part):
+    altitude_m: Num = None
+    geodetic_latitude_deg: Num = None
+    earth_longitude_deg: Num = None
+
+
+class Metrics(_Part):
+    """The nominal case's separation metrics (eqs 18-20 and the clearance of critical pairs)."""
+
+    relative_velocity_m_s: Num = Field(None, description="v_R, eq 19")
+    relative_distance_m: Num = Field(None, description="d_R, eq 20")
+    initial_distance_m: Num = None
+    gap_m: Num = Field(None, description="d_R at spring release minus d_R at t = 0")
+    interface_opening_m: Num = None
+    quarter_period_s: Num = None
+    release_time_s: Num = None
+    end_time_s: Num = None
+    body_rate_deg_s: BodyRates | None = None
+    at_release: AtRelease | None = None
+    recontact: bool | None = None
+    critical_points: dict[str, PairClearance] | None = None
+    separation_point: SeparationPoint | None = None
+
+
+class EngineInfo(_Part):
+    version: str | None = None
+    spring_model: str | None = None
+    step: Num = Field(None, description="RK4 step, spring quarter periods")
+    steps: int | None = Field(None, description="steps taken (nominal runs)")
+    events: int | None = Field(None, description="located events (nominal runs)")
+
+
+class _ReportBase(_Part):
+    case: str | None = Field(None, description="the case's name")
+    status: str = Field(description="ok, or the numerical failure (diverged, gimbal_lock, no_release, event_failure, "
+                        "failed)")
+    reason: str | None = None
+    engine: EngineInfo | None = None
+    metrics: Metrics | None = None
+    final_state: BodyStates | None = None
+    release_state: BodyStates | None = None
+
+
+class NominalReport(_ReportBase):
+    """A nominal run (``sepengine run --json``; the service keeps the time history apart)."""
+
+    method: Literal["nominal"]
+
+
+# ----------------------------------------------------------------------------- statistical parts
+
+
+class Band(_Part):
+    mean: Num = None
+    std: Num = None
+    lower: Num = None
+    upper: Num = None
+
+
+class FosmStatistics(Band):
+    """One output under FOSM: ``lower``/``upper`` = E -+ 3 sigma (eqs 21-22), or for a norm the
+    0.135 %/99.865 % points of the norm of the components' Gaussian (``band_method``)."""
+
+    nominal: Num = None
+    band_method: Literal["mean_pm_3sigma", "norm_of_gaussian_components"] | None = None
+    direct: Band | None = Field(None, description="norm outputs: eqs 21-22 applied to the norm itself")
+    second_order_ratio: Num = Field(None, description="spread of the second-order terms / first-order spread")
+    fosm_reliable: bool | None = Field(None, description="false where FOSM does not represent the output well")
+    fosm_caveat: str | None = Field(None, description="why fosm_reliable is false")
+
+
+class MonteCarloStatistics(Band):
+    """One output under Monte Carlo: ``lower``/``upper`` = the 0.135 %/99.865 % points."""
+
+    min: Num = None
+    max: Num = None
+    n: int | None = Field(None, description="valid samples of this output")
+    mean_se: Num = None
+    std_se: Num = None
+    lower_se: Num = None
+    upper_se: Num = None
+
+
+class SensitivityRow(_Part):
+    parameter: str
+    variance_share: Num = None
+
+
+class ParameterRow(_Part):
+    path: str
+    nominal: Num = None
+    sigma: Num = None
+    distribution: str | None = None
+    tolerance: Num = None
+    unit: str | None = None
+
+
+class _StatisticalBase(_ReportBase):
+    parameters: list[ParameterRow] | None = None
+    nominal: dict[str, Num] | None = Field(None, description="every output at the nominal case")
+    fosm_step: str | None = None
+    derived_default: str | None = None
+    sensitivity: dict[str, list[SensitivityRow]] | None = None
+
+
+class FosmReport(_StatisticalBase):
+    method: Literal["fosm"]
+    statistics: dict[str, FosmStatistics] | None = None
+    statistics_postprocessed: dict[str, Band] | None = Field(None, description="the paper's route for norms")
+    comparison: None = None
+
+
+class FosmPart(_Part):
+    statistics: dict[str, FosmStatistics] | None = None
+    statistics_postprocessed: dict[str, Band] | None = None
+
+
+class Histogram(_Part):
+    edges: list[float]
+    counts: list[int]
+    underflow: int | None = None
+    overflow: int | None = None
+
+
+class ComparisonRow(_Part):
+    fosm: Band | None = None
+    montecarlo: Band | None = None
+    mean_z: Num = None
+    std_ratio: Num = None
+    lower_diff: Num = None
+    upper_diff: Num = None
+    flag: bool | None = Field(None, description="the FOSM band is materially off the Monte Carlo band")
+
+
+class RejectedSamples(_Part):
+    """Draws that described bodies no physics admits (``dispersion.validity``)."""
+
+    count: int = Field(description="draws rejected")
+    draws: int | None = Field(None, description="draws made (samples, plus the replacements when resampling)")
+    fraction: Num = Field(None, description="count / draws")
+    reasons: dict[str, int] | None = Field(None, description="draws failing each test (a draw can fail several)")
+    policy: Literal["reject", "resample"] | None = None
+    truncated: bool | None = Field(None, description="the statistics are of the truncated distribution")
+    note: str | None = None
+
+
+class MonteCarloReport(_StatisticalBase):
+    method: Literal["montecarlo"]
+    seed: int | None = None
+    samples: int | None = None
+    sampling: str | None = None
+    block_size: int | None = None
+    valid_samples: int | None = None
+    invalid_samples: int | None = Field(None, description="draws rejected (see rejected)")
+    invalid_reasons: dict[str, int] | None = None
+    rejected: RejectedSamples | None = None
+    failed_samples: dict[str, int] | None = None
+    histograms: dict[str, Histogram] | None = None
+    statistics: dict[str, MonteCarloStatistics] | None = None
+    fosm: FosmPart | None = None
+    comparison: dict[str, ComparisonRow] | None = None
+    comparison_postprocessed: dict[str, ComparisonRow] | None = None
+
+
+AnalysisReport = Annotated[NominalReport | FosmReport | MonteCarloReport, Field(discriminator="method")]
+_ADAPTER: TypeAdapter[NominalReport | FosmReport | MonteCarloReport] = TypeAdapter(AnalysisReport)
+
+
+def parse_report(data: dict[str, Any]) -> NominalReport | FosmReport | MonteCarloReport:
+    """The typed report of a result document (``run_analysis``'s output or a stored result)."""
+    return _ADAPTER.validate_python(data)
+
+
+def report_json(report: BaseModel) -> dict[str, Any]:
+    """The JSON document of a report: the keys it was built from, nothing added."""
+    return report.model_dump(mode="json")
+
+
+class _AsReport:
+    """Pydantic marker for ``ReportDocument``: validated as ``AnalysisReport`` (so the JSON schema
+    is the report's, field by field), kept as the document itself (same keys, same order, no copy)."""
+
+    @classmethod
+    def __get_pydantic_core_schema__(cls, source: Any, handler: GetCoreSchemaHandler) -> core_schema.CoreSchema:
+        def check(value: Any, validate: core_schema.ValidatorFunctionWrapHandler) -> Any:
+            validate(value)
+            return value
+
+        return core_schema.no_info_wrap_validator_function(
+            check, handler.generate_schema(AnalysisReport),
+            serialization=core_schema.plain_serializer_function_ser_schema(lambda v: v))
+
+
+#: A result document as a plain dict (what the service stores and its consumers read by key),
+#: checked against and described by ``AnalysisReport``: the type of the API's ``RunOut.result``.
+ReportDocument = Annotated[dict[str, Any], _AsReport]
