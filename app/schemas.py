@@ -28,6 +28,12 @@ class RunAnalysis(AnalysisSpec):
                          description="Monte Carlo sample count; the server refuses more than its SEP_MAX_SAMPLES "
                          f"(default {SERVICE_MAX_SAMPLES}) with a 422 naming analysis.samples")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _from_engine_spec(cls, data: Any) -> Any:
+        # an engine AnalysisSpec (what the CLI and tests build) is accepted as it is
+        return data.model_dump() if isinstance(data, AnalysisSpec) and not isinstance(data, cls) else data
+
 RunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 Method = Literal["nominal", "fosm", "montecarlo"]
 

@@ -96,6 +96,96 @@ def _print_run(report: dict[str, Any]) -> None:
         print(f"  {k:12s} {_fmt(fs['ongoing'][k]):>14s} {_fmt(fs['spent'][k]):>14s}")
 
 
+# ----------------------------------------------------------------------------- run summaries
+#: The outputs a summary leads with (critical-pair clearances follow).
+HEADLINE = ("relative_velocity_m_s", "relative_distance_m", "gap_m", "body_rate_deg_s.ongoing",
+            "body_rate_deg_s.spent")
+_UNITS = (("_deg_s", "deg/s"), ("_m_s", "m/s"), ("_deg", "deg"), ("_m", "m"), ("_s", "s"))
+
+
+def _unit(name: str) -> str:
+    for suffix, unit in _UNITS:
+        if name.split(".")[0].endswith(suffix) or name.endswith(suffix):
+            return unit
+    return ""
+
+
+def _headline(names: Any) -> list[str]:
+    names = list(names)
+    return [n for n in HEADLINE if n in names] + [n for n in names if n.startswith("clearance.") and n.endswith(".min_m")]
+
+
+def result_summary(result: dict[str, Any]) -> list[str]:
+    """A short human summary of an analysis result (``report``'s document): method and status,
+    samples and rejected draws, the headline outputs with their bands, units and how the band was
+    computed, and the FOSM flags.  What ``--json`` prints in full."""
+    lines = [f"case {result.get('case')}   method {result.get('method')}   status {result.get('status')}"
+             + (f" ({result['reason']})" if result.get("reason") else "")]
+    method = result.get("method")
+    if method == "nominal":
+        m = result.get("metrics") or {}
+        rates = m.get("body_rate_deg_s") or {}
+        rows = [("relative_velocity_m_s", m.get("relative_velocity_m_s")), ("relative_distance_m", m.get("relative_distance_m")),
+                ("gap_m", m.get("gap_m")), ("body_rate_deg_s.ongoing", rates.get("ongoing")),
+                ("body_rate_deg_s.spent", rates.get("spent"))]
+        rows += [(f"clearance.{n}.min_m", cp.get("min_m")) for n, cp in (m.get("critical_points") or {}).items()]
+        for name, v in rows:
+            lines.append(f"  {name:40s} {_fmt(v):>12s} {_unit(name)}")
+        return lines
+    stats = result.get("statistics") or {}
+    fosm_rows = stats if method == "fosm" else ((result.get("fosm") or {}).get("statistics") or {})
+    nominal = result.get("nominal") or {}
+    if method == "montecarlo":
+        rej = result.get("rejected") or {}
+        count = rej.get("count", result.get("invalid_samples", 0)) or 0
+        lines.append(f"samples {result.get('samples')} ({result.get('sampling')}, seed {result.get('seed')}): "
+                     f"{result.get('valid_samples')} valid, {count} rejected"
+                     + (f" ({100 * (rej.get('fraction') or 0.0):.2f} % of {rej.get('draws')} draws, policy "
+                        f"{rej.get('policy')}: " + ", ".join(f"{k} {v}" for k, v in (rej.get('reasons') or {}).items())
+                        + ")" if count else ""))
+        if count:
+            lines.append("  the statistics are of the parameter distribution truncated to physical bodies")
+        failed = result.get("failed_samples") or {}
+        if failed:
+            lines.append("  failed to integrate: " + ", ".join(f"{k} {v}" for k, v in failed.items()))
+    how = "Monte Carlo 0.135 %/99.865 % points" if method == "montecarlo" else "FOSM"
+    lines.append(f"  {'output':40s} {'nominal':>11s} {'mean':>11s} {'lower':>11s} {'upper':>11s} unit    band ({how})")
+    for name in _headline(stats):
+        st = stats[name]
+        band = "quantiles" if method == "montecarlo" else (
+            "norm of Gaussian components" if st.get("band_method") == "norm_of_gaussian_components" else "E +- 3 sigma")
+        if method == "fosm" and st.get("fosm_reliable") is False:
+            band += "  [FOSM unreliable]"
+        lines.append(f"  {name:40s} {_fmt(nominal.get(name), 5):>11s} {_fmt(st.get('mean'), 5):>11s} "
+                     f"{_fmt(st.get('lower'), 5):>11s} {_fmt(st.get('upper'), 5):>11s} {_unit(name):7s} {band}")
+    flagged = {n: r.get("fosm_caveat") for n, r in fosm_rows.items() if r.get("fosm_reliable") is False}
+    if flagged:
+        lines.append(f"FOSM flags ({len(flagged)} output{'s' if len(flagged) > 1 else ''}):")
+        lines += [f"  {n}: {why}" for n, why in list(flagged.items())[:10]]
+        if len(flagged) > 10:
+            lines.append(f"  ... and {len(flagged) - 10} more (--json)")
+    elif fosm_rows:
+        lines.append("FOSM flags: none (every output passes the FOSM reliability checks)")
+    return lines
+
+
+def run_summary(run: dict[str, Any], server: str | None = None) -> list[str]:
+    """A short summary of a run resource: id, status, progress or error, its result's summary
+    and the links to the whole document, the report and the page."""
+    lines = [f"run {run.get('id')}   {run.get('status')}   method {run.get('method')}   progress "
+             f"{100 * float(run.get('progress') or 0.0):.0f} %"]
+    err = run.get("error")
+    if err:
+        lines.append(f"error {err.get('code')}: {err.get('message')}")
+    if run.get("result"):
+        lines += result_summary(run["result"])
+    base = (server or "").rstrip("/")
+    rid = run.get("id")
+    lines.append(f"links: {base}/v1/runs/{rid} (the whole document: --json)  {base}/v1/runs/{rid}/report  "
+                 f"{base}/ui/runs/{rid}")
+    return lines
+
+
 def _cmd_example(args: argparse.Namespace) -> int:
     from .examples import EXAMPLES
 
@@ -185,7 +275,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     case = load_case(args.case)
     try:
         spec = AnalysisSpec(method=args.method, samples=args.samples, seed=args.seed, sampling=args.sampling,
-                            history=False)
+                            invalid_samples=args.invalid_samples, history=False)
     except ValidationError as exc:
         raise BadInput(format_validation_error(exc)) from exc
     bar = _Progress()
@@ -200,12 +290,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     if args.json:
         print(_json(result))
     else:
-        print(f"case {result.get('case')}   method {result.get('method')}   status {result.get('status')}")
-        if "seed" in result:
-            print(f"seed {result['seed']}   samples {result.get('samples')}")
-        print(f"  {'output':32s} {'mean':>12s} {'std':>12s} {'lower':>12s} {'upper':>12s}")
-        for name, s in result.get("statistics", {}).items():
-            print(f"  {name:32s} {_fmt(s['mean']):>12s} {_fmt(s['std']):>12s} {_fmt(s['lower']):>12s} {_fmt(s['upper']):>12s}")
+        print("\n".join(result_summary(result)))
         for name in ("body_rate_deg_s.ongoing", "body_rate_deg_s.spent", "relative_velocity_m_s"):
             ranked = result.get("sensitivity", {}).get(name)
             if ranked:
@@ -256,10 +341,17 @@ def _cmd_submit(args: argparse.Namespace) -> int:
         analysis["samples"] = args.samples
     if args.seed is not None:
         analysis["seed"] = args.seed
+    if args.invalid_samples is not None:
+        analysis["invalid_samples"] = args.invalid_samples
     with _client(args) as c:
         run = c.submit(case=case, analysis=analysis, idempotency_key=args.idempotency_key, wait=args.wait,
                        progress=args.wait)
-    print(_json(run) if args.json or args.wait else run["id"])
+    if args.json:
+        print(_json(run))
+    elif args.wait:
+        print("\n".join(run_summary(run, args.server)))
+    else:
+        print(run["id"])
     return _run_exit(run) if args.wait else EXIT_OK
 
 
@@ -281,7 +373,7 @@ def _cmd_runs_list(args: argparse.Namespace) -> int:
 def _cmd_runs_show(args: argparse.Namespace) -> int:
     with _client(args) as c:
         run = c.get_run(args.id)
-    print(_json(run))
+    print(_json(run) if args.json else "\n".join(run_summary(run, args.server)))
     return _run_exit(run) if run["status"] in ("failed", "cancelled", "succeeded") else EXIT_OK
 
 
@@ -327,7 +419,8 @@ def _write_samples(path: str, case: Any, result: dict[str, Any]) -> None:
 
     from . import statistics
 
-    plan = statistics.plan_montecarlo(case, int(result["samples"]), int(result["seed"]), result["sampling"])
+    plan = statistics.plan_montecarlo(case, int(result["samples"]), int(result["seed"]), result["sampling"],
+                                      invalid_samples=(result.get("rejected") or {}).get("policy", "reject"))
     with open(path, "w", encoding="utf-8", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         for k in range(plan.blocks):
@@ -371,6 +464,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--samples", type=int, default=10_000)
     s.add_argument("--seed", type=int, default=None)
     s.add_argument("--sampling", choices=("random", "lhs"), default="random")
+    s.add_argument("--invalid-samples", choices=("reject", "resample"), default="reject",
+                   help="Monte Carlo draws of impossible bodies: drop them or draw replacements")
     s.add_argument("--samples-csv", metavar="CSV", help="write every Monte Carlo sample (inputs and outputs) to CSV")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_analyze)
@@ -381,8 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--samples", type=int)
     s.add_argument("--seed", type=int)
     s.add_argument("--idempotency-key", help="retry-safe key (default: a fresh one)")
-    s.add_argument("--wait", action="store_true", help="wait for the run and print it")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--invalid-samples", choices=("reject", "resample"))
+    s.add_argument("--wait", action="store_true", help="wait for the run and print a summary")
+    s.add_argument("--json", action="store_true", help="print the whole run document as JSON")
     _add_remote(s)
     s.set_defaults(func=_cmd_submit)
 
@@ -398,6 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_runs_list)
     s = rs.add_parser("show")
     s.add_argument("id")
+    s.add_argument("--json", action="store_true", help="print the whole run document as JSON")
     _add_remote(s)
     s.set_defaults(func=_cmd_runs_show)
 

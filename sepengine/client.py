@@ -3,7 +3,13 @@
     from sepengine.client import Client
     with Client("http://127.0.0.1:8000") as c:
         run = c.submit(case=my_case, analysis={"method": "fosm"}, wait=True)
-        print(run["result"]["statistics"]["relative_velocity_m_s"])
+        print(run["result"]["statistics"]["relative_velocity_m_s"])   # the JSON, by key
+        rep = report(run)                                               # the same, typed
+        print(rep.statistics["relative_velocity_m_s"].upper, rep.statistics["relative_velocity_m_s"].fosm_reliable)
+
+Runs are returned as ``RunResource`` (a TypedDict of the API's ``RunOut``: item access, typed for
+a type checker); ``report(run)`` / ``Client.get_report(id)`` give the result as the typed
+``sepengine.report`` model (``NominalReport``, ``FosmReport`` or ``MonteCarloReport``).
 
 Errors: :class:`ApiError` carries the server's RFC 9457 problem (status, title, detail, the field
 errors); :class:`Unreachable` means no server answered.  ``submit(..., wait=True)`` polls with
@@ -16,13 +22,51 @@ import sys
 import time
 import uuid
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, TypedDict, cast
 
 import httpx
 
 from .case import SeparationCase
+from .report import FosmReport, MonteCarloReport, NominalReport, parse_report
 
 TERMINAL = frozenset({"succeeded", "failed", "cancelled"})
+
+
+class RunError(TypedDict):
+    code: str
+    message: str
+
+
+class RunResource(TypedDict, total=False):
+    """A run as the API returns it (``RunOut`` in openapi/openapi.json); ``result`` is the
+    document ``report.AnalysisReport`` describes (``report(run)`` parses it)."""
+
+    id: str
+    case_id: str
+    method: str
+    status: str
+    progress: float
+    attempts: int
+    cancel_requested: bool
+    created_at: str
+    started_at: str | None
+    finished_at: str | None
+    max_body_rate_deg_s: float | None
+    relative_velocity_m_s: float | None
+    relative_distance_m: float | None
+    gap_m: float | None
+    analysis: dict[str, Any]
+    error: RunError | None
+    result: dict[str, Any] | None
+
+
+Report = NominalReport | FosmReport | MonteCarloReport
+
+
+def report(run: RunResource | dict[str, Any]) -> Report | None:
+    """The run's result as the typed report, None while the run has none."""
+    result = run.get("result")
+    return parse_report(result) if result else None
 
 
 class ApiError(Exception):
@@ -104,7 +148,7 @@ class Client:
     # --- runs
     def submit(self, *, case: SeparationCase | dict[str, Any] | None = None, case_id: str | None = None,
                analysis: dict[str, Any] | None = None, idempotency_key: str | None = None, wait: bool = False,
-               timeout_s: float = 3600.0, progress: bool | Callable[[dict[str, Any]], None] = False) -> dict[str, Any]:
+               timeout_s: float = 3600.0, progress: bool | Callable[[dict[str, Any]], None] = False) -> RunResource:
         """Submit a run of a stored (``case_id``) or inline (``case``) case.
 
         An idempotency key is always sent (a fresh one unless given), so a retried submission
@@ -115,14 +159,18 @@ class Client:
         if case_id is not None:
             body["case_id"] = case_id
         key = idempotency_key or uuid.uuid4().hex
-        run = self._request("POST", "/v1/runs", json=body, headers={"Idempotency-Key": key}).json()
+        run: RunResource = self._request("POST", "/v1/runs", json=body, headers={"Idempotency-Key": key}).json()
         return self.wait(run["id"], timeout_s=timeout_s, progress=progress) if wait else run
 
-    def get_run(self, run_id: str) -> dict[str, Any]:
+    def get_run(self, run_id: str) -> RunResource:
         return self._request("GET", f"/v1/runs/{run_id}").json()
 
+    def get_report(self, run_id: str) -> Report | None:
+        """The run's result, typed (``report``); None while it has none."""
+        return report(self.get_run(run_id))
+
     def wait(self, run_id: str, *, timeout_s: float = 3600.0,
-             progress: bool | Callable[[dict[str, Any]], None] = False) -> dict[str, Any]:
+             progress: bool | Callable[[dict[str, Any]], None] = False) -> RunResource:
         """Poll until the run is terminal (backoff 0.1 s doubling to 2 s)."""
         draw = _terminal_bar if progress is True else (progress or None)
         deadline = time.monotonic() + timeout_s
@@ -130,7 +178,7 @@ class Client:
         while True:
             run = self.get_run(run_id)
             if draw:
-                draw(run)
+                draw(cast(dict[str, Any], run))
             if run["status"] in TERMINAL:
                 if progress is True:
                     _terminal_bar(None)
@@ -155,7 +203,7 @@ class Client:
             if not cursor:
                 return
 
-    def cancel(self, run_id: str) -> dict[str, Any]:
+    def cancel(self, run_id: str) -> RunResource:
         return self._request("POST", f"/v1/runs/{run_id}/cancel").json()
 
     def timeseries(self, run_id: str, fmt: str = "json") -> dict[str, list[float]] | str:

@@ -227,18 +227,17 @@ def norm_of_gaussian(mu: np.ndarray, cov: np.ndarray, draws: int = NORM_DRAWS,
                      seed: int = NORM_SEED) -> dict[str, float]:
     """Mean, std and the TAIL_P / 1 - TAIL_P points of |X| for X ~ N(mu, cov), by ``draws``
     samples of the Gaussian from a fixed seed (a singular ``cov`` is allowed: X = mu + V sqrt(lambda) z
-    from its eigen-decomposition, negative round-off eigenvalues set to 0).  The second moment is
-    exact (E|X|^2 = |mu|^2 + tr cov), so std = sqrt(E|X|^2 - mean^2) carries only the mean's noise."""
+    from its eigen-decomposition, negative round-off eigenvalues set to 0).  The std is the
+    samples' (not sqrt(|mu|^2 + tr cov - mean^2), exact in the second moment but a difference of
+    near-equal numbers when the norm is far from zero)."""
     mu = np.asarray(mu, dtype=float)
     cov = np.asarray(cov, dtype=float)
     lam, vec = np.linalg.eigh(0.5 * (cov + cov.T))
     a = vec * np.sqrt(np.clip(lam, 0.0, None))
     z = np.random.default_rng(np.random.SeedSequence(seed)).standard_normal((draws, mu.shape[0]))
     r = np.linalg.norm(mu + z @ a.T, axis=1)
-    mean = float(np.mean(r))
-    m2 = float(mu @ mu + np.trace(cov))
     lo, hi = np.quantile(r, [TAIL_P, 1.0 - TAIL_P])
-    return {"mean": mean, "std": math.sqrt(max(m2 - mean * mean, 0.0)), "lower": float(lo), "upper": float(hi)}
+    return {"mean": float(np.mean(r)), "std": float(np.std(r, ddof=1)), "lower": float(lo), "upper": float(hi)}
 
 
 def _second_order_spread(r: Fosm, rows: np.ndarray | list[int], weights: np.ndarray, variance: np.ndarray) -> float:

@@ -161,3 +161,17 @@ def test_samples_csv_holds_the_samples_the_statistics_came_from(case_file: Path,
     d = [float(r["relative_distance_m"]) for r in rows if r["status"] == "ok"]
     assert math.fsum(d) / len(d) == pytest.approx(stats["mean"], rel=1e-12)
     assert _cli("analyze", str(case_file), "--method", "fosm", "--samples-csv", str(path)).returncode == 2
+
+
+def test_analyze_prints_a_summary_without_json(case_file: Path) -> None:
+    out = _cli("analyze", str(case_file), "--method", "montecarlo", "--samples", "3000", "--seed", "2",
+               "--invalid-samples", "resample")
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert len(lines) < 30
+    assert lines[1].startswith("samples 3000 (random, seed 2): 3000 valid,") and "policy resample" in lines[1]
+    assert "truncated to physical bodies" in out.stdout
+    fosm = _cli("analyze", str(case_file), "--method", "fosm")
+    rows = {line.split()[0]: line for line in fosm.stdout.splitlines()[2:] if line.startswith("  ")}
+    assert "norm of Gaussian components" in rows["body_rate_deg_s.spent"] and "deg/s" in rows["body_rate_deg_s.spent"]
+    assert "E +- 3 sigma" in rows["gap_m"]

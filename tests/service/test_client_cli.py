@@ -77,7 +77,7 @@ def test_cli_pipeline_commands_and_exit_codes(server: str, tmp_path: Path) -> No
         assert c.get_case(case_id)["case"]["name"] == "a"
     ids = []
     for f in (a, b):
-        out = _cli("submit", str(f), "--wait", server=server)
+        out = _cli("submit", str(f), "--wait", "--json", server=server)
         assert out.returncode == 0, out.stderr
         ids.append(json.loads(out.stdout)["id"])
     cmp = _cli("compare", *ids, server=server)
@@ -85,8 +85,11 @@ def test_cli_pipeline_commands_and_exit_codes(server: str, tmp_path: Path) -> No
     assert "bodies.spent.mass_kg.nominal" in cmp.stdout and "metrics.relative_velocity_m_s" in cmp.stdout
     listed = _cli("runs", "list", "--json", server=server)
     assert listed.returncode == 0 and set(ids) <= {r["id"] for r in json.loads(listed.stdout)["items"]}
-    shown = _cli("runs", "show", ids[0], server=server)
+    shown = _cli("runs", "show", ids[0], "--json", server=server)
     assert shown.returncode == 0 and json.loads(shown.stdout)["status"] == "succeeded"
+    summary = _cli("runs", "show", ids[0], server=server)  # people get a summary, not the document
+    assert summary.returncode == 0 and summary.stdout.startswith(f"run {ids[0]}   succeeded   method nominal")
+    assert "relative_velocity_m_s" in summary.stdout and f"{server}/v1/runs/{ids[0]}/report" in summary.stdout
     assert _cli("runs", "show", "no-such-run", server=server).returncode == 2
     bad = tmp_path / "bad.json"
     doc = _fast_case()
@@ -94,3 +97,26 @@ def test_cli_pipeline_commands_and_exit_codes(server: str, tmp_path: Path) -> No
     bad.write_text(json.dumps(doc))
     assert _cli("submit", str(bad), server=server).returncode == 2
     assert _cli("runs", "list", server=f"http://127.0.0.1:{free_port()}").returncode == 4
+
+
+def test_submit_wait_prints_a_short_summary_with_bands_flags_and_rejected(server: str, tmp_path: Path) -> None:
+    f = tmp_path / "mc.json"
+    f.write_text(json.dumps(_fast_case("mc")))
+    out = _cli("submit", str(f), "--method", "montecarlo", "--samples", "3000", "--seed", "5", "--wait",
+               server=server)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert len(lines) < 30, out.stdout  # the whole document is thousands of lines: --json
+    assert lines[0].split()[2:4] == ["succeeded", "method"] or "succeeded" in lines[0]
+    assert any(line.startswith("samples 3000") and "rejected" in line for line in lines)
+    assert "truncated to physical bodies" in out.stdout
+    row = next(line for line in lines if line.strip().startswith("body_rate_deg_s.spent"))
+    assert "deg/s" in row and "quantiles" in row
+    assert "FOSM flags" in out.stdout and "/v1/runs/" in lines[-1]
+    run_id = lines[0].split()[1]
+    fosm = _cli("submit", str(f), "--method", "fosm", "--wait", server=server)
+    assert fosm.returncode == 0 and "norm of Gaussian components" in fosm.stdout, fosm.stdout
+    with Client(server) as c:
+        doc = c.get_run(run_id)
+    full = _cli("runs", "show", run_id, "--json", server=server)
+    assert json.loads(full.stdout) == doc
