@@ -102,6 +102,14 @@ class StatRow:
     fosm_lower: float | None = None  # Monte Carlo runs: the FOSM band beside the MC one
     fosm_upper: float | None = None
     flag: bool | None = None  # statistics.compare's flag: the FOSM band end is materially off
+    band_method: str | None = None  # how the row's band was computed (FOSM rows)
+    fosm_reliable: bool | None = None  # the FOSM row's own verdict (``fosm.reliability``)
+    fosm_caveat: str | None = None
+
+    @property
+    def band_label(self) -> str:
+        return {"norm_of_gaussian_components": "norm of Gaussian components",
+                "mean_pm_3sigma": "E \u00b1 3\u03c3"}.get(self.band_method or "", "")
 
 
 @dataclass
@@ -111,6 +119,7 @@ class Verdict:
     limit: float
     value: float | None
     passed: bool | None  # None: the run has no such value (e.g. no critical pairs)
+    caveat: str | None = None  # the FOSM band the value came from is flagged unreliable
 
     @property
     def word(self) -> str:
@@ -135,6 +144,7 @@ class RunView:
     statistics: list[StatRow] = field(default_factory=list)
     sensitivity: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     parameters: list[dict[str, Any]] = field(default_factory=list)
+    rejected: dict[str, Any] | None = None  # Monte Carlo: the draws rejected (``UiService.rejected``)
 
     @property
     def title(self) -> str:
@@ -258,6 +268,7 @@ class UiService:
             view.parameters = case_parameters(case.case, dispersed_only=True)
         else:
             view.statistics = self.stat_rows(res)
+            view.rejected = self.rejected(res)
             view.sensitivity = {o: rows for o, rows in (res.get("sensitivity") or {}).items()
                                 if o in plots.MAIN_OUTPUTS}
             view.parameters = res.get("parameters") or case_parameters(case.case, dispersed_only=True)
@@ -265,10 +276,12 @@ class UiService:
 
     @staticmethod
     def stat_rows(res: dict[str, Any]) -> list[StatRow]:
-        """One row per output of a FOSM/MC result, the main outputs first."""
+        """One row per output of a FOSM/MC result, the main outputs first, with the FOSM row's
+        band method and reliability flag (a Monte Carlo run: those of its FOSM beside it)."""
         stats = res.get("statistics") or {}
         nominal = res.get("nominal") or {}
-        fosm = (res.get("fosm") or {}).get("statistics") or {}
+        mc = res.get("method") == "montecarlo"
+        fosm = (res.get("fosm") or {}).get("statistics") or {} if mc else stats
         comparison = res.get("comparison") or {}
         order = [o for o in plots.MAIN_OUTPUTS if o in stats] + [o for o in stats if o not in plots.MAIN_OUTPUTS]
         rows = []
@@ -276,9 +289,23 @@ class UiService:
             s = stats[o]
             f = fosm.get(o) or {}
             rows.append(StatRow(output=o, nominal=nominal.get(o), mean=s.get("mean"), std=s.get("std"),
-                                lower=s.get("lower"), upper=s.get("upper"), fosm_lower=f.get("lower"),
-                                fosm_upper=f.get("upper"), flag=(comparison.get(o) or {}).get("flag")))
+                                lower=s.get("lower"), upper=s.get("upper"),
+                                fosm_lower=f.get("lower") if mc else None, fosm_upper=f.get("upper") if mc else None,
+                                flag=(comparison.get(o) or {}).get("flag"), band_method=f.get("band_method"),
+                                fosm_reliable=f.get("fosm_reliable"), fosm_caveat=f.get("fosm_caveat")))
         return rows
+
+    @staticmethod
+    def rejected(res: dict[str, Any]) -> dict[str, Any] | None:
+        """A Monte Carlo result's rejected draws (``rejected``; rebuilt from ``invalid_samples`` for
+        a result stored before that block existed); None for other methods."""
+        if res.get("method") != "montecarlo":
+            return None
+        if res.get("rejected"):
+            return dict(res["rejected"])
+        count, draws = int(res.get("invalid_samples") or 0), int(res.get("samples") or 0)
+        return {"count": count, "draws": draws, "fraction": count / draws if draws else 0.0,
+                "reasons": res.get("invalid_reasons") or {}, "policy": "reject", "truncated": True}
 
     def compare_view(self, run_ids: Sequence[str]) -> tuple[Comparison, list[RunOut]]:
         """The API's own comparison (``RunService.compare``) plus the runs, for the compare page."""
@@ -307,6 +334,12 @@ class UiService:
                      if k.startswith("clearance.") and k.endswith(".min_m")]
             vel = _number((st.get("relative_velocity_m_s") or {}).get("lower"))
             where = {"max": "upper band end", "min": "lower band end", "clear": "lower band end"}
+        # a verdict read off a FOSM band that FOSM flags carries the flag (Monte Carlo bands do not)
+        flagged = {k: s.get("fosm_caveat") or "FOSM band flagged" for k, s in (res.get("statistics") or {}).items()
+                   if run.method == "fosm" and s.get("fosm_reliable") is False}
+        used = {"max_body_rate_deg_s": [f"body_rate_deg_s.{b}" for b in ("ongoing", "spent")],
+                "min_clearance_m": [k for k in flagged if k.startswith("clearance.") and k.endswith(".min_m")],
+                "min_relative_velocity_m_s": ["relative_velocity_m_s"]}
 
         def worst(values: list[float | None], fn: Callable[[list[float]], float]) -> float | None:
             ok = [v for v in values if v is not None]
@@ -324,7 +357,9 @@ class UiService:
             if limit is None:
                 continue
             passed = None if value is None else (value <= limit if is_max else value >= limit)
-            out.append(Verdict(name=name, quantity=quantity, limit=limit, value=value, passed=passed))
+            caveats = [f"{k}: {flagged[k]}" for k in used[name] if k in flagged]
+            out.append(Verdict(name=name, quantity=quantity, limit=limit, value=value, passed=passed,
+                               caveat="FOSM not reliable here (" + "; ".join(caveats) + ")" if caveats else None))
         return out
 
 

@@ -223,27 +223,50 @@ def sensitivity(terms: np.ndarray, variance: float, params: Sequence[Parameter])
 # ----------------------------------------------------------------------------- norm bands
 
 
+def _cholesky(cov: np.ndarray) -> list[list[float]]:
+    """Lower-triangular L with L L^T = cov for a small positive semi-definite matrix, in plain
+    floats: unique (unlike an eigen-decomposition, whose vector signs may differ between LAPACK
+    builds and thread counts) and free of BLAS, so every process draws the same norm samples.  A
+    pivot at round-off level (a singular covariance) gives a zero column."""
+    c = cov.shape[0]
+    lo = [[0.0] * c for _ in range(c)]
+    scale = max(max(float(cov[i, i]) for i in range(c)), 0.0)
+    for j in range(c):
+        d = float(cov[j, j]) - sum(lo[j][k] ** 2 for k in range(j))
+        lo[j][j] = math.sqrt(d) if d > 1e-14 * scale else 0.0
+        for i in range(j + 1, c):
+            if lo[j][j] > 0.0:
+                lo[i][j] = (float(cov[i, j]) - sum(lo[i][k] * lo[j][k] for k in range(j))) / lo[j][j]
+    return lo
+
+
 def norm_of_gaussian(mu: np.ndarray, cov: np.ndarray, draws: int = NORM_DRAWS,
                      seed: int = NORM_SEED) -> dict[str, float]:
-    """Mean, std and the TAIL_P / 1 - TAIL_P points of |X| for X ~ N(mu, cov), by ``draws``
-    samples of the Gaussian from a fixed seed (a singular ``cov`` is allowed: X = mu + V sqrt(lambda) z
-    from its eigen-decomposition, negative round-off eigenvalues set to 0).  The std is the
-    samples' (not sqrt(|mu|^2 + tr cov - mean^2), exact in the second moment but a difference of
-    near-equal numbers when the norm is far from zero)."""
+    """Mean, std and the TAIL_P / 1 - TAIL_P points of |X| for X ~ N(mu, cov), from ``draws``
+    samples X = mu + L z of the Gaussian with a fixed seed (``_cholesky``; a singular ``cov`` is
+    allowed).  Element-wise arithmetic only, so the band is bit-identical in every process."""
     mu = np.asarray(mu, dtype=float)
     cov = np.asarray(cov, dtype=float)
-    lam, vec = np.linalg.eigh(0.5 * (cov + cov.T))
-    a = vec * np.sqrt(np.clip(lam, 0.0, None))
-    z = np.random.default_rng(np.random.SeedSequence(seed)).standard_normal((draws, mu.shape[0]))
-    r = np.linalg.norm(mu + z @ a.T, axis=1)
-    lo, hi = np.quantile(r, [TAIL_P, 1.0 - TAIL_P])
-    return {"mean": float(np.mean(r)), "std": float(np.std(r, ddof=1)), "lower": float(lo), "upper": float(hi)}
+    lo = _cholesky(0.5 * (cov + cov.T))
+    z = np.random.default_rng(np.random.SeedSequence(seed)).standard_normal((mu.shape[0], draws))
+    r2 = np.zeros(draws)
+    for i in range(mu.shape[0]):
+        x = np.full(draws, float(mu[i]))
+        for j in range(i + 1):
+            if lo[i][j] != 0.0:
+                x += lo[i][j] * z[j]
+        r2 += x * x
+    r = np.sqrt(r2)
+    q_lo, q_hi = np.quantile(r, [TAIL_P, 1.0 - TAIL_P])
+    return {"mean": float(np.mean(r)), "std": float(np.std(r, ddof=1)), "lower": float(q_lo), "upper": float(q_hi)}
 
 
 def _second_order_spread(r: Fosm, rows: np.ndarray | list[int], weights: np.ndarray, variance: np.ndarray) -> float:
     """Std of the diagonal second-order terms 1/2 d2Psi/dx_i2 (x_i - x_i*)^2 summed over ``rows``
     with ``weights`` (+1 / -1): sqrt(sum_i 1/2 (sum_r w_r d2_ri Var_i)^2)."""
-    d2 = np.tensordot(weights, r.second[rows], axes=1) if len(rows) else np.zeros_like(variance)
+    d2 = np.zeros_like(variance)
+    for w, row in zip(weights, rows):
+        d2 = d2 + float(w) * r.second[row]
     return float(np.sqrt(0.5 * np.sum((d2 * variance) ** 2)))
 
 
@@ -253,7 +276,8 @@ def component_gaussian(r: Fosm, idx: dict[str, int], comps: list[tuple[str, str 
     mu = eq (21) means, Sigma = sum_p Var(x_p) d_i d_j (eq 22 with its cross terms)."""
     d = np.stack([r.derivative[idx[p]] - (r.derivative[idx[m]] if m else 0.0) for p, m in comps])  # (c, n)
     mu = np.array([r.mean[idx[p]] - (r.mean[idx[m]] if m else 0.0) for p, m in comps])
-    cov = (d * variance) @ d.T
+    # element-wise sums rather than a BLAS product: the same bits in every process
+    cov = np.array([[float(np.sum(d[i] * variance * d[j])) for j in range(d.shape[0])] for i in range(d.shape[0])])
     second = 0.0
     for p, m in comps:
         rows = [idx[p]] + ([idx[m]] if m else [])
