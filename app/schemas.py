@@ -99,7 +99,7 @@ class RunSummary(_Out):
 
 
 class RunOut(RunSummary):
-    analysis: AnalysisSpec = Field(description="the analysis as run (a Monte Carlo seed is chosen when omitted)")
+    analysis: RunAnalysis = Field(description="the analysis as run (a Monte Carlo seed is chosen when omitted)")
     error: RunError | None = Field(description="why the run failed (status failed)")
     result: ReportDocument | None = Field(
         description="the engine's result (``sepengine.report``; by ``method``: metrics, final_state, release_state, "

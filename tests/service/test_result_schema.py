@@ -26,6 +26,7 @@ def test_openapi_describes_the_result_and_the_servers_sample_limit() -> None:
     assert {"count", "fraction", "reasons", "policy"} <= set(schemas["RejectedSamples"]["properties"])
     samples = schemas["RunAnalysis"]["properties"]["samples"]
     assert samples["maximum"] == Settings.model_fields["max_samples"].default == 1_000_000
+    assert "AnalysisSpec" not in schemas  # no schema advertises the engine's own 10^7 bound
     assert set(schemas["RunAnalysis"]["properties"]["invalid_samples"]["enum"]) == {"reject", "resample"}
 
 
