@@ -311,16 +311,21 @@ def reliability(f: EngineFosm) -> dict[str, dict[str, Any]]:
             row["band_method"] = BAND_DIRECT
             second = _second_order_spread(r, [k], np.array([1.0]), variance)
             spread = float(r.std[k])
-        ratio = second / spread if spread > 1e-12 * max(abs(float(r.nominal[k])), 1.0) else 0.0
+        eps = 1e-12 * max(abs(float(r.nominal[k])), 1.0)
+        # no first-order spread: a constant output (ratio 0) or a purely quadratic one (infinite)
+        ratio = second / spread if spread > eps else (math.inf if second > eps else 0.0)
         row["second_order_ratio"] = _f(ratio)
         caveats = []
         if not f.ok:
             caveats.append("not every one of the 2n+1 FOSM cases could be integrated")
-        if math.isfinite(ratio) and ratio > SECOND_ORDER_MAX:
-            caveats.append(f"second-order terms are {100 * ratio:.0f} % of the first-order spread (limit "
-                           f"{100 * SECOND_ORDER_MAX:.0f} %): the output is not linear over +-1 sigma")
+        if ratio > SECOND_ORDER_MAX:
+            size = f"{100 * ratio:.0f} % of the first-order spread" if math.isfinite(ratio) else "all of the spread"
+            caveats.append(f"second-order terms are {size} (limit {100 * SECOND_ORDER_MAX:.0f} %): the output is "
+                           "not linear over +-1 sigma")
         lo, hi, nom = row.get("lower"), row.get("upper"), row["nominal"]
-        if lo is not None and hi is not None and nom is not None and not (lo <= nom <= hi):
+        # round-off slack: an undispersed output's band is its nominal up to the eq (21) shift
+        slack = 1e-12 * max(abs(nom), 1.0) if nom is not None else 0.0
+        if lo is not None and hi is not None and nom is not None and not (lo - slack <= nom <= hi + slack):
             caveats.append("the band excludes the nominal value")
         row["fosm_reliable"] = not caveats
         row["fosm_caveat"] = "; ".join(caveats) or None

@@ -104,9 +104,14 @@ def test_flags_follow_the_second_order_ratio() -> None:
         lin = 3 * x[:, 0] - x[:, 1]
         mild = lin + 0.05 * (x[:, 0] - 1.0) ** 2  # second order 0.0005 vs first order ~0.36
         strong = (x[:, 0] - 1.0) ** 2 + 0.001 * x[:, 1]  # second order dominates
-        return np.stack([lin, mild, strong], axis=1)
+        pure = (x[:, 1] - 2.0) ** 2  # no first-order spread at all
+        const = 0.0 * x[:, 0] + 4.0
+        return np.stack([lin, mild, strong, pure, const], axis=1)
 
-    rows = F.reliability(_synthetic(fn, x0, sigma, ["lin", "mild", "strong"]))
+    rows = F.reliability(_synthetic(fn, x0, sigma, ["lin", "mild", "strong", "pure", "const"]))
+    assert rows["pure"]["fosm_reliable"] is False and rows["pure"]["second_order_ratio"] is None
+    assert "all of the spread" in rows["pure"]["fosm_caveat"]
+    assert rows["const"]["fosm_reliable"] is True and rows["const"]["second_order_ratio"] == 0.0
     assert rows["lin"]["fosm_reliable"] and rows["lin"]["second_order_ratio"] == pytest.approx(0.0, abs=1e-6)
     assert rows["mild"]["fosm_reliable"]
     assert rows["strong"]["fosm_reliable"] is False
