@@ -69,3 +69,12 @@ def test_analysis_spec_offers_the_policy(paper_case) -> None:
     assert r["valid_samples"] == 2000 and r["rejected"]["policy"] == "resample"
     with pytest.raises(ValueError):
         AnalysisSpec(method="montecarlo", invalid_samples="clip")  # type: ignore[arg-type]
+
+
+def test_sample_export_regenerates_the_resampled_draws(plans) -> None:
+    plan = plans["resample"]
+    values, _, _ = S.block_sample(plan, 1)
+    cols = S.sample_table(plan, 1024 + 10, 50, outputs_=("relative_velocity_m_s",))
+    assert cols["sample"] == list(range(1034, 1084)) and all(cols["valid"])
+    for j, p in enumerate(plan.params):
+        assert cols[p.path] == [float(v) for v in values[10:60, j]]
