@@ -28,7 +28,7 @@ def test_montecarlo_page_and_report_state_the_rejected_samples(client: TestClien
 
 def test_fosm_page_shows_the_band_method_and_the_flag_column(client: TestClient, seeded: Seeded) -> None:
     html = client.get(f"/ui/runs/{seeded.fosm}").text
-    row = re.search(r"<tr[^>]*><td><code>body_rate_deg_s\.spent</code>.*?</tr>", html, re.DOTALL)
+    row = re.search(r'<tr[^>]*><td>[^<]*<code class="key">body_rate_deg_s\.spent</code>.*?</tr>', html, re.DOTALL)
     assert row and "norm of Gaussian components" in row.group(0)
     assert "rejected-samples" not in html  # FOSM draws no samples
 
@@ -38,9 +38,9 @@ def test_a_flagged_row_is_tinted_and_says_why() -> None:
             StatRow("clearance.a.min_m", 0.1, 0.1, 0.0, 0.1, 0.1, band_method="mean_pm_3sigma",
                     fosm_reliable=False, fosm_caveat="second-order terms are 40 % of the first-order spread")]
     html = env.get_template("_macros.html").module.statistics_table(rows, "fosm")  # type: ignore[attr-defined]
-    flagged = re.search(r'<tr class="flag"><td><code>clearance\.a\.min_m</code>.*?</tr>', str(html), re.DOTALL)
+    flagged = re.search(r'<tr class="flag"><td>[^<]*<code class="key">clearance\.a\.min_m</code>.*?</tr>', str(html), re.DOTALL)
     assert flagged and "second-order terms are 40 %" in flagged.group(0) and "<strong>no</strong>" in flagged.group(0)
-    assert '<tr><td><code>gap_m</code>' in str(html)
+    assert re.search(r'<tr><td>[^<]*<code class="key">gap_m</code>', str(html))
 
 
 def _run(method: str, stats: dict[str, Any]) -> Any:
