@@ -19,9 +19,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sepengine import lanes
 from sepengine.batch import pack
 from sepengine.examples import jeyakumar2006
+from sepengine.kernel import lanes
 
 
 def outputs(n: int, ns: int, npt: int) -> tuple[np.ndarray, ...]:

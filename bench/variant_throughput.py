@@ -1,5 +1,5 @@
 """Cases per CPU-second of ``simulate`` for one copy of the package (the per-optimisation table of
-docs/performance.md).  Make a copy of ``sepengine/`` with the ``separation.py`` of interest, then
+docs/performance.md).  Make a copy of ``sepengine/`` with the kernel (``kernel/``, ``separation.py``) of interest, then
 
     NUMBA_NUM_THREADS=1 .venv/bin/python bench/variant_throughput.py /path/to/copy
 

@@ -1,4 +1,4 @@
-"""The lane kernel (sepengine/lanes.py) against the scalar kernel, and its sin/cos against libm.
+"""The lane kernel (sepengine/kernel/lanes.py) against the scalar kernel, and its sin/cos against libm.
 
 The two kernels evaluate the same expressions in the same order; the lane kernel differs by its
 own sin/cos (a polynomial within an ulp or two of libm's) and by one reciprocal in place of three
@@ -17,7 +17,7 @@ from sepengine import dispersion
 from sepengine import layout as L
 from sepengine.batch import pack, parameters
 from sepengine.examples import jeyakumar2006
-from sepengine.lanes import LANES, sincos
+from sepengine.kernel.lanes import LANES, sincos
 from sepengine.separation import simulate
 
 RTOL = 1e-12
@@ -165,22 +165,22 @@ def test_scalar_functions_the_lane_kernel_calls_keep_their_own_float_semantics()
     keeps one overload per signature for every caller: a scalar-kernel function first compiled
     from a lane-kernel function with other float flags would carry them into the scalar kernel,
     depending on which kernel a process ran first (seen while the lane kernel allowed
-    contraction).  Every compiled function the lane kernel takes from separation.py therefore sets
-    fastmath itself."""
+    contraction).  Every compiled function the lane kernel takes from the shared set-up
+    (kernel/packing.py) therefore sets fastmath itself."""
     from numba.core.registry import CPUDispatcher
 
-    from sepengine import lanes, separation
+    from sepengine.kernel import lanes, packing
 
     shared = [name for name, obj in vars(lanes).items()
-              if isinstance(obj, CPUDispatcher) and getattr(separation, name, None) is obj]
+              if isinstance(obj, CPUDispatcher) and getattr(packing, name, None) is obj]
     assert "_case_constants" in shared
     for name in shared:
-        opts = getattr(separation, name).targetoptions
+        opts = getattr(packing, name).targetoptions
         assert opts.get("inline") == "always" or "fastmath" in opts, name
 
 
 def test_one_group_on_the_calling_thread_equals_it_on_the_threads():
-    from sepengine import lanes
+    from sepengine.kernel import lanes
 
     a = _dispersed(LANES)
     outs = []

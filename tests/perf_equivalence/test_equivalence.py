@@ -168,7 +168,7 @@ def test_stage_trig_by_addition_formulas():
     both sides of its series/libm switch."""
     import math
 
-    from sepengine import separation as S
+    from sepengine.kernel import scalar as S
 
     rng = np.random.default_rng(2)
     worst = 0.0

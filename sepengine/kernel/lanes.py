@@ -1,6 +1,6 @@
 """The paper spring model's separation kernel, sixteen cases in lock-step ("lanes") in SIMD code.
 
-Same physics, same step sequence and same outputs as ``separation._run_case`` for a case with
+Same physics, same step sequence and same outputs as ``scalar_run._run_case`` for a case with
 the paper's prescribed spring force (eqs 14-15): gravity with J2-J4 (eqs 7-8, 11-12) and its
 gradient moment (eq 13), each body by eqs (4)-(6), classical RK4 (``integrator.RK4``) on a step
 that is a fraction of the spring quarter period t_q, stopping exactly at t_q and coasting for the
@@ -20,9 +20,10 @@ that the gravity-gradient unit vector takes one reciprocal instead of three divi
 trig these are rounding-level differences, and the two kernels agree to ~1e-14 of each output's
 scale (tests/engine/test_lanes.py requires 1e-12; docs/performance.md has the figures).
 
-What stays on the scalar kernel (``separation.simulate`` dispatches): the contact model (its
-springs couple the bodies and its events are located per case) and any call that asks for time
-histories.
+What stays on the scalar kernel (``separation.simulate`` dispatches, by ``runs_on_lanes``): the
+contact model (its springs couple the bodies and its events are located per case) and any call
+that asks for time histories.  The spring force is ``_springs`` (one function per model, below
+``# spring models``); the per-case set-up is ``packing._case_constants``, the scalar kernel's own.
 """
 
 from __future__ import annotations
@@ -32,10 +33,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from . import layout as L
-from .gravity import _acceleration
-from .integrator import RK4
-from .separation import (
+from .. import layout as L
+from ..gravity import _acceleration
+from ..integrator import RK4
+from .packing import (
     _AT_CB,
     _CX_ARMS,
     _CX_FCOEF,
@@ -72,8 +73,19 @@ LANES = 16
 #: faster) the kernel freshly compiled in a process and the same kernel loaded from numba's
 #: on-disk cache gave results differing in the last bit (measured: 9e-19 on the final states), so
 #: a worker's result depended on whether it had compiled the kernel itself.  Set explicitly so
-#: that callees compiled from here inherit it (see separation._case_constants).
+#: that callees compiled from here inherit it (see packing._case_constants).
 _FM = False
+
+#: The spring models this kernel runs (layout.SPRING_MODEL_*); the others run on the scalar kernel.
+LANE_SPRING_MODELS = (L.SPRING_MODEL_PAPER,)
+
+
+def runs_on_lanes(model_codes: np.ndarray) -> np.ndarray:
+    """Which cases, by their spring-model code (params[:, layout.SPRING_MODEL]), this kernel can
+    run: the one test of it (``separation`` dispatches with it, ``_springs`` trusts it)."""
+    # a code rounds to the nearest model as the kernels read it (scalar._springs_w: paper below 0.5)
+    return np.isin(np.floor(np.asarray(model_codes, dtype=np.float64) + 0.5), LANE_SPRING_MODELS)
+
 
 _B0, _B1, _B2, _B3 = (float(b) for b in RK4.b)
 assert np.array_equal(RK4.c, np.array([0, 0.5, 0.5, 1.0])), "the unrolled step below is the classical RK4 tableau"
@@ -160,10 +172,11 @@ def _t_cbi_to_body(a0: float, a1: float, a2: float, a3: float, a4: float, a5: fl
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
-def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int, c: float) -> None:
-    """d/dt of body b's 12 states of lane l into K (separation._rhs_w for the paper model, whose
-    bodies are uncoupled): attitude (eq 10), gravity and its moment (eqs 7-8, 11-13), the
-    prescribed spring force c = cos(w t) or 0 (eqs 14-15), then eqs (4)-(6)."""
+def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int, sfx: float, sfy: float,
+          sfz: float, smx: float, smy: float, smz: float) -> None:
+    """d/dt of body b's 12 states of lane l into K (scalar._rhs_w for one body): attitude (eq 10),
+    gravity and its moment (eqs 7-8, 11-13), plus the spring force (sfx, sfy, sfz) and moment
+    (smx, smy, smz) on it in its own axes (``_springs``), then eqs (4)-(6)."""
     o = 12 * b
     sp, cp = _sincos(Y[(o + L.PSI) * LANES + l])
     st, ct = _sincos(Y[(o + L.THETA) * LANES + l])
@@ -182,7 +195,7 @@ def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int,
     g21 = _rot(a6, a7, a8, C, el + 1, el + 4, el + 7, l)
     g22 = _rot(a6, a7, a8, C, el + 2, el + 5, el + 8, l)
 
-    # gravity (separation._gravity_w); switched by a 0/1 factor so that the loop has no branch
+    # gravity (scalar._gravity_w); switched by a 0/1 factor so that the loop has no branch
     s = _CX_SC
     x, yy, z = Y[(o + L.X) * LANES + l], Y[(o + L.Y) * LANES + l], Y[(o + L.Z) * LANES + l]
     px = C[(s + _SC_R) * LANES + l] + C[(s + _SC_V) * LANES + l] * t
@@ -211,13 +224,15 @@ def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int,
     kk = 3.0 * mu / (rn * rn * rn) * (grav * C[(s + _SC_GMOM) * LANES + l])
     mx, my, mz = kk * (uy * iz - uz * iy), kk * (uz * ix - ux * iz), kk * (ux * iy - uy * ix)
 
-    # eqs (14)-(15): the prescribed spring force along the body z axis and its moment
-    fz += C[(_CX_FCOEF + b) * LANES + l] * c
-    mx += C[(_CX_MCOEF + 3 * b + 0) * LANES + l] * c
-    my += C[(_CX_MCOEF + 3 * b + 1) * LANES + l] * c
-    mz += C[(_CX_MCOEF + 3 * b + 2) * LANES + l] * c
+    # the springs (eqs 14-17)
+    fx += sfx
+    fy += sfy
+    fz += sfz
+    mx += smx
+    my += smy
+    mz += smz
 
-    # rigidbody._body_derivative (separation._body_w)
+    # rigidbody._body_derivative (scalar._body_w)
     vx, vy, vz = Y[(o + L.VX) * LANES + l], Y[(o + L.VY) * LANES + l], Y[(o + L.VZ) * LANES + l]
     r, q, p = Y[(o + L.R) * LANES + l], Y[(o + L.Q) * LANES + l], Y[(o + L.P) * LANES + l]
     inv_m = 1.0 / m
@@ -248,24 +263,53 @@ def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int,
     K[(o + 11) * LANES + l] = ww * (sp * sec) + p
 
 
+# ----------------------------------------------------------------------------- spring models
+#
+# One function per spring model, with one signature: (t, Y, C, ph, l) -> the forces and moments
+# (about each CG) the springs put on the ongoing body then on the spent body of lane l, in each
+# body's own axes (f0x, f0y, f0z, m0x, m0y, m0z, f1x, ..., m1z), N and N m, as scalar._springs_*_w.
+# A component a model does not touch is -0.0 (x + (-0.0) is x for every x: bit-neutral, and LLVM
+# drops the addition).  The lane loop of _rhs calls ``_springs`` once per lane, before the bodies.
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _springs_paper(t: float, Y: np.ndarray, C: np.ndarray, ph: np.ndarray, l: int) -> tuple[
+        float, float, float, float, float, float, float, float, float, float, float, float]:
+    """The paper model, eqs (14)-(15) (scalar._springs_paper_w): the prescribed force along each
+    body's roll axis, on until the quarter period and never again after release; no branch (the
+    switch is a select, so that the lane loop vectorises)."""
+    on = (t <= C[(_CX_SC + _SC_TQ) * LANES + l]) & (ph[l] < 0.5)
+    c = _sincos(C[(_CX_SC + _SC_W) * LANES + l] * t)[1]
+    c = c if on else 0.0
+    return (-0.0, -0.0, C[_CX_FCOEF * LANES + l] * c, C[_CX_MCOEF * LANES + l] * c,
+            C[(_CX_MCOEF + 1) * LANES + l] * c, C[(_CX_MCOEF + 2) * LANES + l] * c,
+            -0.0, -0.0, C[(_CX_FCOEF + 1) * LANES + l] * c, C[(_CX_MCOEF + 3) * LANES + l] * c,
+            C[(_CX_MCOEF + 4) * LANES + l] * c, C[(_CX_MCOEF + 5) * LANES + l] * c)
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _springs(t: float, Y: np.ndarray, C: np.ndarray, ph: np.ndarray, l: int) -> tuple[
+        float, float, float, float, float, float, float, float, float, float, float, float]:
+    """The spring forces and moments of lane l's model: the one place this kernel selects it.
+    Only the models of LANE_SPRING_MODELS reach this kernel (``runs_on_lanes``)."""
+    return _springs_paper(t, Y, C, ph, l)
+
+
 @njit(cache=True, error_model='numpy', fastmath=_FM)
 def _rhs(tt: np.ndarray, Y: np.ndarray, C: np.ndarray, ph: np.ndarray, K: np.ndarray) -> None:
     """dy/dt of every lane: Y, K (24, LANES); tt the lanes' times, ph 1 after release."""
     for l in range(LANES):
         t = tt[l]
-        # the spring force is on until the quarter period (and never again after release)
-        on = (t <= C[(_CX_SC + _SC_TQ) * LANES + l]) & (ph[l] < 0.5)
-        c = _sincos(C[(_CX_SC + _SC_W) * LANES + l] * t)[1]
-        c = c if on else 0.0
-        _body(t, Y, C, K, l, 0, c)
-        _body(t, Y, C, K, l, 1, c)
+        s0x, s0y, s0z, n0x, n0y, n0z, s1x, s1y, s1z, n1x, n1y, n1z = _springs(t, Y, C, ph, l)
+        _body(t, Y, C, K, l, 0, s0x, s0y, s0z, n0x, n0y, n0z)
+        _body(t, Y, C, K, l, 1, s1x, s1y, s1z, n1x, n1y, n1z)
 
 
 @njit(cache=True, error_model='numpy', fastmath=_FM)
 def _rk4(t: np.ndarray, h: np.ndarray, Y: np.ndarray, C: np.ndarray, ph: np.ndarray, K0: np.ndarray,
          K1: np.ndarray, K2: np.ndarray, K3: np.ndarray, YT: np.ndarray, YN: np.ndarray, tt: np.ndarray,
          H: np.ndarray) -> None:
-    """One classical RK4 step of every lane, lane l by h[l] from t[l] (separation._rk4_w, same
+    """One classical RK4 step of every lane, lane l by h[l] from t[l] (scalar._rk4_w, same
     operations in the same order).  H is scratch of the state's size: h of each element's lane,
     so that the stage updates are flat loops over the whole (24, LANES) block."""
     for i in range(24):
@@ -315,7 +359,7 @@ def _attitudes(Y: np.ndarray, C: np.ndarray, TCB: np.ndarray, CP: np.ndarray) ->
 @njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
 def _seat(Y: np.ndarray, TCB: np.ndarray, l: int, b: int, a0: float, a1: float,
           a2: float) -> tuple[float, float, float]:
-    """CBI position of the point with body-axis arm (a0, a1, a2) from body b's CG (separation._seat_w)."""
+    """CBI position of the point with body-axis arm (a0, a1, a2) from body b's CG (scalar._seat_w)."""
     o = 12 * b
     e = 9 * b
     return (Y[(o + L.X) * LANES + l] + TCB[(e + 0) * LANES + l] * a0 + TCB[(e + 3) * LANES + l] * a1 + TCB[(e + 6) * LANES + l] * a2,
@@ -336,7 +380,7 @@ def _pair_distances(Y: np.ndarray, TCB: np.ndarray, P: np.ndarray, npts: int, D:
 
 @njit(cache=True, error_model='numpy', fastmath=_FM)
 def _compressions(Y: np.ndarray, TCB: np.ndarray, C: np.ndarray, ns: int, G: np.ndarray) -> None:
-    """L_free_j - L_j of every spring j of every lane (separation._compressions_w), m."""
+    """L_free_j - L_j of every spring j of every lane (scalar._compressions_w), m."""
     for j in range(ns):
         ra = _CX_ARMS + 3 * j
         rb = _CX_ARMS + 3 * ns + 3 * j
@@ -353,7 +397,7 @@ def _compressions(Y: np.ndarray, TCB: np.ndarray, C: np.ndarray, ns: int, G: np.
 @njit(cache=True, error_model='numpy', fastmath=_FM)
 def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_out, gap_out, flags_out) -> None:
     """Integrate cases p[:n] (n <= LANES; the spare lanes repeat the last case and are discarded)
-    as separation._run_case does for the paper model, writing the same outputs."""
+    as scalar_run._run_case does for the paper model, writing the same outputs."""
     n = p.shape[0]
     ns = spr.shape[1]
     npts = pts.shape[1]
@@ -458,7 +502,7 @@ def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_
                     st = L.STATUS_NONFINITE
             if st == L.STATUS_OK and (abs(CP[0 * LANES + l]) < 1e-9 or abs(CP[1 * LANES + l]) < 1e-9
                                       or CPP[l] * CP[l] <= 0.0 or CPP[LANES + l] * CP[LANES + l] <= 0.0):
-                st = L.STATUS_GIMBAL  # at or across psi = +-90 deg (separation._run_case)
+                st = L.STATUS_GIMBAL  # at or across psi = +-90 deg (scalar_run._run_case)
             if st != L.STATUS_OK:
                 status[l] = st
                 act[l] = 0.0
@@ -527,7 +571,7 @@ def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_
 
 @njit(parallel=True, cache=True)
 def run_lanes(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags) -> None:
-    """Integrate a batch of paper-model cases (separation._run_batch's arrays, no history)."""
+    """Integrate a batch of paper-model cases (scalar_run._run_batch's arrays, no history)."""
     n = params.shape[0]
     for g in prange((n + LANES - 1) // LANES):
         a = g * LANES
