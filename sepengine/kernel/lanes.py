@@ -458,7 +458,8 @@ def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_
         coast[l] = p[src, L.COAST_S]
         tfin[l] = tq[l] + coast[l]
         if l < n:
-            y0_out[l, :] = y
+            for i in range(24):
+                y0_out[l, i] = y[i]
 
     _attitudes(Y, C, TCB, CP)
     _pair_distances(Y, TCB, P, npts, D)

@@ -80,7 +80,8 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
     tq = cx[_CX_SC + _SC_TQ]
     h = step * tq
     coast = p[L.COAST_S]
-    y0_out[:] = y
+    for i in range(24):
+        y0_out[i] = y[i]
     t = 0.0
     released = False
     t_release = np.nan
@@ -104,7 +105,8 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
     cap = hist.shape[0]
     if cap > 0:
         hist[0, 0] = 0.0
-        hist[0, 1:] = y
+        for i in range(24):
+            hist[0, 1 + i] = y[i]
         nh = 1
     _compressions_w(w, _W_Y, _W_ATY, cx, g_old)
     while True:
@@ -185,8 +187,10 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
                     status = L.STATUS_EVENT
                     break
                 if hm == 0.0:
-                    ynew[:] = y
-                    w[_W_ATN:_W_ATN + 2 * _N_ATT] = w[_W_ATY:_W_ATY + 2 * _N_ATT]
+                    for i in range(24):
+                        ynew[i] = y[i]
+                    for i in range(2 * _N_ATT):
+                        w[_W_ATN + i] = w[_W_ATY + i]
                     _compressions_w(w, _W_YN, _W_ATN, cx, g_new)
                 h_done = hm
                 for j in range(ns):
@@ -208,7 +212,8 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
                    or w[_W_ATY + _N_ATT + _AT_CP] * w[_W_ATN + _N_ATT + _AT_CP] <= 0.0)
         _accept(w)
         if need_g:
-            g_old[:] = g_new
+            for j in range(ns):
+                g_old[j] = g_new[j]
         nsteps += 1
         status = _ok_w(w)
         if status == L.STATUS_OK and crossed:
@@ -247,7 +252,8 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
                 t_release = t
                 t_final = t + coast
                 cx[_CX_SC + _SC_PHASE] = 1.0
-                y_rel[:] = y
+                for i in range(24):
+                    y_rel[i] = y[i]
                 for kk in range(npts):
                     d = _pair_distance_w(w, _W_Y, _W_ATY, pt_arms, kk)
                     pair_out[kk, 1] = d
@@ -255,7 +261,8 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
                     pair_out[kk, 5] = t
                 if not need_g:
                     _compressions_w(w, _W_Y, _W_ATY, cx, g_new)
-                    g_old[:] = g_new
+                    for j in range(ns):
+                        g_old[j] = g_new[j]
                 for j in range(ns):
                     # L - L0 = (L_free - g) - (L_free - xi)
                     gap_out[j] = spr[j, L.S_XI] - g_new[j]
@@ -267,11 +274,13 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
             t = t_final
         if cap > 0 and nh < cap and (nsteps % output_every == 0 or just_released or done or event):
             hist[nh, 0] = t
-            hist[nh, 1:] = y
+            for i in range(24):
+                hist[nh, 1 + i] = y[i]
             nh += 1
         if done:
             break
-    y_fin[:] = y
+    for i in range(24):
+        y_fin[i] = y[i]
     t_out[0] = tq
     t_out[1] = t_release
     t_out[2] = t
@@ -317,7 +326,9 @@ def _rhs_batch(t, y, params, springs, out) -> None:
         cx = np.empty(_n_cx(ns))
         _case_constants(params[i], springs[i], np.empty((0, 6)), y0, np.empty((1, 2, 3)), cx)
         w = np.empty(_N_W)
-        w[_W_Y:_W_Y + 24] = y[i]
+        for k in range(24):
+            w[_W_Y + k] = y[i, k]
         _att(w, _W_Y, _W_ATY, cx)
         _rhs_w(t, w, _W_Y, _W_ATY, _W_K, cx)
-        out[i] = w[_W_K:_W_K + 24]
+        for k in range(24):
+            out[i, k] = w[_W_K + k]
