@@ -1,6 +1,6 @@
 """The compiled kernel's right-hand side is the physics of the model modules.
 
-For speed the kernel (separation.py) evaluates eqs (4)-(17) fused over flat arrays; the model
+For speed the kernels (sepengine/kernel/) evaluate eqs (4)-(17) fused over flat arrays; the model
 modules (frames, gravity, springs, rigidbody) hold the same equations one model per module, as the
 documented reference, and are checked against closed forms elsewhere.  Here the modules' batch
 functions are composed in plain numpy into the 24-state derivative and compared with the kernel's
