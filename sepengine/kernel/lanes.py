@@ -269,7 +269,8 @@ def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int,
 # (about each CG) the springs put on the ongoing body then on the spent body of lane l, in each
 # body's own axes (f0x, f0y, f0z, m0x, m0y, m0z, f1x, ..., m1z), N and N m, as scalar._springs_*_w.
 # A component a model does not touch is -0.0 (x + (-0.0) is x for every x: bit-neutral, and LLVM
-# drops the addition).  The lane loop of _rhs calls ``_springs`` once per lane, before the bodies.
+# drops the addition of a constant -0.0).  The lane loop of _rhs calls ``_springs`` once per lane,
+# before the bodies.
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)

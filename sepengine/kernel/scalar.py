@@ -267,7 +267,8 @@ def _body_w(w: np.ndarray, yo: int, ao: int, ko: int, b: int, fx: float, fy: flo
 # each body's own axes: (f0x, f0y, f0z, m0x, m0y, m0z, f1x, f1y, f1z, m1x, m1y, m1z), N and N m.
 # The state is w[yo:yo+24] and its attitude records are w[ao:] (_att_fill).  A component a model
 # does not touch is -0.0, not 0.0: x + (-0.0) is x for every x including -0.0, so the caller's
-# sums are bit for bit what they would be without the term (and LLVM drops the addition).
+# sums are bit for bit what they would be without the term (and LLVM drops the addition where
+# the -0.0 is a constant).
 
 
 @njit(cache=True, inline='always', error_model='numpy')
