@@ -17,7 +17,8 @@ from fastapi import Depends, Request
 
 from .auth import Caller, KeyService
 from .db import Database
-from .services import CaseService, HealthService, RunService
+from .health_service import HealthService
+from .services import CaseService, RunService
 from .settings import Settings
 from .ui_service import UiService, ui_service
 

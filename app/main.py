@@ -16,9 +16,10 @@ from . import problems, ui
 from .auth import KeyService, authenticate
 from .db import Database
 from .dependencies import Services
+from .health_service import HealthService
 from .middleware import BodySizeLimit
 from .routers import cases, health, plots, reports, runs
-from .services import CaseService, HealthService, RunService
+from .services import CaseService, RunService
 from .settings import Settings
 from .ui_service import ui_service
 

@@ -89,8 +89,15 @@ class Case(Base):
     created_at: Mapped[dt.datetime]
     #: The API key that stored the case; NULL when it was stored while authentication was off.
     owner_id: Mapped[str | None] = mapped_column(ForeignKey("api_keys.id"), index=True)
+    #: The Idempotency-Key of the POST that stored it, unique per owner as for runs.
+    idempotency_key: Mapped[str | None] = mapped_column(String(200))
+    request_hash: Mapped[str | None] = mapped_column(String(64))
+    idempotency_scope: Mapped[str] = mapped_column(String(36), default="", server_default="")
 
-    __table_args__ = (Index("ix_cases_created_at_id", "created_at", "id"),)
+    __table_args__ = (
+        Index("ix_cases_created_at_id", "created_at", "id"),
+        UniqueConstraint("idempotency_scope", "idempotency_key"),
+    )
 
 
 class Run(Base):

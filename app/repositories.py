@@ -21,16 +21,19 @@ from sqlalchemy import (
     Table,
     and_,
     bindparam,
+    column,
     func,
     insert,
     or_,
     select,
+    table,
     update,
 )
 from sqlalchemy.engine import Connection
 from sqlalchemy.orm import InstrumentedAttribute, Session
 
 from .models import ApiKey, Case, Run, RunExecution, RunTimeseries, Worker
+from .queries import RunFilter
 
 #: The tables behind the models, for the Core statements of the hot paths (see RunRepository's queue).
 _RUNS = cast(Table, Run.__table__)
@@ -60,10 +63,11 @@ class Claim:
 
 
 @dataclass(frozen=True)
-class ReapReport:
-    requeued: list[str]
-    failed: list[str]
-    cancelled: list[str]
+class ExpiredRun:
+    run_id: str
+    attempts: int
+    cancel_requested: bool
+    token: str | None
 
 
 class CaseRepository:
@@ -102,6 +106,11 @@ class CaseRepository:
             select(Case).where(Case.content_hash == content_hash, owner).order_by(Case.created_at, Case.id).limit(1)
         ).first()
 
+    def by_idempotency_key(self, scope: str, key: str) -> Case | None:
+        """The case stored earlier with this Idempotency-Key by this owner (``scope``: owner id or '')."""
+        return self.s.scalars(select(Case).where(Case.idempotency_scope == scope,
+                                                 Case.idempotency_key == key)).first()
+
     def page(self, limit: int, after: tuple[dt.datetime, str] | None, only_owner: str | None = None) -> list[Case]:
         q = select(Case).where(*_owned(Case.owner_id, only_owner))
         if after is not None:
@@ -117,19 +126,6 @@ RUN_SORT_COLUMNS: dict[str, InstrumentedAttribute[Any]] = {
     "relative_distance_m": Run.relative_distance_m,
     "gap_m": Run.gap_m,
 }
-
-
-@dataclass(frozen=True)
-class RunFilter:
-    case_id: str | None = None
-    status: str | None = None
-    method: str | None = None
-    created_after: dt.datetime | None = None
-    created_before: dt.datetime | None = None
-    #: (column name, ">" or "<", value) thresholds on the denormalised result columns.
-    thresholds: tuple[tuple[str, str, float], ...] = ()
-    #: Only runs of this owner (a non-admin key); None: every owner's.
-    only_owner: str | None = None
 
 
 class RunRepository:
@@ -289,34 +285,22 @@ class RunRepository:
             .values(finished_at=now, outcome=outcome, detail=detail)
         )
 
-    def reap(self, now: dt.datetime, max_attempts: int) -> ReapReport:
-        """Return expired leases to the queue; fail runs out of attempts; finish cancelled ones."""
-        expired = list(self.s.execute(
+    def expired(self, now: dt.datetime) -> list[ExpiredRun]:
+        """Running runs whose lease has expired, locked (``SKIP LOCKED``: a run another reaper is
+        handling is left to it) until the transaction ends."""
+        rows = self.s.execute(
             select(Run.id, Run.attempts, Run.cancel_requested, Run.lease_token)
             .where(Run.status == "running", Run.lease_expires_at < now).with_for_update(skip_locked=True)
-        ))
-        report = ReapReport([], [], [])
-        for run_id, attempts, cancel, token in expired:
-            cond = (Run.id == run_id, Run.lease_token == token, Run.status == "running")
-            if cancel:
-                values: dict[str, Any] = {"status": "cancelled", "finished_at": now}
-                bucket = report.cancelled
-            elif attempts >= max_attempts:
-                values = {"status": "failed", "finished_at": now, "error": {
-                    "code": "lease_expired",
-                    "message": f"the worker running this run stopped answering and the run has been "
-                               f"claimed {attempts} times (limit {max_attempts}); it is not retried again",
-                }}
-                bucket = report.failed
-            else:
-                values = {"status": "queued", "worker_id": None}
-                bucket = report.requeued
-            res = self.s.execute(update(Run).where(*cond).values(lease_token=None, lease_expires_at=None, **values))
-            if _rowcount(res) == 1:
-                bucket.append(run_id)
-                if token is not None:
-                    self.close_execution(token, now, "lost", "lease expired without a heartbeat")
-        return report
+        )
+        return [ExpiredRun(r.id, r.attempts, bool(r.cancel_requested), r.lease_token) for r in rows]
+
+    def reap_one(self, run: ExpiredRun, values: dict[str, Any]) -> bool:
+        """Move one expired run on (requeue, fail or cancel: ``values``), dropping its lease,
+        conditional on the lease being the one that expired."""
+        res = self.s.execute(update(Run).where(Run.id == run.run_id, Run.lease_token == run.token,
+                                               Run.status == "running")
+                             .values(lease_token=None, lease_expires_at=None, **values))
+        return _rowcount(res) == 1
 
 
 class WorkerRepository:
@@ -423,3 +407,14 @@ class ApiKeyRepository:
     def revoke(self, key_id: str, now: dt.datetime) -> None:
         """Revoke a key (revoking twice keeps the first time)."""
         self.s.execute(update(ApiKey).where(ApiKey.id == key_id, ApiKey.revoked_at.is_(None)).values(revoked_at=now))
+
+
+_ALEMBIC_VERSION = table("alembic_version", column("version_num"))
+_SCHEMA_REVISION = select(_ALEMBIC_VERSION.c.version_num).limit(1)
+
+
+def schema_revision(conn: Connection) -> str | None:
+    """The database's migration revision, read directly (Alembic's own reader logs each call);
+    raises when the database has no ``alembic_version`` table (never migrated)."""
+    value = conn.execute(_SCHEMA_REVISION).scalar()
+    return None if value is None else str(value)

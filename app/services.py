@@ -1,25 +1,20 @@
-"""The service layer: every rule of the API and of the queue, one transaction per call.
+"""The case and run services: the API's rules for cases and runs, one transaction per call.
 
-Routers call these with plain values and get API schemas back; workers call ``QueueService`` with
-run ids and tokens.  Nothing here holds a transaction open while the engine computes.
+Routers call these with plain values and get API schemas back.  The worker side of the queue is
+``app.queue`` with its kinds ``app.run_queue`` and ``app.shard_service``; the helpers these
+services use are ``app.ids`` (ids, hashes, canonical JSON), ``app.cursors`` and ``app.compare``.
 """
 
 from __future__ import annotations
 
-import base64
 import copy
 import dataclasses
-import datetime as dt
-import hashlib
 import json
-import math
 import secrets
-import uuid
 from collections.abc import Sequence
 from typing import Any
 
 from pydantic import ValidationError
-from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -27,7 +22,10 @@ from sepengine.case import SeparationCase
 
 from . import limits
 from .auth import LOCAL, Viewer
-from .db import Database, current_revision, head_revision
+from .compare import compare_runs
+from .cursors import decode_cursor, encode_cursor
+from .db import Database
+from .ids import canonical_json, new_id, sha256, utcnow
 from .models import Case, Run
 from .problems import (
     Conflict,
@@ -37,26 +35,14 @@ from .problems import (
     NotFound,
     from_validation_error,
 )
-from .repositories import (
-    RUN_SORT_COLUMNS,
-    CaseRepository,
-    Claim,
-    ReapReport,
-    RunFilter,
-    RunRepository,
-    WorkerRepository,
-    any_queued_run,
-    run_lease_state,
-)
+from .queries import MAX_COMPARE, RUN_SORT_KEYS, RunFilter
+from .repositories import CaseRepository, RunRepository
 from .schemas import (
     CaseOut,
     CasePage,
     CaseSummary,
     CompareRun,
     Comparison,
-    MetricComparison,
-    ParameterDifference,
-    Readiness,
     RunCreate,
     RunOut,
     RunPage,
@@ -65,17 +51,6 @@ from .schemas import (
 from .settings import Settings
 from .shard_repository import ShardRepository
 
-MAX_PAGE = 100
-MAX_COMPARE = 20
-
-
-def utcnow() -> dt.datetime:
-    return dt.datetime.now(dt.UTC)
-
-
-def canonical_json(obj: Any) -> str:
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
-
 
 def _request_json(req: RunCreate, case_json: str) -> str:
     """``canonical_json(req.model_dump(mode="json"))`` with the case's canonical JSON given rather
@@ -83,39 +58,6 @@ def _request_json(req: RunCreate, case_json: str) -> str:
     members = {k: canonical_json(v) for k, v in req.model_dump(mode="json", exclude={"case"}).items()}
     members["case"] = case_json
     return "{" + ",".join(f"{json.dumps(k)}:{members[k]}" for k in sorted(members)) + "}"
-
-
-def sha256(text: str) -> str:
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def new_id() -> str:
-    return str(uuid.uuid4())
-
-
-# -- cursors ---------------------------------------------------------------------------------------
-def encode_cursor(sort: str, value: Any, last_id: str) -> str:
-    if isinstance(value, dt.datetime):
-        value = value.isoformat()
-    raw = json.dumps([sort, value, last_id], separators=(",", ":")).encode()
-    return base64.urlsafe_b64encode(raw).decode().rstrip("=")
-
-
-def decode_cursor(cursor: str, sort: str) -> tuple[Any, str]:
-    """The (sort value, id) a page continues after; 422 when the cursor is not one of ours."""
-    try:
-        raw = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4))
-        key, value, last_id = json.loads(raw)
-        if key != sort or not isinstance(last_id, str):
-            raise ValueError("cursor was issued for another sort order")
-        if sort.lstrip("-") == "created_at":
-            value = dt.datetime.fromisoformat(value)
-        elif not isinstance(value, (int, float)):
-            raise ValueError("bad cursor value")
-        return value, last_id
-    except (ValueError, TypeError, json.JSONDecodeError) as e:
-        raise InvalidRequest("cursor: not a cursor returned by this list with this sort order",
-                             errors=[FieldError(field="cursor", reason=str(e) or "malformed cursor")]) from e
 
 
 # -- cases -----------------------------------------------------------------------------------------
@@ -132,15 +74,39 @@ class CaseService:
         bound.viewer = viewer
         return bound
 
-    def create(self, case: SeparationCase, parent_id: str | None = None) -> CaseOut:
+    def create(self, case: SeparationCase, parent_id: str | None = None,
+               idempotency_key: str | None = None) -> tuple[CaseOut, bool]:
+        """Store a case; returns it and whether it was created (False: an idempotent replay of
+        the request that made it, answered as ``RunService.submit`` answers one)."""
+        body = case.model_dump(mode="json")
+        request_hash = sha256(canonical_json({"case": body, "parent_id": parent_id}))
+        try:
+            return self._create(case, body, parent_id, idempotency_key, request_hash)
+        except IntegrityError:
+            # Lost a race with a concurrent request carrying the same key: that one made the case.
+            if idempotency_key is None:
+                raise
+            return self._create(case, body, parent_id, idempotency_key, request_hash)
+
+    def _create(self, case: SeparationCase, body: dict[str, Any], parent_id: str | None, key: str | None,
+                request_hash: str) -> tuple[CaseOut, bool]:
         with self.db.write() as s:
             repo = CaseRepository(s)
+            if key is not None:
+                existing = repo.by_idempotency_key(self.viewer.key_id or "", key)
+                if existing is not None:
+                    if existing.request_hash != request_hash:
+                        raise IdempotencyMismatch(
+                            "this Idempotency-Key was used for a different request body; use a new key")
+                    return _case_out(existing), False
             if parent_id is not None and repo.get(parent_id, self.viewer.only_owner) is None:
                 raise InvalidRequest(f"parent_id: no case {parent_id}",
                                      errors=[FieldError(field="parent_id", reason="no case with this id")])
-            row = _new_case(case, parent_id, self.viewer.key_id)
+            row = _new_case(case, body, parent_id, self.viewer.key_id)
+            if key is not None:
+                row.idempotency_key, row.request_hash = key, request_hash
             repo.add(row)
-            return _case_out(row)
+            return _case_out(row), True
 
     def get(self, case_id: str) -> CaseOut:
         with self.db.read() as s:
@@ -159,10 +125,9 @@ class CaseService:
             return CasePage(items=[CaseSummary.model_validate(r) for r in rows], next_cursor=nxt)
 
 
-def _new_case(case: SeparationCase, parent_id: str | None, owner_id: str | None) -> Case:
-    body = case.model_dump(mode="json")
+def _new_case(case: SeparationCase, body: dict[str, Any], parent_id: str | None, owner_id: str | None) -> Case:
     return Case(id=new_id(), name=case.name, parent_id=parent_id, content_hash=sha256(canonical_json(body)),
-                body=body, created_at=utcnow(), owner_id=owner_id)
+                body=body, created_at=utcnow(), owner_id=owner_id, idempotency_scope=owner_id or "")
 
 
 def _case_out(row: Case) -> CaseOut:
@@ -313,9 +278,9 @@ class RunService:
     def list(self, f: RunFilter, sort: str, limit: int, cursor: str | None) -> RunPage:
         descending = sort.startswith("-")
         key = sort.lstrip("-")
-        if key not in RUN_SORT_COLUMNS:
+        if key not in RUN_SORT_KEYS:
             raise InvalidRequest(f"sort: unknown sort key {key!r}", errors=[FieldError(
-                field="sort", reason=f"one of {', '.join(RUN_SORT_COLUMNS)}, optionally prefixed with -")])
+                field="sort", reason=f"one of {', '.join(RUN_SORT_KEYS)}, optionally prefixed with -")])
         after = decode_cursor(cursor, sort) if cursor else None
         with self.db.read() as s:
             f = dataclasses.replace(f, only_owner=self.viewer.only_owner)
@@ -355,224 +320,3 @@ def _revalidated(case: Case) -> SeparationCase:
 
 def _run_out(run: Run) -> RunOut:
     return RunOut.model_validate(run)
-
-
-# -- compare ---------------------------------------------------------------------------------------
-def flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
-    """Leaves of nested dicts/lists keyed by dotted path.  List items are keyed by index, except
-    lists of records naming themselves (a ``parameter`` or ``path`` string, as in the engine's
-    sensitivity rankings and parameter tables), keyed by that name so runs line up by meaning
-    rather than by rank."""
-    out: dict[str, Any] = {}
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            out.update(flatten(v, f"{prefix}{k}."))
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj):
-            key: Any = i
-            if isinstance(v, dict):
-                field = next((f for f in ("parameter", "path") if isinstance(v.get(f), str)), None)
-                if field is not None:
-                    key = v[field]
-                    v = {k: x for k, x in v.items() if k != field}
-            out.update(flatten(v, f"{prefix}{key}."))
-    else:
-        out[prefix[:-1]] = obj
-    return out
-
-
-def _number(v: Any) -> float | None:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        return None
-    return float(v) if math.isfinite(v) else None
-
-
-def compare_runs(runs: list[CompareRun], results: list[dict[str, Any] | None],
-                 cases: list[dict[str, Any]]) -> Comparison:
-    """Every numeric result leaf side by side (differences to the first run) and the differing
-    case parameters.  Paths are the union over runs, so a statistic only one run has still shows."""
-    flat = [flatten(r) if r else {} for r in results]
-    paths: dict[str, None] = {}
-    for f in flat:
-        for p, v in f.items():
-            if isinstance(v, (int, float)) and not isinstance(v, bool):
-                paths.setdefault(p)
-    metrics = []
-    for p in paths:
-        values = [_number(f.get(p)) for f in flat]
-        base = values[0]
-        absd = [None if base is None or v is None else v - base for v in values]
-        reld = [None if a is None or base is None or base == 0.0 else a / abs(base) for a in absd]
-        metrics.append(MetricComparison(path=p, values=values, abs_diff=absd, rel_diff=reld))
-    flat_cases = [flatten(c) for c in cases]
-    keys: dict[str, None] = {}
-    for f in flat_cases:
-        for p in f:
-            keys.setdefault(p)
-    diffs = [ParameterDifference(path=p, values=[f.get(p) for f in flat_cases])
-             for p in keys if len({canonical_json(f.get(p)) for f in flat_cases}) > 1]
-    return Comparison(runs=runs, metrics=metrics, case_differences=diffs)
-
-
-# -- queue (worker side) ---------------------------------------------------------------------------
-class LeaseLost(Exception):
-    """The run's lease is no longer ours (reaped after a missed heartbeat): stop and publish nothing."""
-
-
-def denormalised(result: dict[str, Any]) -> dict[str, float | None]:
-    """The result columns kept on ``runs`` for filtering: a nominal run's metrics, or for FOSM and
-    Monte Carlo the nominal case's values the engine reports under ``nominal``."""
-    cols: dict[str, float | None] = dict.fromkeys(
-        ("max_body_rate_deg_s", "relative_velocity_m_s", "relative_distance_m", "gap_m"))
-    if result.get("status") != "ok":
-        return cols
-    m = result.get("metrics")
-    if isinstance(m, dict):
-        rates = [_number(v) for v in (m.get("body_rate_deg_s") or {}).values()]
-        values = {k: _number(m.get(k)) for k in ("relative_velocity_m_s", "relative_distance_m", "gap_m")}
-    elif isinstance(result.get("nominal"), dict):
-        n = result["nominal"]
-        rates = [_number(n.get("body_rate_deg_s.ongoing")), _number(n.get("body_rate_deg_s.spent"))]
-        values = {k: _number(n.get(k)) for k in ("relative_velocity_m_s", "relative_distance_m", "gap_m")}
-    else:
-        return cols
-    rates_ok = [r for r in rates if r is not None]
-    cols.update(values, max_body_rate_deg_s=max(rates_ok) if rates_ok else None)
-    return cols
-
-
-class QueueService:
-    """What workers do to the queue: claim, heartbeat, publish, release, reap."""
-
-    def __init__(self, db: Database, settings: Settings) -> None:
-        self.db = db
-        self.settings = settings
-
-    def _expiry(self, now: dt.datetime) -> dt.datetime:
-        return now + dt.timedelta(seconds=self.settings.lease_seconds)
-
-    def claim(self, worker_id: str) -> Claim | None:
-        # An idle worker polls: a read tells it the queue is empty without a write transaction.
-        with self.db.read_connection() as conn:
-            if not any_queued_run(conn):
-                return None
-        now = utcnow()
-        with self.db.write() as s:
-            return RunRepository(s).claim(worker_id, secrets.token_hex(16), now, self._expiry(now))
-
-    def heartbeat(self, claim: Claim, progress: float | None = None) -> bool:
-        """Extend the lease; returns whether cancellation was requested; raises LeaseLost."""
-        now = utcnow()
-        with self.db.write() as s:
-            flag = RunRepository(s).extend_lease(claim.run_id, claim.token, self._expiry(now), progress)
-        if flag is None:
-            raise LeaseLost(claim.run_id)
-        return flag
-
-    def look(self, claim: Claim) -> bool:
-        """``heartbeat``'s answer from a read (nothing renewed): whether cancellation was
-        requested; raises LeaseLost."""
-        with self.db.read_connection() as conn:
-            flag = run_lease_state(conn, claim.run_id, claim.token)
-        if flag is None:
-            raise LeaseLost(claim.run_id)
-        return flag
-
-    def succeed(self, claim: Claim, result: dict[str, Any]) -> bool:
-        """Publish a result; False (and nothing stored) when the lease was lost meanwhile.
-
-        A result whose ``status`` is not ``ok`` (diverged, gimbal lock, no release...) is a
-        numerical failure: the run is *failed* with the engine's reason, and the result is kept
-        because its partial states explain the failure; the time history is served only for
-        succeeded runs, so it is not stored."""
-        timeseries = result.get("timeseries")
-        stored = {k: v for k, v in result.items() if k != "timeseries"}
-        numerical_ok = stored.get("status", "ok") == "ok"
-        values: dict[str, Any] = {"result": stored, "progress": 1.0, **denormalised(stored)}
-        if not numerical_ok:
-            values["error"] = {"code": "numerical_failure",
-                               "message": str(stored.get("reason") or stored.get("status"))}
-        status = "succeeded" if numerical_ok else "failed"
-        now = utcnow()
-        with self.db.write() as s:
-            repo = RunRepository(s)
-            ok = repo.finish(claim.run_id, claim.token, now, status=status, values=values)
-            if ok and numerical_ok and timeseries is not None:
-                repo.add_timeseries(claim.run_id, timeseries)
-            repo.close_execution(claim.token, now, status if ok else "stale",
-                                 None if ok else "the lease had been lost; the result was discarded")
-        return ok
-
-    def fail(self, claim: Claim, code: str, message: str) -> bool:
-        now = utcnow()
-        with self.db.write() as s:
-            repo = RunRepository(s)
-            ok = repo.finish(claim.run_id, claim.token, now, status="failed",
-                             values={"error": {"code": code, "message": message}})
-            repo.close_execution(claim.token, now, "failed" if ok else "stale", message)
-        return ok
-
-    def cancelled(self, claim: Claim) -> bool:
-        now = utcnow()
-        with self.db.write() as s:
-            repo = RunRepository(s)
-            ok = repo.finish(claim.run_id, claim.token, now, status="cancelled", values={})
-            repo.close_execution(claim.token, now, "cancelled" if ok else "stale")
-        return ok
-
-    def release(self, claim: Claim) -> bool:
-        now = utcnow()
-        with self.db.write() as s:
-            repo = RunRepository(s)
-            ok = repo.release(claim.run_id, claim.token)
-            repo.close_execution(claim.token, now, "released", "worker stopped before finishing")
-        return ok
-
-    def reap(self) -> ReapReport:
-        with self.db.write() as s:
-            return RunRepository(s).reap(utcnow(), self.settings.max_attempts)
-
-    def worker_beat(self, worker_id: str, hostname: str, pid: int) -> None:
-        with self.db.write() as s:
-            WorkerRepository(s).beat(worker_id, hostname, pid, utcnow())
-
-    def worker_stopped(self, worker_id: str) -> None:
-        with self.db.write() as s:
-            WorkerRepository(s).stopped(worker_id, utcnow())
-
-
-# -- health ----------------------------------------------------------------------------------------
-class HealthService:
-    def __init__(self, db: Database, settings: Settings) -> None:
-        self.db = db
-        self.settings = settings
-        self._head: str | None = None
-
-    def _code_head(self) -> str | None:
-        """The migration head of the code, read once: scripts do not change under a running process."""
-        if self._head is None:
-            self._head = head_revision(self.settings.database_url)
-        return self._head
-
-    def readiness(self) -> Readiness:
-        checks: dict[str, str] = {}
-        try:
-            with self.db.read() as s:
-                s.execute(select(1))
-                checks["database"] = "ok"
-                rev, head = current_revision(s.connection()), self._code_head()
-                checks["migrations"] = "ok" if rev == head else f"database at {rev}, code at {head}"
-                if self.settings.ready_requires_worker:
-                    last = WorkerRepository(s).latest_heartbeat()
-                    age = None if last is None else (utcnow() - last).total_seconds()
-                    if age is None:
-                        checks["worker"] = "no worker has reported"
-                    elif age > self.settings.ready_heartbeat_s:
-                        checks["worker"] = f"last worker heartbeat {age:.0f} s ago"
-                    else:
-                        checks["worker"] = "ok"
-        except Exception as e:  # noqa: BLE001 - readiness reports any failure instead of raising
-            checks.setdefault("database", f"unreachable: {type(e).__name__}")
-        ready = all(v == "ok" for v in checks.values())
-        return Readiness(status="ready" if ready else "not ready", checks=checks)
-

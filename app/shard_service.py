@@ -24,7 +24,6 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import secrets
-from dataclasses import dataclass, field
 from typing import Any
 
 from sqlalchemy.orm import Session
@@ -34,9 +33,12 @@ from sepengine.analysis import AnalysisSpec
 from sepengine.case import SeparationCase
 
 from .db import Database
+from .ids import utcnow
 from .models import McPlan
+from .queue import rules
+from .queue.port import Cancel, Checkpoint, JobKind, LeaseLost, Outcome, ReapReport
 from .repositories import CaseRepository, Claim, RunRepository
-from .services import LeaseLost, denormalised, utcnow
+from .run_results import finished_run
 from .settings import Settings
 from .shard_repository import ExpiredShard, ShardClaim, ShardRepository, any_queued_shard, shard_lease_state
 
@@ -61,13 +63,6 @@ def is_sharded(spec: AnalysisSpec, settings: Settings) -> bool:
     return spec.method == "montecarlo" and len(shard_ranges(spec.samples, settings)) > 1
 
 
-@dataclass(frozen=True)
-class ShardReapReport:
-    requeued: list[int] = field(default_factory=list)
-    failed: list[int] = field(default_factory=list)
-    cancelled: list[int] = field(default_factory=list)
-
-
 class ShardQueue:
     """What workers do with shards: split a claimed run, claim, heartbeat, publish, release, reap."""
 
@@ -76,7 +71,7 @@ class ShardQueue:
         self.settings = settings
 
     def _expiry(self, now: dt.datetime) -> dt.datetime:
-        return now + dt.timedelta(seconds=self.settings.lease_seconds)
+        return rules.lease_expiry(now, self.settings.lease_seconds)
 
     def split(self, claim: Claim, setup: statistics.MonteCarloSetup) -> str:
         """Store the planned run's FOSM part and plan and queue its shards.  Returns ``sharded``;
@@ -111,8 +106,9 @@ class ShardQueue:
         with self.db.write() as s:
             return ShardRepository(s).claim(worker_id, secrets.token_hex(16), now, self._expiry(now))
 
-    def heartbeat(self, claim: ShardClaim) -> bool:
-        """Extend the shard's lease; returns whether the shard should stop; raises LeaseLost."""
+    def heartbeat(self, claim: ShardClaim, progress: float | None = None) -> bool:
+        """Extend the shard's lease; returns whether the shard should stop; raises LeaseLost.
+        (A shard keeps no progress of its own: its run's is shards succeeded / shards.)"""
         with self.db.write() as s:
             stop = ShardRepository(s).extend_lease(claim.shard_id, claim.run_id, claim.token,
                                                    self._expiry(utcnow()))
@@ -127,6 +123,17 @@ class ShardQueue:
         if stop is None:
             raise LeaseLost(claim.run_id)
         return stop
+
+    def publish(self, claim: ShardClaim, outcome: Outcome) -> str:
+        if isinstance(outcome, Cancel):
+            self.cancelled(claim)
+            return "cancelled"
+        if isinstance(outcome, rules.Failure):
+            # A failed shard fails its run with the same code (``_settle``), a time limit too,
+            # rather than going back to the queue to time out again.
+            self.fail(claim, outcome.code, outcome.message)
+            return "failed"
+        return self.succeed(claim, outcome.value)
 
     def succeed(self, claim: ShardClaim, part: statistics.Partial) -> str:
         """Record the shard's partial and settle the run, in one transaction (module doc).
@@ -175,36 +182,29 @@ class ShardQueue:
             RunRepository(s).close_execution(claim.token, now, "released", "worker stopped before finishing")
         return ok
 
-    def reap(self) -> ShardReapReport:
+    def reap(self) -> ReapReport:
         """Expired shard leases: requeue, or fail (out of attempts: the run fails), or cancel
         (the run was cancelled or has ended); each in its own transaction, parent lock first."""
         now = utcnow()
         with self.db.read() as s:
             expired = ShardRepository(s).expired(now)
-        report = ShardReapReport()
+        report = ReapReport()
         for shard in expired:
             with self.db.write() as s:
                 self._reap_one(s, shard, now, report)
         return report
 
-    def _reap_one(self, s: Session, shard: ExpiredShard, now: dt.datetime, report: ShardReapReport) -> None:
+    def _reap_one(self, s: Session, shard: ExpiredShard, now: dt.datetime, report: ReapReport) -> None:
         repo = ShardRepository(s)
         parent = repo.lock_run(shard.run_id)
         if parent is None:
             return
-        values: dict[str, Any]
-        if parent.cancel_requested or parent.status != "running":
-            values, bucket = {"status": "cancelled", "finished_at": now}, report.cancelled
-        elif shard.attempts >= self.settings.max_attempts:
-            values = {"status": "failed", "finished_at": now, "error": {
-                "code": "lease_expired",
-                "message": f"the worker running this shard stopped answering and the shard has been claimed "
-                           f"{shard.attempts} times (limit {self.settings.max_attempts}); it is not retried again"}}
-            bucket = report.failed
-        else:
-            values, bucket = {"status": "queued", "worker_id": None}, report.requeued
+        limit = self.settings.max_attempts
+        action = rules.reap_action(attempts=shard.attempts, max_attempts=limit,
+                                   cancel_requested=parent.cancel_requested, parent_running=parent.status == "running")
+        values = rules.reaped_values(action, now, attempts=shard.attempts, max_attempts=limit, noun="shard")
         if repo.reap_one(shard, now, values):
-            bucket.append(shard.shard_id)
+            {"requeue": report.requeued, "fail": report.failed, "cancel": report.cancelled}[action].append(shard.shard_id)
             if shard.token is not None:
                 RunRepository(s).close_execution(shard.token, now, "lost", "lease expired without a heartbeat")
             self._settle(s, shard.run_id, now)
@@ -226,12 +226,8 @@ class ShardQueue:
                 repo.finish_run(run_id, now, status="failed", values={"error": {
                     "code": "engine_error", "message": f"Monte Carlo reduction failed: {type(e).__name__}: {e}"}})
                 return False
-            values: dict[str, Any] = {"result": result, "progress": 1.0, **denormalised(result)}
-            if result.get("status", "ok") != "ok":  # a numerical failure, as in QueueService.succeed
-                values["error"] = {"code": "numerical_failure",
-                                   "message": str(result.get("reason") or result.get("status"))}
-            return repo.finish_run(run_id, now, status="succeeded" if "error" not in values else "failed",
-                                   values=values)
+            status, values = finished_run(result)  # a numerical failure fails it, as an unsharded run's
+            return repo.finish_run(run_id, now, status=status, values=values)
         failed = repo.first_failure(run_id)
         if failed is not None:
             repo.cancel_queued(run_id, now)
@@ -261,3 +257,21 @@ class ShardQueue:
         mc = statistics.finalize(plan, statistics.merge(plan, parts))
         return statistics.montecarlo_result(plan_row.head, plan_row.fosm_ok, mc)
 
+
+
+def shard_kind(shards: ShardQueue) -> JobKind[ShardClaim]:
+    """Shards as a job kind: rebuild the plan from the stored seed and edges (no FOSM) and run
+    the shard's blocks, a checkpoint before every block; the partial is what ``publish`` records."""
+
+    def work(claim: ShardClaim, checkpoint: Checkpoint) -> statistics.Partial:
+        case = SeparationCase.model_validate(claim.case)
+        spec = AnalysisSpec.model_validate(claim.analysis)
+        plan = statistics.restore_plan(case, spec.samples, claim.seed, spec.sampling,
+                                       statistics.array_from_json(claim.edges), claim.block_size)
+        return statistics.run_blocks(plan, claim.block_start, claim.block_stop, progress=checkpoint.progress,
+                                     should_cancel=checkpoint.should_cancel)
+
+    return JobKind(noun="shard", queue=shards, work=work,
+                   label=lambda c: f"run {c.run_id} shard {c.index + 1}/{c.shards}",
+                   time_limit_hint="e.g. fewer samples, or a smaller SEP_SHARD_SAMPLES",
+                   method=lambda c: c.analysis.get("method"))

@@ -19,7 +19,7 @@ from pydantic import ValidationError
 
 from .dependencies import Services, caller_ui, services
 from .problems import Problem
-from .routers.runs import RunListQuery
+from .queries import RunListQuery
 from .services import MAX_COMPARE
 from .ui_service import Limits, UiService, case_parameters
 

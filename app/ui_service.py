@@ -15,7 +15,6 @@ from __future__ import annotations
 import base64
 import csv
 import io
-import math
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
@@ -28,9 +27,11 @@ from matplotlib.figure import Figure
 from sepengine import batch, dispersion, plots, statistics
 from sepengine.case import SeparationCase
 
+from .compare import finite_number as _number
+from .compare import flatten
 from .problems import FieldError, InvalidRequest, NotFound
 from .schemas import CaseOut, Comparison, RunOut
-from .services import MAX_COMPARE, CaseService, RunService, flatten
+from .services import MAX_COMPARE, CaseService, RunService
 
 Format = Literal["png", "svg"]
 
@@ -82,12 +83,6 @@ def _render(fig: Figure, fmt: Format) -> bytes:
     if fmt not in ("png", "svg"):
         raise NotFound(f"no plot format {fmt!r}: png or svg")
     return plots.render(fig, fmt)
-
-
-def _number(v: Any) -> float | None:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        return None
-    return float(v)
 
 
 # -- view models -----------------------------------------------------------------------------------

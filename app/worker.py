@@ -1,10 +1,8 @@
-"""A queue worker: claim a run, run the engine in this process, publish the result.
+"""A queue worker process: claim a job, run its work in this process, publish the outcome.
 
-Transactions are short and never span the computation: claim (one transaction), then the engine
-runs with no transaction open, then publish (one transaction, accepted only while our lease token
-is current).  A background thread renews the lease every ``lease_seconds / 3`` so a long stretch
-between the engine's progress checkpoints (or the first call's JIT compilation) does not lose it;
-the progress callback itself records progress, reads the cancel flag and raises ``Cancelled``.
+The process is here (schema wait, warm-up, signals, the worker's own heartbeat, retries while
+the database is away); the job lifecycle is ``app.queue.execution`` - one execution path for
+every job kind (``job_kinds``), with the lease thread and the stop ladder written once.
 
 A Monte Carlo run of more than one shard (``SEP_SHARD_SAMPLES``) is planned by the worker that
 claims it and split into shard jobs (``app.shard_service``); workers claim shards before runs.
@@ -16,9 +14,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import datetime as dt
 import logging
-import math
 import os
 import secrets
 import signal
@@ -31,192 +27,42 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from pydantic import ValidationError
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 
-from sepengine import examples, statistics
-from sepengine.analysis import AnalysisSpec, Cancelled, run_analysis
-from sepengine.case import SeparationCase
+from sepengine import examples
+from sepengine.analysis import AnalysisSpec, run_analysis
 
 from .db import Database, current_revision, head_revision, migrate_if_behind, schema_state
-from .repositories import Claim, WorkerRepository
-from .services import LeaseLost, QueueService, utcnow
+from .queue import execution
+from .queue.port import JobKind
+from .run_queue import Claim, RunQueue, run_kind
 from .settings import Settings
-from .shard_repository import ShardClaim
-from .shard_service import ShardQueue, is_sharded
+from .shard_service import ShardClaim, ShardQueue, shard_kind
+from .worker_registry import WorkerRegistry
 
 log = logging.getLogger("app.worker")
 
 Analyze = Callable[..., dict[str, Any]]
 
-#: Shortest pause between two progress writes from the progress callback, s.  The first one comes
-#: this long after the claim, and none is forced at the end: the claim already says ``running`` and
-#: the publish writes 1.0, so a run shorter than this (most nominal runs) writes twice, claim and
-#: result, not four times; each write holds SQLite's only write lock, which submits wait for.  The
-#: engine's first checkpoint still learns at once of a cancel that came after the claim, by a read.
-PROGRESS_WRITE_INTERVAL_S = 0.25
+def job_kinds(db: Database, settings: Settings, analyze: Analyze = run_analysis) -> list[JobKind[Any]]:
+    """The job kinds this worker runs, in priority order: shards first (they belong to runs
+    already started, which then finish before new ones begin), then runs.  A new kind (e.g. the
+    points of a design study) is one more entry here."""
+    return [shard_kind(ShardQueue(db, settings)), run_kind(RunQueue(db, settings), analyze)]
 
 
-class _Execution:
-    """The flags shared by the engine thread (progress/should_cancel) and the lease thread.
-
-    ``heartbeat(progress)`` renews the claim's lease (a run's or a shard's), returns whether the
-    work should stop (cancelled) and raises ``LeaseLost``; ``look()`` answers the same from a
-    read, without renewing anything (the first checkpoint's question, before any write is due)."""
-
-    def __init__(self, heartbeat: Callable[[float | None], bool], label: str, stop_event: threading.Event,
-                 max_seconds: float = math.inf, look: Callable[[], bool] | None = None) -> None:
-        self.heartbeat = heartbeat
-        self.look = look
-        self.label = label
-        self.stop_event = stop_event
-        self.cancel = threading.Event()
-        self.lost = threading.Event()
-        self.done = threading.Event()
-        self.timed_out = threading.Event()
-        self._last_write = time.monotonic()
-        self._looked = False  # the first checkpoint has asked (a look or a beat)
-        self._deadline = time.monotonic() + max_seconds
-
-    def _beat(self, progress: float | None) -> None:
-        self._ask(lambda: self.heartbeat(progress))
-
-    def _ask(self, question: Callable[[], bool]) -> None:
-        try:
-            if question():
-                self.cancel.set()
-        except LeaseLost:
-            self.lost.set()
-        except DBAPIError as e:
-            # A beat the database could not take (a dropped connection, a lock timeout) is skipped:
-            # the lease has slack for more beats, and if the database stays away the lease expires
-            # and the reaper requeues the run, as after a crash.  Failing the run here would turn a
-            # transient fault into a permanent failure of a run whose lease was still valid.
-            log.warning("heartbeat of %s skipped: %s", self.label, type(e.orig or e).__name__)
-
-    def should_cancel(self) -> bool:
-        if time.monotonic() > self._deadline:
-            self.timed_out.set()  # SEP_MAX_RUN_SECONDS: the run is failed, not handed back
-        return self.cancel.is_set() or self.lost.is_set() or self.stop_event.is_set() or self.timed_out.is_set()
-
-    def progress(self, fraction: float) -> None:
-        """The engine's checkpoint: record progress, learn about cancellation, stop if asked."""
-        now = time.monotonic()
-        if now - self._last_write >= PROGRESS_WRITE_INTERVAL_S:
-            self._last_write = now
-            self._looked = True
-            self._beat(min(max(float(fraction), 0.0), 1.0))
-        elif self.look is not None and not self._looked:
-            self._looked = True
-            self._ask(self.look)
-        if self.should_cancel():
-            raise Cancelled(self.label)
-
-    def keep_lease(self, interval_s: float) -> None:
-        while not self.done.wait(interval_s):
-            self._beat(None)
-            if self.lost.is_set():
-                return
-
-
-def execute(queue: QueueService, claim: Claim, settings: Settings, stop_event: threading.Event,
+def execute(queue: RunQueue, claim: Claim, settings: Settings, stop_event: threading.Event,
             analyze: Analyze = run_analysis) -> str:
-    """Run one claimed run to a published outcome; returns the outcome's name.  A Monte Carlo
-    run of more than one shard is only planned here (FOSM and plan, once) and split into shard
-    jobs (outcome ``sharded``); ``execute_shard`` runs those."""
-    ex = _Execution(lambda progress: queue.heartbeat(claim, progress), claim.run_id, stop_event,
-                    settings.max_run_seconds, look=lambda: queue.look(claim))
-    lease = threading.Thread(target=ex.keep_lease, args=(settings.heartbeat_interval_s,),
-                             name=f"lease-{claim.run_id[:8]}", daemon=True)
-    lease.start()
-    try:
-        try:
-            case = SeparationCase.model_validate(claim.case)
-            spec = AnalysisSpec.model_validate(claim.analysis)
-            if is_sharded(spec, settings):
-                if ex.should_cancel():
-                    raise Cancelled(claim.run_id)
-                setup = statistics.prepare_montecarlo(case, spec)
-                return "lost" if ex.lost.is_set() else ShardQueue(queue.db, settings).split(claim, setup)
-            result = analyze(case, spec, progress=ex.progress, should_cancel=ex.should_cancel)
-        except Cancelled:
-            if ex.lost.is_set():
-                return "lost"
-            if ex.timed_out.is_set():
-                queue.fail(claim, "time_limit", f"the run exceeded SEP_MAX_RUN_SECONDS ({settings.max_run_seconds:g} s) "
-                           "and was stopped at its next checkpoint; ask for less work (e.g. fewer samples)")
-                return "failed"
-            if ex.cancel.is_set():
-                queue.cancelled(claim)
-                return "cancelled"
-            queue.release(claim)  # shutting down: another worker takes it from the start
-            return "released"
-        except ValidationError as e:
-            # The stored case no longer passes the engine's models (rules tightened since it was
-            # stored): say which fields, as the API would, instead of running it.
-            queue.fail(claim, "invalid_case", f"the stored case is not valid for this engine: {e}")
-            return "failed"
-        except ImportError as e:
-            queue.fail(claim, "method_unavailable",
-                       f"analysis method {claim.analysis.get('method')!r} is not available in this engine: {e}")
-            return "failed"
-        except Exception as e:  # any engine error ends this run, not the worker
-            log.exception("run %s failed", claim.run_id)
-            queue.fail(claim, "engine_error", f"{type(e).__name__}: {e}")
-            return "failed"
-        if ex.lost.is_set():
-            return "lost"
-        if not queue.succeed(claim, result):
-            return "lost"
-        return "succeeded" if result.get("status", "ok") == "ok" else "failed"  # see QueueService.succeed
-    finally:
-        ex.done.set()
-        lease.join()
+    """Run one claimed run to a published outcome (``app.queue.execution.execute`` for the run
+    kind); a Monte Carlo run of more than one shard is only planned and split (``sharded``)."""
+    return execution.execute(run_kind(queue, analyze), claim, settings, stop_event)
 
 
 def execute_shard(shards: ShardQueue, claim: ShardClaim, settings: Settings, stop_event: threading.Event) -> str:
-    """Run one claimed shard's blocks and publish its partial (``reduced`` when it was the last
-    shard and its transaction wrote the run's result); returns the outcome's name."""
-    ex = _Execution(lambda _progress: shards.heartbeat(claim), f"{claim.run_id} shard {claim.index}", stop_event,
-                    settings.max_run_seconds, look=lambda: shards.look(claim))
-    lease = threading.Thread(target=ex.keep_lease, args=(settings.heartbeat_interval_s,),
-                             name=f"lease-{claim.run_id[:8]}-{claim.index}", daemon=True)
-    lease.start()
-    try:
-        try:
-            case = SeparationCase.model_validate(claim.case)
-            spec = AnalysisSpec.model_validate(claim.analysis)
-            plan = statistics.restore_plan(case, spec.samples, claim.seed, spec.sampling,
-                                           statistics.array_from_json(claim.edges), claim.block_size)
-            part = statistics.run_blocks(plan, claim.block_start, claim.block_stop, progress=ex.progress,
-                                         should_cancel=ex.should_cancel)
-        except Cancelled:
-            if ex.lost.is_set():
-                return "lost"
-            if ex.timed_out.is_set():
-                # Like an unsharded run: the shard fails, which fails its run with the same code
-                # (ShardQueue._settle), rather than going back to the queue to time out again.
-                shards.fail(claim, "time_limit",
-                            f"the shard exceeded SEP_MAX_RUN_SECONDS ({settings.max_run_seconds:g} s) and was "
-                            "stopped at its next checkpoint; ask for less work (e.g. fewer samples, or a smaller "
-                            "SEP_SHARD_SAMPLES)")
-                return "failed"
-            if ex.cancel.is_set():
-                shards.cancelled(claim)
-                return "cancelled"
-            shards.release(claim)
-            return "released"
-        except Exception as e:  # any engine error ends this shard (and its run), not the worker
-            log.exception("run %s shard %d failed", claim.run_id, claim.index)
-            shards.fail(claim, "engine_error", f"{type(e).__name__}: {e}")
-            return "failed"
-        if ex.lost.is_set():
-            return "lost"
-        return shards.succeed(claim, part)
-    finally:
-        ex.done.set()
-        lease.join()
+    """Run one claimed shard and publish its partial (``reduced`` when its transaction wrote the
+    run's result)."""
+    return execution.execute(shard_kind(shards), claim, settings, stop_event)
 
 
 class _Interrupted(BaseException):
@@ -310,15 +156,15 @@ class _WorkerBeat:
     reaper takes a row silent for a lease (``SEP_LEASE_SECONDS``) for a dead worker and marks it
     stopped (``WorkerRepository.reap_silent``)."""
 
-    def __init__(self, queue: QueueService, worker_id: str, hostname: str, pid: int, interval_s: float) -> None:
-        self.queue, self.args, self.interval_s = queue, (worker_id, hostname, pid), interval_s
+    def __init__(self, registry: WorkerRegistry, worker_id: str, hostname: str, pid: int, interval_s: float) -> None:
+        self.registry, self.args, self.interval_s = registry, (worker_id, hostname, pid), interval_s
         self.done = threading.Event()
         self.thread = threading.Thread(target=self._run, name="worker-beat", daemon=True)
 
     def _run(self) -> None:
         while not self.done.wait(self.interval_s):
             try:
-                self.queue.worker_beat(*self.args)
+                self.registry.worker_beat(*self.args)
             except DBAPIError as e:  # the database is away: skip this beat, as for a lease
                 log.warning("worker heartbeat skipped: %s", type(e.orig or e).__name__)
 
@@ -328,14 +174,6 @@ class _WorkerBeat:
     def stop(self) -> None:
         self.done.set()
         self.thread.join()
-
-
-def reap_workers(db: Database, settings: Settings) -> list[str]:
-    """Mark stopped the workers whose row has not been renewed for a lease (SIGKILLed, or on a
-    host that went away); returns their ids."""
-    now = utcnow()
-    with db.write() as s:
-        return WorkerRepository(s).reap_silent(now - dt.timedelta(seconds=settings.lease_seconds), now)
 
 
 #: Pauses of a worker between two attempts while the database is unavailable, s (doubling).
@@ -353,46 +191,13 @@ def _first_line(e: BaseException) -> str:
     return text.splitlines()[0] if text else ""
 
 
-def _step(db: Database, queue: QueueService, shards: ShardQueue, settings: Settings, stop: threading.Event,
-          analyze: Analyze, worker_id: str, last_reap: float) -> tuple[float, bool]:
-    """One turn of the worker loop: reap if due, then claim and execute one shard or run.
-    Returns the new last reap time and whether there was nothing to do."""
-    now = time.monotonic()
-    if now - last_reap >= settings.reap_interval_s:
-        last_reap = now
-        report = queue.reap()
-        if report.requeued or report.failed or report.cancelled:
-            log.warning("reaped expired leases: requeued %s, failed %s, cancelled %s",
-                        report.requeued, report.failed, report.cancelled)
-        shard_report = shards.reap()
-        if shard_report.requeued or shard_report.failed or shard_report.cancelled:
-            log.warning("reaped expired shard leases: requeued %s, failed %s, cancelled %s",
-                        shard_report.requeued, shard_report.failed, shard_report.cancelled)
-        if silent := reap_workers(db, settings):
-            log.warning("marked stopped %d worker(s) silent for %g s: %s", len(silent),
-                        settings.lease_seconds, ", ".join(silent))
-    # Shards first: they belong to runs already started, which then finish before new ones.
-    shard = shards.claim(worker_id)
-    if shard is not None:
-        outcome = execute_shard(shards, shard, settings, stop)
-        log.info("run %s shard %d/%d (attempt %d): %s", shard.run_id, shard.index + 1, shard.shards,
-                 shard.attempt, outcome)
-        return last_reap, False
-    claim = queue.claim(worker_id)
-    if claim is None:
-        return last_reap, True
-    outcome = execute(queue, claim, settings, stop, analyze)
-    log.info("run %s (attempt %d): %s", claim.run_id, claim.attempt, outcome)
-    return last_reap, False
-
-
 def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
                analyze: Analyze = run_analysis, parent_pid: int | None = None) -> None:
     """Claim and execute runs until ``stop_event`` is set (or the parent process is gone)."""
     stop = stop_event or threading.Event()
     db = Database.connect(settings.database_url, sqlite_busy_timeout_ms=settings.sqlite_busy_timeout_ms)
-    queue = QueueService(db, settings)
-    shards = ShardQueue(db, settings)
+    kinds = job_kinds(db, settings, analyze)
+    registry = WorkerRegistry(db, settings)
     hostname, pid = socket.gethostname(), os.getpid()
     worker_id = f"{hostname}-{pid}-{secrets.token_hex(3)}"
     if parent_pid is not None and not exit_with_parent(parent_pid):
@@ -409,8 +214,8 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
         db.dispose()
         log.info("worker %s stopped before it started work", worker_id)
         return
-    queue.worker_beat(worker_id, hostname, pid)
-    beat = _WorkerBeat(queue, worker_id, hostname, pid, settings.heartbeat_interval_s)
+    registry.worker_beat(worker_id, hostname, pid)
+    beat = _WorkerBeat(registry, worker_id, hostname, pid, settings.heartbeat_interval_s)
     beat.start()
     log.info("worker %s started on %s", worker_id,  # never the database password in a log line
              make_url(settings.database_url).render_as_string(hide_password=True))
@@ -422,7 +227,7 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
                 log.warning("worker %s: supervisor %d is gone, stopping", worker_id, parent_pid)
                 break
             try:
-                last_reap, idle = _step(db, queue, shards, settings, stop, analyze, worker_id, last_reap)
+                last_reap, idle = execution.step(kinds, registry, settings, stop, worker_id, last_reap)
             except DBAPIError as e:
                 if not is_transient(e):
                     raise
@@ -440,7 +245,7 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
     finally:
         beat.stop()
         try:
-            queue.worker_stopped(worker_id)
+            registry.worker_stopped(worker_id)
         except DBAPIError as e:  # the database is away: the reaper marks the row stopped later
             log.warning("worker %s: could not record its stop (%s)", worker_id, type(e.orig or e).__name__)
         db.dispose()

@@ -4,28 +4,34 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query, Response, status
+from fastapi import APIRouter, Depends, Header, Query, Response, status
 
 from sepengine.case import SeparationCase
 
 from ..dependencies import Services, services
 from ..problems import responses
+from ..queries import MAX_PAGE
 from ..schemas import CaseOut, CasePage
-from ..services import MAX_PAGE
 
 router = APIRouter(prefix="/v1/cases", tags=["cases"])
 
 
-@router.post("", status_code=status.HTTP_201_CREATED, response_model=CaseOut, responses=responses(400, 413, 422))
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=CaseOut,
+             responses={200: {"model": CaseOut, "description": "Idempotent replay: the case stored earlier "
+                              "with this Idempotency-Key"}, **responses(400, 413, 422)})
 def create_case(
     case: SeparationCase,
     response: Response,
     svc: Annotated[Services, Depends(services)],
     parent_id: Annotated[str | None, Query(description="id of the case this one is a new version of")] = None,
+    idempotency_key: Annotated[str | None, Header(max_length=200, description=(
+        "makes the request safe to retry: the same key with the same body (and parent_id) returns the same "
+        "case (200); with a different one it is refused (422)"))] = None,
 ) -> CaseOut:
     """Store a case (the body is a SeparationCase).  Cases never change: a new version is a new
     case whose ``parent_id`` names the old one."""
-    out = svc.cases.create(case, parent_id)
+    out, created = svc.cases.create(case, parent_id, idempotency_key)
+    response.status_code = status.HTTP_201_CREATED if created else status.HTTP_200_OK
     response.headers["Location"] = f"/v1/cases/{out.id}"
     return out
 

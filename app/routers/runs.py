@@ -3,19 +3,17 @@
 from __future__ import annotations
 
 import csv
-import datetime as dt
 import io
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, Header, Query, Response, status
 from fastapi.responses import JSONResponse
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field
 
 from ..dependencies import Services, services
 from ..problems import responses
-from ..repositories import RunFilter
-from ..schemas import Comparison, Method, RunCreate, RunOut, RunPage, RunStatus
-from ..services import MAX_COMPARE, MAX_PAGE
+from ..queries import RunListQuery
+from ..schemas import Comparison, RunCreate, RunOut, RunPage
+from ..services import MAX_COMPARE
 
 router = APIRouter(tags=["runs"])
 
@@ -37,67 +35,6 @@ def submit_run(
     response.status_code = status.HTTP_202_ACCEPTED if created else status.HTTP_200_OK
     response.headers["Location"] = f"/v1/runs/{out.id}"
     return out
-
-
-def _iso_instant(value: object) -> object:
-    """Only ISO 8601 text is an instant here (pydantic would also read ``0.5`` as a Unix time)."""
-    if isinstance(value, (int, float)) or (isinstance(value, str) and _is_number(value)):
-        raise ValueError("expected an ISO 8601 date-time, e.g. 2026-12-14T10:00:00Z")
-    return value
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
-
-def _utc(value: dt.datetime) -> dt.datetime:
-    """An instant without an offset is read as UTC, the service's only time zone."""
-    return value.replace(tzinfo=dt.UTC) if value.tzinfo is None else value
-
-
-Instant = Annotated[dt.datetime, BeforeValidator(_iso_instant), AfterValidator(_utc)]
-
-
-class RunListQuery(BaseModel):
-    """Filters, order and page of ``GET /v1/runs``."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    case_id: str | None = None
-    status: RunStatus | None = None
-    method: Method | None = None
-    created_after: Instant | None = Field(
-        None, description="only runs created after this instant (ISO 8601; UTC if no offset)")
-    created_before: Instant | None = Field(
-        None, description="only runs created before this instant (ISO 8601; UTC if no offset)")
-    max_body_rate_deg_s_gt: float | None = Field(None, description="larger final body rate above this, deg/s")
-    max_body_rate_deg_s_lt: float | None = Field(None, description="larger final body rate below this, deg/s")
-    relative_velocity_m_s_gt: float | None = Field(None, description="final relative velocity above this, m/s")
-    relative_velocity_m_s_lt: float | None = Field(None, description="final relative velocity below this, m/s")
-    relative_distance_m_gt: float | None = Field(None, description="final relative distance above this, m")
-    relative_distance_m_lt: float | None = Field(None, description="final relative distance below this, m")
-    gap_m_gt: float | None = Field(None, description="gap at spring release above this, m")
-    gap_m_lt: float | None = Field(None, description="gap at spring release below this, m")
-    sort: str = Field("-created_at", description=(
-        "created_at, max_body_rate_deg_s, relative_velocity_m_s, relative_distance_m or gap_m; prefix - "
-        "for descending.  Sorting by a result column lists only runs that have that value"))
-    limit: int = Field(50, ge=1, le=MAX_PAGE, description="page size")
-    cursor: str | None = Field(None, description="next_cursor of the previous page (same filters and sort)")
-
-    def to_filter(self) -> RunFilter:
-        thresholds = []
-        for col in ("max_body_rate_deg_s", "relative_velocity_m_s", "relative_distance_m", "gap_m"):
-            for suffix, op in (("_gt", ">"), ("_lt", "<")):
-                v = getattr(self, col + suffix)
-                if v is not None:
-                    thresholds.append((col, op, v))
-        return RunFilter(case_id=self.case_id, status=self.status, method=self.method,
-                         created_after=self.created_after, created_before=self.created_before,
-                         thresholds=tuple(thresholds))
 
 
 @router.get("/v1/runs", response_model=RunPage, responses=responses(422))

@@ -10,8 +10,9 @@ from sqlalchemy import update
 
 from app.db import Database
 from app.models import Run, RunExecution
+from app.run_queue import RunQueue
 from app.schemas import RunCreate
-from app.services import QueueService, RunService
+from app.services import RunService
 from app.settings import Settings
 from sepengine.analysis import AnalysisSpec
 from sepengine.examples import jeyakumar2006
@@ -25,7 +26,7 @@ def test_audit_reports_forged_violations(db_url: str, db: Database) -> None:
     case = jeyakumar2006().model_copy(deep=True)
     case.integration.step = 0.1
     runs = RunService(db, settings)
-    queue = QueueService(db, settings)
+    queue = RunQueue(db, settings)
     done = runs.submit(RunCreate(case=case, analysis=AnalysisSpec(history=False)))[0].id
     waiting = runs.submit(RunCreate(case=case, analysis=AnalysisSpec(history=False)))[0].id
     claim = queue.claim("w1")
@@ -61,7 +62,7 @@ def test_audit_reports_forged_shard_violations(db_url: str, db: Database) -> Non
     case.integration.step = 0.1
     run = RunService(db, settings).submit(RunCreate(case=case, analysis=AnalysisSpec(
         method="montecarlo", samples=2 * statistics.BLOCK_SIZE, seed=3)))[0].id
-    queue, shards = QueueService(db, settings), ShardQueue(db, settings)
+    queue, shards = RunQueue(db, settings), ShardQueue(db, settings)
     claim = queue.claim("planner")
     assert claim is not None and execute(queue, claim, settings, threading.Event()) == "sharded"
     outcomes = []

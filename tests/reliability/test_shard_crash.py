@@ -28,10 +28,12 @@ from service.procs import alive, running_server, wait_until
 from sqlalchemy import select
 
 from app.db import Database
+from app.ids import canonical_json
 from app.models import McShard, Run, Worker
 from app.repositories import RunRepository, WorkerRepository
+from app.run_queue import RunQueue
 from app.schemas import RunCreate
-from app.services import QueueService, RunService, canonical_json
+from app.services import RunService
 from app.settings import Settings
 from app.shard_service import ShardQueue
 from app.worker import execute, execute_shard
@@ -160,7 +162,7 @@ def test_shard_past_max_run_seconds_fails_the_run_with_time_limit(db_url: str, d
     case.integration.step = 0.1
     spec = AnalysisSpec(method="montecarlo", samples=3 * statistics.BLOCK_SIZE, seed=1)
     run = RunService(db, settings).submit(RunCreate(case=case, analysis=spec))[0]
-    queue = QueueService(db, settings)
+    queue = RunQueue(db, settings)
     claim = queue.claim("planner")
     assert claim is not None and claim.run_id == run.id
     assert execute(queue, claim, settings, threading.Event()) == "sharded"  # planning is not the timed part

@@ -1,8 +1,8 @@
 """A transient database error during a progress checkpoint must not fail the user's run.
 
 The worker's progress callback (``app.worker._Execution.progress``) reads the cancel flag at the
-first checkpoint (``QueueService.look``) and later writes heartbeats through
-``QueueService.heartbeat``; this test was written when ``_Execution._beat`` caught only ``LeaseLost``.  A dropped connection
+first checkpoint (``RunQueue.look``) and later writes heartbeats through
+``RunQueue.heartbeat``; this test was written when ``_Execution._beat`` caught only ``LeaseLost``.  A dropped connection
 (PostgreSQL restart or failover, a network blip, a SQLite write lock held past busy_timeout) raises
 ``sqlalchemy.exc.OperationalError`` there instead, which propagates out of the engine and is caught
 by ``execute``'s generic ``except Exception``: the run is published as ``failed`` /
@@ -23,15 +23,16 @@ from sqlalchemy.exc import OperationalError
 
 from app.db import Database
 from app.repositories import Claim, RunRepository
+from app.run_queue import RunQueue
 from app.schemas import RunCreate
-from app.services import QueueService, RunService
+from app.services import RunService
 from app.settings import Settings
 from app.worker import execute
 from sepengine.analysis import AnalysisSpec
 from sepengine.examples import jeyakumar2006
 
 
-class FlakyQueue(QueueService):
+class FlakyQueue(RunQueue):
     """A queue whose first checkpoint question fails the way a dropped connection does: the read
     of the cancel flag at the engine's first checkpoint (``look``) or, in a run long enough for
     one, a progress heartbeat."""

@@ -12,7 +12,7 @@ import pytest
 from sqlalchemy.engine import make_url
 
 from app.db import Database
-from app.services import QueueService
+from app.run_queue import RunQueue
 from app.settings import Settings
 from app.worker import Analyze, execute
 from sepengine.analysis import run_analysis
@@ -21,7 +21,7 @@ from sepengine.analysis import run_analysis
 def work_one(database: Database, settings: Settings, analyze: Analyze = run_analysis,
              worker_id: str = "test-worker") -> tuple[str, str] | None:
     """Claim and execute the oldest queued run here; (run id, outcome) or None if the queue is empty."""
-    queue = QueueService(database, settings)
+    queue = RunQueue(database, settings)
     claim = queue.claim(worker_id)
     if claim is None:
         return None

@@ -173,8 +173,8 @@ def test_health_and_readiness(client: TestClient, database: Database, settings: 
     r = client.get("/readyz")
     body = _assert_problem(r, 503)
     assert body["checks"] == {"database": "ok", "migrations": "ok", "worker": "no worker has reported"}
-    from app.services import QueueService
+    from app.worker_registry import WorkerRegistry
 
-    QueueService(database, settings).worker_beat("w1", "host", 1)
+    WorkerRegistry(database, settings).worker_beat("w1", "host", 1)
     r = client.get("/readyz")
     assert r.status_code == 200 and r.json()["status"] == "ready"

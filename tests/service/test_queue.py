@@ -12,9 +12,11 @@ from sqlalchemy import update
 
 from app.db import Database
 from app.models import Run
+from app.queue import LeaseLost
 from app.repositories import RunRepository
+from app.run_queue import RunQueue
 from app.schemas import RunCreate
-from app.services import LeaseLost, QueueService, RunService
+from app.services import RunService
 from app.settings import Settings
 from app.worker import execute, run_worker
 from sepengine.analysis import AnalysisSpec, run_analysis
@@ -44,7 +46,7 @@ def _expire(database: Database, run_id: str) -> None:
 
 def test_claim_sets_lease_token_and_attempt(database: Database, settings: Settings, cheap_case: dict) -> None:
     rid = _submit(database, settings, cheap_case)
-    q = QueueService(database, settings)
+    q = RunQueue(database, settings)
     claim = q.claim("w1")
     assert claim is not None and claim.run_id == rid and claim.attempt == 1 and len(claim.token) == 32
     run = _run(database, rid)
@@ -58,7 +60,7 @@ def test_claim_sets_lease_token_and_attempt(database: Database, settings: Settin
 def test_reaper_requeues_then_fails_and_stale_worker_cannot_publish(database: Database, settings: Settings,
                                                                     cheap_case: dict) -> None:
     rid = _submit(database, settings, cheap_case)
-    q = QueueService(database, settings)
+    q = RunQueue(database, settings)
     first = q.claim("w1")
     assert first is not None
     _expire(database, rid)
@@ -148,7 +150,7 @@ def test_engine_failure_status_fails_the_run_and_keeps_the_result(database: Data
 
 def test_stopping_worker_releases_its_run(database: Database, settings: Settings, cheap_case: dict) -> None:
     rid = _submit(database, settings, cheap_case)
-    q = QueueService(database, settings)
+    q = RunQueue(database, settings)
     claim = q.claim("w1")
     assert claim is not None
     stop = threading.Event()
@@ -170,7 +172,7 @@ def test_lease_thread_keeps_a_long_quiet_run_alive(database: Database, settings:
 
     def quiet(*_a: Any, **_k: Any) -> dict:
         time.sleep(1.5)  # no checkpoint for longer than the lease
-        assert QueueService(database, s).reap().requeued == []
+        assert RunQueue(database, s).reap().requeued == []
         return {"status": "ok", "metrics": {}}
 
     assert work_one(database, s, quiet) == (rid, "succeeded")
@@ -243,7 +245,7 @@ def test_concurrent_submits_with_one_idempotency_key_make_one_run(database: Data
 
 
 def test_readiness_reports_an_unreachable_database(tmp_path) -> None:
-    from app.services import HealthService
+    from app.health_service import HealthService
 
     url = f"sqlite:///{tmp_path / 'missing-dir' / 'x.db'}"
     settings = Settings(database_url=url)
@@ -321,8 +323,9 @@ def test_a_short_run_takes_two_write_transactions_and_an_idle_poll_none(
     and a worker finding nothing queued (no run, no shard) writes nothing."""
     from contextlib import contextmanager
 
-    from app.shard_service import ShardQueue
-    from app.worker import _step
+    from app.queue.execution import step
+    from app.worker import job_kinds
+    from app.worker_registry import WorkerRegistry
 
     writes: list[str] = []
     original = Database.write
@@ -335,20 +338,20 @@ def test_a_short_run_takes_two_write_transactions_and_an_idle_poll_none(
 
     rid = _submit(database, settings, cheap_case)
     monkeypatch.setattr(Database, "write", counted)
-    queue, shards = QueueService(database, settings), ShardQueue(database, settings)
-    _, idle = _step(database, queue, shards, settings, threading.Event(), run_analysis, "w1", time.monotonic())
+    kinds, registry = job_kinds(database, settings, run_analysis), WorkerRegistry(database, settings)
+    _, idle = step(kinds, registry, settings, threading.Event(), "w1", time.monotonic())
     assert not idle and _run(database, rid).status == "succeeded"
     assert len(writes) == 2
     assert _run(database, rid).progress == 1.0
     writes.clear()
-    _, idle = _step(database, queue, shards, settings, threading.Event(), run_analysis, "w1", time.monotonic())
+    _, idle = step(kinds, registry, settings, threading.Event(), "w1", time.monotonic())
     assert idle and writes == []
 
 
 def test_a_long_run_still_reports_progress(database: Database, settings: Settings, cheap_case: dict) -> None:
     """Progress is written at most every PROGRESS_WRITE_INTERVAL_S, the first one that long after
     the claim (not at once): a run that reports progress for longer shows it while it runs."""
-    from app.worker import PROGRESS_WRITE_INTERVAL_S
+    from app.queue.execution import PROGRESS_WRITE_INTERVAL_S
 
     rid = _submit(database, settings, cheap_case)
     seen: list[float] = []
@@ -371,7 +374,7 @@ def test_a_cancel_between_claim_and_start_is_honoured_at_the_first_checkpoint(
         database: Database, settings: Settings, cheap_case: dict) -> None:
     """The first checkpoint comes before any progress write is due, and reads the cancel flag."""
     rid = _submit(database, settings, cheap_case)
-    queue = QueueService(database, settings)
+    queue = RunQueue(database, settings)
     claim = queue.claim("w1")
     assert claim is not None
     assert RunService(database, settings).cancel(rid).cancel_requested

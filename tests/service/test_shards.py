@@ -16,10 +16,12 @@ import pytest
 from sqlalchemy import func, select, update
 
 from app.db import Database
+from app.ids import canonical_json
 from app.models import McPlan, McShard, Run, RunExecution
 from app.repositories import RunRepository
+from app.run_queue import RunQueue
 from app.schemas import RunCreate
-from app.services import QueueService, RunService, canonical_json
+from app.services import RunService
 from app.settings import Settings
 from app.shard_repository import ShardClaim, ShardRepository
 from app.shard_service import ShardQueue
@@ -64,7 +66,7 @@ def _with_shards(settings: Settings, shard_samples: int) -> Settings:
 def _submit_and_split(database: Database, settings: Settings, spec: AnalysisSpec | None = None) -> str:
     """Queue a Monte Carlo run and let a worker (here) claim and split it."""
     out, _ = RunService(database, settings).submit(RunCreate(case=_case(), analysis=spec or _spec()))
-    queue = QueueService(database, settings)
+    queue = RunQueue(database, settings)
     claim = queue.claim("planner")
     assert claim is not None and claim.run_id == out.id
     assert execute(queue, claim, settings, threading.Event()) == "sharded"
@@ -229,7 +231,7 @@ def test_concurrent_last_shards_without_a_holder(database: Database, settings: S
 def test_small_montecarlo_runs_in_one_claim_as_before(database: Database, settings: Settings) -> None:
     spec = _spec(samples=2 * statistics.BLOCK_SIZE)
     out, _ = RunService(database, settings).submit(RunCreate(case=_case(), analysis=spec))
-    queue = QueueService(database, settings)
+    queue = RunQueue(database, settings)
     claim = queue.claim("w")
     assert claim is not None
     assert execute(queue, claim, settings, threading.Event()) == "succeeded"  # default 16-block shards
@@ -264,7 +266,7 @@ def test_cancel_stops_queued_and_running_shards(database: Database, settings: Se
 def test_cancel_while_planning_queues_no_shard(database: Database, settings: Settings) -> None:
     settings = _with_shards(settings, 4096)
     out, _ = RunService(database, settings).submit(RunCreate(case=_case(), analysis=_spec()))
-    queue = QueueService(database, settings)
+    queue = RunQueue(database, settings)
     claim = queue.claim("planner")
     assert claim is not None
     assert RunService(database, settings).cancel(out.id).status == "running"  # the planner holds it
