@@ -104,3 +104,58 @@ def test_invalid_json_and_oversized_body(client: TestClient) -> None:
 def test_unknown_case_and_route(client: TestClient) -> None:
     _assert_problem(client.get("/v1/cases/does-not-exist"), 404)
     _assert_problem(client.get("/v1/nothing-here"), 404)
+
+
+def test_idempotency_key_on_cases(client: TestClient, paper_case: dict) -> None:
+    """The same key with the same body is the same case (201, then 200 replays, one row); with a
+    different body (or parent) it is refused as the runs endpoint refuses it (422)."""
+    first = client.post("/v1/cases", json=paper_case, headers={"Idempotency-Key": "c1"})
+    assert first.status_code == 201, first.text
+    again = client.post("/v1/cases", json=paper_case, headers={"Idempotency-Key": "c1"})
+    assert again.status_code == 200 and again.json() == first.json()
+    assert again.headers["location"] == f"/v1/cases/{first.json()['id']}"
+    other = copy.deepcopy(paper_case)
+    other["name"] = "another case"
+    body = _assert_problem(client.post("/v1/cases", json=other, headers={"Idempotency-Key": "c1"}), 422)
+    assert "idempotency-key" in body["type"]
+    reparented = client.post("/v1/cases", json=paper_case, params={"parent_id": first.json()["id"]},
+                             headers={"Idempotency-Key": "c1"})
+    _assert_problem(reparented, 422)
+    # without a key, or with a new one, the same body is stored again (cases are versions, not sets)
+    assert client.post("/v1/cases", json=paper_case).status_code == 201
+    assert client.post("/v1/cases", json=paper_case, headers={"Idempotency-Key": "c2"}).status_code == 201
+    assert len(client.get("/v1/cases").json()["items"]) == 3
+
+
+def test_concurrent_posts_with_one_key_store_one_case(client: TestClient, paper_case: dict) -> None:
+    import threading
+
+    codes: list[int] = []
+    ids: set[str] = set()
+
+    def post() -> None:
+        r = client.post("/v1/cases", json=paper_case, headers={"Idempotency-Key": "race"})
+        codes.append(r.status_code)
+        ids.add(r.json()["id"])
+
+    threads = [threading.Thread(target=post) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(codes) == [200, 200, 200, 201] and len(ids) == 1
+    assert len(client.get("/v1/cases").json()["items"]) == 1
+
+
+def test_readyz_logs_no_migration_lines(client: TestClient, caplog) -> None:
+    """Probes call /readyz every few seconds: it must not log (Alembic's MigrationContext logged
+    two lines per call), and it still reads the database's revision each time."""
+    import logging
+
+    client.get("/readyz")
+    caplog.clear()
+    with caplog.at_level(logging.DEBUG):
+        for _ in range(3):
+            assert client.get("/readyz").json()["checks"]["migrations"] == "ok"
+    assert [r.getMessage() for r in caplog.records if r.name.startswith("alembic")] == []
+    assert [r.getMessage() for r in caplog.records if r.levelno >= logging.INFO and r.name != "httpx"] == []
