@@ -9,6 +9,7 @@ the plan, which ``publish`` turns into shard jobs (``app.shard_service.ShardQueu
 from __future__ import annotations
 
 import secrets
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -133,14 +134,13 @@ class RunQueue:
                                            cancel_requested=run.cancel_requested)
                 values = rules.reaped_values(action, now, attempts=run.attempts, max_attempts=limit, noun="run")
                 if repo.reap_one(run, values):
-                    {"requeue": report.requeued, "fail": report.failed,
-                     "cancel": report.cancelled}[action].append(run.run_id)
+                    report.add(action, run.run_id)
                     if run.token is not None:
                         repo.close_execution(run.token, now, "lost", "lease expired without a heartbeat")
         return report
 
 
-def run_kind(queue: RunQueue, analyze: Any = run_analysis) -> JobKind[Claim]:
+def run_kind(queue: RunQueue, analyze: Callable[..., dict[str, Any]] = run_analysis) -> JobKind[Claim]:
     """Runs as a job kind: the work is ``analyze`` (the engine's ``run_analysis``), or the plan
     of a run to be sharded."""
     settings = queue.settings

@@ -1,5 +1,8 @@
-"""The sharded Monte Carlo queue's rules: split a run into shard jobs, claim/heartbeat/publish
-shards, reap lost ones, and settle the parent run - one transaction per call, like ``services``.
+"""The sharded Monte Carlo queue: split a run into shard jobs, claim/heartbeat/publish shards,
+reap lost ones, and settle the parent run - one transaction per call.  ``ShardQueue`` is the
+shards' ``JobQueue`` (``app.queue.port``) and ``shard_kind`` its job kind; the lease, reap and
+outcome rules are ``app.queue.rules``, shared with runs; what is particular to shards is here
+(the split, the parent lock and ``_settle``).
 
 Lifecycle.  A worker claims a Monte Carlo run as usual; if it has more blocks than one shard
 (``Settings.shard_samples``), the worker computes the FOSM part and the plan once
@@ -204,7 +207,7 @@ class ShardQueue:
                                    cancel_requested=parent.cancel_requested, parent_running=parent.status == "running")
         values = rules.reaped_values(action, now, attempts=shard.attempts, max_attempts=limit, noun="shard")
         if repo.reap_one(shard, now, values):
-            {"requeue": report.requeued, "fail": report.failed, "cancel": report.cancelled}[action].append(shard.shard_id)
+            report.add(action, shard.shard_id)
             if shard.token is not None:
                 RunRepository(s).close_execution(shard.token, now, "lost", "lease expired without a heartbeat")
             self._settle(s, shard.run_id, now)
@@ -256,7 +259,6 @@ class ShardQueue:
         parts = [statistics.partial_from_json(p) for p in ShardRepository(s).partials(run_id)]
         mc = statistics.finalize(plan, statistics.merge(plan, parts))
         return statistics.montecarlo_result(plan_row.head, plan_row.fosm_ok, mc)
-
 
 
 def shard_kind(shards: ShardQueue) -> JobKind[ShardClaim]:

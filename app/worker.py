@@ -45,6 +45,7 @@ log = logging.getLogger("app.worker")
 
 Analyze = Callable[..., dict[str, Any]]
 
+
 def job_kinds(db: Database, settings: Settings, analyze: Analyze = run_analysis) -> list[JobKind[Any]]:
     """The job kinds this worker runs, in priority order: shards first (they belong to runs
     already started, which then finish before new ones begin), then runs.  A new kind (e.g. the

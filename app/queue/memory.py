@@ -143,7 +143,7 @@ class MemoryQueue:
                                              noun="job")
                 job.status, job.error = values["status"], values.get("error")
                 job.token = job.lease_expires_at = None
-                {"requeue": report.requeued, "fail": report.failed, "cancel": report.cancelled}[action].append(job.id)
+                report.add(action, job.id)
         return report
 
 

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, Protocol, TypeVar
 
-from .rules import Failure
+from .rules import Failure, ReapAction
 
 C = TypeVar("C")
 
@@ -48,6 +48,9 @@ class ReapReport:
 
     def __bool__(self) -> bool:
         return bool(self.requeued or self.failed or self.cancelled)
+
+    def add(self, action: ReapAction, job_id: Any) -> None:
+        {"requeue": self.requeued, "fail": self.failed, "cancel": self.cancelled}[action].append(job_id)
 
 
 class JobQueue(Protocol[C]):
