@@ -49,7 +49,7 @@ from .schemas import (
     RunSummary,
 )
 from .settings import Settings
-from .shard_repository import ShardRepository
+from .shard_service import cancel_split
 
 
 def _request_json(req: RunCreate, case_json: str) -> str:
@@ -269,7 +269,7 @@ class RunService:
             if run is None:
                 raise NotFound(f"no run {run_id}")
             if not repo.cancel_queued(run_id, utcnow()) and repo.request_cancel_running(run_id):
-                ShardRepository(s).cancel_split(run_id, utcnow())  # a split Monte Carlo run: its shards
+                cancel_split(s, run_id, utcnow())  # a split Monte Carlo run: its shards
             s.refresh(run)  # the UPDATEs above bypassed the loaded object
             if run.status in ("succeeded", "failed"):
                 raise Conflict(f"run {run_id} already {run.status}; it cannot be cancelled")

@@ -72,11 +72,11 @@ _SHARD_LEASE = (select(Run.status, Run.cancel_requested).join(McShard, McShard.r
                        McShard.status == "running"))
 
 
-def shard_lease_state(conn: Connection, shard_id: int, token: str) -> bool | None:
-    """``ShardRepository.extend_lease``'s answer without the write: whether the shard should stop
-    while ``token`` holds its lease, None once it does not."""
+def shard_lease_state(conn: Connection, shard_id: int, token: str) -> ParentState | None:
+    """``ShardRepository.extend_lease``'s answer without the write: the parent run's state while
+    ``token`` holds the shard's lease, None once it does not."""
     row = conn.execute(_SHARD_LEASE, {"shard_id": shard_id, "token": token}).first()
-    return None if row is None else bool(row.cancel_requested) or row.status != "running"
+    return None if row is None else ParentState(row.status, bool(row.cancel_requested))
 
 
 class ShardRepository:
@@ -146,9 +146,9 @@ class ShardRepository:
                           attempt=shard.attempts, case=case.body, analysis=run.analysis, seed=plan.seed,
                           block_size=plan.block_size, edges=plan.edges)
 
-    def extend_lease(self, shard_id: int, run_id: str, token: str, lease_expires_at: dt.datetime) -> bool | None:
-        """Renew a shard's lease; returns whether the shard should stop (its run was cancelled or
-        has ended, e.g. failed by another shard), or None if the lease is lost."""
+    def extend_lease(self, shard_id: int, run_id: str, token: str,
+                     lease_expires_at: dt.datetime) -> ParentState | None:
+        """Renew a shard's lease; returns its parent run's state, or None if the lease is lost."""
         res = self.s.execute(
             update(McShard).where(McShard.id == shard_id, McShard.lease_token == token, McShard.status == "running")
             .values(lease_expires_at=lease_expires_at)
@@ -192,16 +192,6 @@ class ShardRepository:
         """Cancel the run's shards no worker holds, so they never start."""
         self.s.execute(update(McShard).where(McShard.run_id == run_id, McShard.status == "queued")
                        .values(status="cancelled", finished_at=now))
-
-    def cancel_split(self, run_id: str, now: dt.datetime) -> None:
-        """A cancel of a split run (the caller holds its lock and set ``cancel_requested``):
-        queued shards never start, and the run ends ``cancelled`` once no shard is running (a
-        running shard stops at its next checkpoint and comes back here)."""
-        if self.plan(run_id) is None:
-            return
-        self.cancel_queued(run_id, now)
-        if self.counts(run_id)["running"] == 0:
-            self.finish_run(run_id, now, status="cancelled", values={})
 
     def finish_run(self, run_id: str, now: dt.datetime, *, status: str, values: dict[str, Any]) -> bool:
         """Give a split run its terminal state (the caller holds its lock): a split run is the

@@ -113,19 +113,19 @@ class ShardQueue:
         """Extend the shard's lease; returns whether the shard should stop; raises LeaseLost.
         (A shard keeps no progress of its own: its run's is shards succeeded / shards.)"""
         with self.db.write() as s:
-            stop = ShardRepository(s).extend_lease(claim.shard_id, claim.run_id, claim.token,
-                                                   self._expiry(utcnow()))
-        if stop is None:
+            parent = ShardRepository(s).extend_lease(claim.shard_id, claim.run_id, claim.token,
+                                                     self._expiry(utcnow()))
+        if parent is None:
             raise LeaseLost(claim.run_id)
-        return stop
+        return rules.should_stop(cancel_requested=parent.cancel_requested, parent_running=parent.status == "running")
 
     def look(self, claim: ShardClaim) -> bool:
         """``heartbeat``'s answer from a read (nothing renewed); raises LeaseLost."""
         with self.db.read_connection() as conn:
-            stop = shard_lease_state(conn, claim.shard_id, claim.token)
-        if stop is None:
+            parent = shard_lease_state(conn, claim.shard_id, claim.token)
+        if parent is None:
             raise LeaseLost(claim.run_id)
-        return stop
+        return rules.should_stop(cancel_requested=parent.cancel_requested, parent_running=parent.status == "running")
 
     def publish(self, claim: ShardClaim, outcome: Outcome) -> str:
         if isinstance(outcome, Cancel):
@@ -241,7 +241,7 @@ class ShardQueue:
                            f"{failed.block_stop - 1}) failed: {failed.error['message']}"}})
             return False
         if parent.cancel_requested:
-            repo.cancel_split(run_id, now)
+            cancel_split(s, run_id, now)
             return False
         repo.set_progress(run_id, counts["succeeded"] / plan.shards)
         return False
@@ -259,6 +259,19 @@ class ShardQueue:
         parts = [statistics.partial_from_json(p) for p in ShardRepository(s).partials(run_id)]
         mc = statistics.finalize(plan, statistics.merge(plan, parts))
         return statistics.montecarlo_result(plan_row.head, plan_row.fosm_ok, mc)
+
+
+def cancel_split(s: Session, run_id: str, now: dt.datetime) -> None:
+    """A cancel of a split run (the caller holds its lock and set ``cancel_requested``): queued
+    shards never start, and the run ends ``cancelled`` once no shard is running (a running shard
+    stops at its next checkpoint and comes back here through ``_settle``).  Nothing for a run
+    that was never split."""
+    repo = ShardRepository(s)
+    if repo.plan(run_id) is None:
+        return
+    repo.cancel_queued(run_id, now)
+    if repo.counts(run_id)["running"] == 0:
+        repo.finish_run(run_id, now, status="cancelled", values={})
 
 
 def shard_kind(shards: ShardQueue) -> JobKind[ShardClaim]:

@@ -37,11 +37,18 @@ def reap_action(*, attempts: int, max_attempts: int, cancel_requested: bool,
     """What becomes of a job whose lease expired.  A cancel wins over everything (the job would
     only be cancelled at its first checkpoint); then a job claimed ``max_attempts`` times is not
     retried again (it probably kills its worker); anything else goes back to the queue."""
-    if cancel_requested or not parent_running:
+    if should_stop(cancel_requested=cancel_requested, parent_running=parent_running):
         return "cancel"
     if attempts >= max_attempts:
         return "fail"
     return "requeue"
+
+
+def should_stop(*, cancel_requested: bool, parent_running: bool = True) -> bool:
+    """A heartbeat's answer: the job stops at its next checkpoint when its cancel was requested
+    or, for a part of a larger job (a shard), when that job is no longer running (cancelled, or
+    failed by another part)."""
+    return cancel_requested or not parent_running
 
 
 def reaped_values(action: ReapAction, now: dt.datetime, *, attempts: int, max_attempts: int,

@@ -9,8 +9,8 @@ from __future__ import annotations
 import datetime as dt
 
 from app.db import Database
+from app.ids import utcnow
 from app.repositories import WorkerRepository
-from app.services import utcnow
 
 
 def test_silent_worker_rows_are_marked_stopped_and_revive_on_a_beat(db: Database) -> None:

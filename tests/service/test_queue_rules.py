@@ -79,3 +79,9 @@ def test_time_limit_names_the_setting_and_the_hint() -> None:
 ])
 def test_stop_reason(lost: bool, timed_out: bool, cancel: bool, why: str) -> None:
     assert rules.stop_reason(lost=lost, timed_out=timed_out, cancel=cancel) == why
+
+
+@pytest.mark.parametrize(("cancel", "parent_running", "stop"), [
+    (False, True, False), (True, True, True), (False, False, True), (True, False, True)])
+def test_should_stop(cancel: bool, parent_running: bool, stop: bool) -> None:
+    assert rules.should_stop(cancel_requested=cancel, parent_running=parent_running) is stop
