@@ -27,7 +27,7 @@ from sepengine import labels
 
 from .dependencies import Services, caller_ui, services
 from .problems import Problem
-from .routers.runs import RunListQuery
+from .queries import RunListQuery
 from .services import MAX_COMPARE
 from .ui_compare import DEFAULT_THRESHOLD_PERCENT, compare_view
 from .ui_service import Limits, UiService, case_parameters, plot_caption
