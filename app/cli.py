@@ -26,10 +26,20 @@ def add_overrides(parser: argparse.ArgumentParser, *, workers: bool) -> None:
 
 
 def settings_from_args(args: argparse.Namespace) -> Settings:
+    """The settings from SEP_* and the command line's overrides; a bad value exits 2 with one line
+    naming the setting (not a traceback)."""
+    from pydantic import ValidationError
+
     overrides: dict[str, Any] = {k: getattr(args, k) for k in ("database_url", "host", "port", "workers",
                                                                 "api_processes")
                                  if getattr(args, k, None) is not None}
-    return Settings(**overrides)
+    try:
+        return Settings(**overrides)
+    except ValidationError as e:
+        problems = "; ".join(f"SEP_{'_'.join(str(p) for p in err['loc']).upper()}: {err['msg']}"
+                             for err in e.errors())
+        print(f"sepengine: invalid setting: {problems}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:

@@ -26,6 +26,7 @@ orphan either.
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import os
@@ -41,8 +42,10 @@ from typing import Any
 
 import uvicorn
 
+from . import portguard
 from .auth import KeyService, is_loopback
 from .db import Database, upgrade_to_head
+from .httpserver import uvicorn_config
 from .settings import Settings
 
 log = logging.getLogger("app.serve")
@@ -170,11 +173,17 @@ def bind(settings: Settings) -> list[socket.socket]:
     process wakes first, and with idle processes that is nearly always the same one - a test
     with 50 keep-alive clients saw 784 submits on one process and 91 on the other.  The
     supervisor keeps every socket open and listening, so connections that arrive while a slot's
-    process starts or restarts wait in that socket's backlog instead of being refused.  Exits with
-    status 3 if the address is taken (as uvicorn does)."""
+    process starts or restarts wait in that socket's backlog instead of being refused.
+
+    ``SO_REUSEPORT`` would let a second ``serve`` of the same user join the port silently, so the
+    caller claims the port first (``app.portguard``) and this checks that nobody else listens on
+    it.  Raises ``PortBusy`` if the port is taken (exit 2); exits with status 3 if the address
+    cannot be bound for another reason (as uvicorn does)."""
     family = socket.AF_INET6 if ":" in settings.host else socket.AF_INET
     socks: list[socket.socket] = []
     port = settings.port
+    if port:
+        portguard.check_free(settings.host, port, log=log)
     try:
         for _ in range(settings.api_processes):
             sock = socket.socket(family, socket.SOCK_STREAM)
@@ -187,24 +196,47 @@ def bind(settings: Settings) -> list[socket.socket]:
             sock.listen(BACKLOG)
             sock.set_inheritable(True)
     except OSError as e:
-        log.error("cannot listen on %s:%d: %s", settings.host, port, e)
         for sock in socks:
             sock.close()
+        if e.errno == errno.EADDRINUSE:
+            raise portguard.PortBusy(f"port {port} is in use by {portguard.holder_of(settings.host, port)}; "
+                                     "stop it or choose another port (SEP_PORT or --port)") from e
+        log.error("cannot listen on %s: %s", url_host(settings.host, port), e)
         sys.exit(3)
     return socks
+
+
+def url_host(host: str, port: int) -> str:
+    """``host:port`` as a URL writes it (an IPv6 address in brackets)."""
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
 
 
 def serve(settings: Settings) -> int:
     """Apply migrations, bind the socket, start the API processes and the workers; return when
     stopped by a signal.  Refuses (exit 2, before binding anything) to listen on a non-loopback
-    address while no key exists."""
+    address while no key exists, and (exit 2, before migrating anything) to start on a port in use."""
+    try:
+        claim = portguard.claim(settings.port) if settings.port else None
+    except portguard.PortBusy as e:
+        log.error("%s", e)
+        return 2
     upgrade_to_head(settings.database_url)
     if exposed_without_keys(settings):
         log.error("refusing to listen on %s: it is not a loopback address and no API key exists; create one "
                   "with `sepengine keys create --name NAME` or listen on 127.0.0.1", settings.host)
+        if claim is not None:
+            claim.release()
         return 2
     stopping = threading.Event()
-    socks = bind(settings)
+    try:
+        socks = bind(settings)
+    except portguard.PortBusy as e:
+        log.error("%s", e)
+        if claim is not None:
+            claim.release()
+        return 2
+    if claim is None:  # SEP_PORT=0: the kernel chose a free port; claim it for the record
+        claim = portguard.claim(socks[0].getsockname()[1])
     supervisor = Supervisor(settings, listen_fds=[s.fileno() for s in socks])
 
     def _on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -213,8 +245,8 @@ def serve(settings: Settings) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    log.info("supervisor pid %d: listening on http://%s:%d for %d API process(es); %d worker(s)", os.getpid(),
-             settings.host, socks[0].getsockname()[1], settings.api_processes, settings.workers)
+    log.info("supervisor pid %d: listening on http://%s for %d API process(es); %d worker(s)", os.getpid(),
+             url_host(settings.host, socks[0].getsockname()[1]), settings.api_processes, settings.workers)
     supervisor.start()
     try:
         while not stopping.wait(3600):
@@ -225,6 +257,7 @@ def serve(settings: Settings) -> int:
         supervisor.stop()
         for sock in socks:
             sock.close()
+        claim.release()
     return 0
 
 
@@ -282,8 +315,7 @@ def serve_api(settings: Settings, fd: int, parent_pid: int | None) -> int:
     sock = socket.socket(fileno=fd)  # family and type read from the descriptor (AF_INET or AF_INET6)
     app = create_app(settings)
     warm_up(app)
-    config = uvicorn.Config(app, log_level="info", lifespan="on", backlog=BACKLOG)
-    server = uvicorn.Server(config)
+    server = uvicorn.Server(uvicorn_config(app, settings, BACKLOG))
     if parent_pid is not None:
         def watch_parent() -> None:  # prctl covers Linux; this covers the rest, within a second
             while not server.should_exit:

@@ -6,9 +6,10 @@ from a global, so tests can run several differently configured services in one p
 
 from __future__ import annotations
 
+import ipaddress
 import os
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from sepengine.nominal import MAX_HISTORY_ROWS
@@ -32,7 +33,8 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="SEP_", extra="ignore")
 
     database_url: str = Field("sqlite:///./var/sepengine.db", description="SQLAlchemy URL of the database")
-    host: str = Field("127.0.0.1", description="address the API listens on")
+    host: str = Field("127.0.0.1", description="address the API listens on (an IPv6 address with or without "
+                      "brackets: `::1` or `[::1]`)")
     port: int = Field(8000, ge=0, le=65535, description="TCP port the API listens on")
     workers: int = Field(default_factory=_cores, ge=0, le=256,
                          description="worker processes started by `serve` (0 = API only)")
@@ -60,6 +62,33 @@ class Settings(BaseSettings):
     worker_nice: int = Field(10, ge=0, le=19, description=(
         "niceness added to each worker process: a worker's computing yields the CPU to the API processes, "
         "so a machine busy with runs still answers requests at once (0: the same priority)"))
+
+    # -- connection limits of each API process (app/httpserver.py) --
+    header_timeout_s: float = Field(10.0, gt=0.0, description=(
+        "a connection must send a whole request head (request line and headers) within this long of "
+        "opening, or of its first byte after a keep-alive pause; otherwise it is answered 408 and closed, s"))
+    body_timeout_s: float = Field(30.0, gt=0.0, description=(
+        "a request's whole body must arrive within this long of its head; otherwise 408 and closed, s"))
+    keep_alive_timeout_s: float = Field(5.0, gt=0.0, description=(
+        "an idle keep-alive connection is closed after this long without a new request, s"))
+    max_connections: int = Field(1000, ge=1, description=(
+        "open connections one API process serves at once; a request beyond that is answered 503"))
+
+    @field_validator("host")
+    @classmethod
+    def _unbracket(cls, v: str) -> str:
+        """``[::1]`` is how a URL writes an IPv6 address; the socket wants ``::1``.  A bracketed
+        value must be an IPv6 address alone (a port belongs in SEP_PORT)."""
+        v = v.strip()
+        if v.startswith("[") or v.endswith("]"):
+            inner = v[1:-1] if v.startswith("[") and v.endswith("]") else ""
+            try:
+                ipaddress.IPv6Address(inner)
+            except ValueError:
+                raise ValueError(f"{v!r} is not a bracketed IPv6 address such as [::1] (give the port "
+                                 "in SEP_PORT)") from None
+            return inner
+        return v
 
     @property
     def heartbeat_interval_s(self) -> float:
