@@ -1,38 +1,51 @@
 # sepengine: `make serve` runs the service on an embedded SQLite; `make test` runs every test.
+# Each target installs what it needs: `serve` (and `warm-up`, `openapi`) the runtime only - the
+# `service` extra -, `test` and `lint` add the `test` extra (pytest, Playwright, ruff, mypy, ...).
 PYTHON ?= python3
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
-STAMP   = $(VENV)/.installed
+RUNTIME = $(VENV)/.installed-service
+DEV     = $(VENV)/.installed-test
 
-.PHONY: install serve test test-fast lint openapi bench clean
+.PHONY: install install-test serve warm-up test test-fast lint openapi bench clean
 
-$(STAMP): pyproject.toml
+$(RUNTIME): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[service]'
+	touch $(RUNTIME)
+
+$(DEV): $(RUNTIME)
 	$(PY) -m pip install --quiet -e '.[test]'
-	touch $(STAMP)
+	touch $(DEV)
 
-install: $(STAMP)
+install: $(RUNTIME)
 
-serve: $(STAMP)
+install-test: $(DEV)
+
+serve: $(RUNTIME)
 	$(VENV)/bin/sepengine serve
 
-lint: $(STAMP)
+# Compile the engine's kernels into numba's cache now (the workers of `serve` do it otherwise).
+warm-up: $(RUNTIME)
+	$(VENV)/bin/sepengine warm-up
+
+lint: $(DEV)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports
 
-test: $(STAMP)
+test: $(DEV)
 	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
-test-fast: $(STAMP)
+test-fast: $(DEV)
 	$(PY) -m pytest -q -m "not slow" $(PYTEST_ARGS)
 
-openapi: $(STAMP)
+openapi: $(RUNTIME)
 	$(PY) -m app.openapi_export openapi/openapi.json
 
-bench: $(STAMP)
+bench: $(RUNTIME)
 	$(PY) bench/engine.py
 	$(PY) bench/statistics.py
 

@@ -64,6 +64,7 @@ from .schemas import (
 )
 from .settings import Settings
 from .shard_repository import ShardRepository
+from .warmup import compile_status
 
 MAX_PAGE = 100
 MAX_COMPARE = 20
@@ -571,6 +572,8 @@ class HealthService:
                         checks["worker"] = f"last worker heartbeat {age:.0f} s ago"
                     else:
                         checks["worker"] = "ok"
+                    if checks["worker"] != "ok":  # say so while this host's workers compile kernels
+                        checks["worker"] = compile_status() or checks["worker"]
         except Exception as e:  # noqa: BLE001 - readiness reports any failure instead of raising
             checks.setdefault("database", f"unreachable: {type(e).__name__}")
         ready = all(v == "ok" for v in checks.values())

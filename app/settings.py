@@ -71,7 +71,7 @@ class Settings(BaseSettings):
         "a request's whole body must arrive within this long of its head; otherwise 408 and closed, s"))
     keep_alive_timeout_s: float = Field(5.0, gt=0.0, description=(
         "an idle keep-alive connection is closed after this long without a new request, s"))
-    max_connections: int = Field(1000, ge=1, description=(
+    max_connections: int = Field(500, ge=1, description=(
         "open connections one API process serves at once; a request beyond that is answered 503"))
 
     @field_validator("host")

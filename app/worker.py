@@ -35,7 +35,7 @@ from pydantic import ValidationError
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 
-from sepengine import examples, statistics
+from sepengine import statistics
 from sepengine.analysis import AnalysisSpec, Cancelled, run_analysis
 from sepengine.case import SeparationCase
 
@@ -45,6 +45,9 @@ from .services import LeaseLost, QueueService, utcnow
 from .settings import Settings
 from .shard_repository import ShardClaim
 from .shard_service import ShardQueue, is_sharded
+from .warmup import Interrupted as _Interrupted
+from .warmup import warm_up
+from .warmup import warming as _warming
 
 log = logging.getLogger("app.worker")
 
@@ -217,34 +220,6 @@ def execute_shard(shards: ShardQueue, claim: ShardClaim, settings: Settings, sto
     finally:
         ex.done.set()
         lease.join()
-
-
-class _Interrupted(BaseException):
-    """Raised by the stop-signal handler to abandon the warm-up: compiling the kernels can take
-    minutes on a loaded machine and cannot check a flag, and no run is held yet."""
-
-
-_warming = threading.Event()
-
-
-def warm_up(analyze: Analyze) -> None:
-    """Run a tiny nominal case before reporting alive: the first engine call in a process loads
-    (or, after an engine change, compiles) the Numba kernels, which can take from a second to
-    several minutes; done here, /readyz only counts a worker once it can compute, and that time is
-    not charged to a user's run.  Three times, once per kernel a run may use: a lone case
-    without a history (the lane kernel on the calling thread), with one (the scalar kernel), and a
-    small Monte Carlo run (the lane kernel on the threads, which statistics runs use)."""
-    case = examples.jeyakumar2006().model_copy(deep=True)
-    case.integration.step = 0.5
-    t0 = time.monotonic()
-    _warming.set()
-    try:
-        analyze(case, AnalysisSpec(history=False))
-        analyze(case, AnalysisSpec(history=True))
-        analyze(case, AnalysisSpec(method="montecarlo", samples=40, seed=0))
-    finally:
-        _warming.clear()
-    log.info("engine warm-up took %.1f s", time.monotonic() - t0)
 
 
 def wait_for_schema(db: Database, url: str, stop: threading.Event, interval_s: float = 2.0) -> bool:

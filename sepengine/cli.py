@@ -343,6 +343,17 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message}\n")
 
 
+def _cmd_warm_up(args: argparse.Namespace) -> int:
+    """The same warm-up a worker runs first (``app.warmup``, which needs only the engine): after
+    it, the first run of a process loads the kernels instead of compiling them."""
+    import logging
+
+    from app.warmup import main
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", stream=sys.stderr)
+    return main(args.jobs)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="sepengine", description="Separation dynamics of spring-driven separation (Jeyakumar & Nageswara Rao 2006).")
     p.add_argument("--version", action="version", version=f"sepengine {__version__}")
@@ -414,6 +425,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--parent", help="id of the case this one is a new version of")
     _add_remote(s)
     s.set_defaults(func=_cmd_cases_push)
+
+    s = sub.add_parser("warm-up", help="compile the engine's kernels into numba's cache (once per installation; "
+                       "in one process per core, at most one per kernel)")
+    s.add_argument("--jobs", type=int, help="processes to compile in (default: one per core)")
+    s.set_defaults(func=_cmd_warm_up)
 
     try:
         from app.cli import register  # the service's commands: serve, worker, ...
