@@ -16,6 +16,11 @@ socket (``pass_fds``).  A dead API process is replaced like a dead worker; its s
 serving meanwhile, and the connections the kernel gives its slot wait in the slot's backlog (the
 supervisor keeps the socket open) until the replacement accepts them: late, but not refused.
 
+Start: the port is claimed (``app.portguard``: one ``serve`` per port), the migrations applied,
+the sockets bound; the API processes start first and the workers once those are ready to accept
+(``Supervisor.start``), so that after a restart the API answers before the workers' kernel
+loading, or compiling (``app.warmup``), takes the cores.
+
 Shutdown: SIGTERM or SIGINT makes the supervisor SIGTERM every child - an API process finishes
 its requests in flight (uvicorn's graceful shutdown), a worker stops at its next checkpoint and
 hands an unfinished run back to the queue - and SIGKILL what is left after a grace period.
@@ -30,6 +35,7 @@ import errno
 import json
 import logging
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -56,6 +62,8 @@ STOP_GRACE_S = 15.0
 RESTART_BACKOFF_S = 2.0
 #: Pending connections the shared socket queues while every API process is busy (uvicorn's default).
 BACKLOG = 2048
+#: Longest wait for the API processes to be ready before the workers are started anyway, s.
+API_READY_WAIT_S = 30.0
 #: How often an API process checks that its supervisor is still its parent (where prctl is missing), s.
 PARENT_CHECK_S = 1.0
 
@@ -102,15 +110,44 @@ class Supervisor:
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._watch, name="supervisor", daemon=True)
 
-    def _spawn(self, slot: Slot) -> None:
-        slot.proc = subprocess.Popen(slot.cmd, env=self.env, pass_fds=slot.pass_fds)
+    def _spawn(self, slot: Slot, ready_fd: int | None = None) -> None:
+        cmd, fds = slot.cmd, slot.pass_fds
+        if ready_fd is not None:
+            cmd, fds = [*cmd, "--ready-fd", str(ready_fd)], (*fds, ready_fd)
+        slot.proc = subprocess.Popen(cmd, env=self.env, pass_fds=fds)
         slot.started_at = time.monotonic()
         log.info("%s: started pid %d", slot.name, slot.proc.pid)
 
     def start(self) -> None:
+        """Start the API processes, then - once they are ready to accept, or after
+        ``API_READY_WAIT_S`` - the workers.  Started together, the workers' imports and kernel
+        loading (or compiling) took the cores the API processes' imports wanted: after a restart
+        of the whole service under load the API answered only after 15-23 s.  A restarted child
+        later is started at once."""
+        api = [s for s in self.slots if s.kind == "API process"]
         with self._lock:
-            for slot in self.slots:
-                self._spawn(slot)
+            pipes = []
+            for slot in api:
+                r, w = os.pipe()
+                self._spawn(slot, ready_fd=w)
+                os.close(w)
+                pipes.append(r)
+        t0 = time.monotonic()
+        waiting, ready = set(pipes), 0
+        while waiting and not self._stopping.is_set() and time.monotonic() - t0 < API_READY_WAIT_S:
+            readable, _, _ = select.select(list(waiting), [], [], 0.2)
+            for r in readable:  # a byte (ready) or end of file (the process died: its restart is the watcher's)
+                ready += os.read(r, 1) == b"r"
+                waiting.discard(r)
+        for r in pipes:
+            os.close(r)
+        if api:
+            log.info("%d of %d API process(es) ready after %.1f s; starting %d worker(s)", ready, len(api), time.monotonic() - t0, self.settings.workers)
+        with self._lock:
+            if not self._stopping.is_set():
+                for slot in self.slots:
+                    if slot.kind != "API process":
+                        self._spawn(slot)
         self._thread.start()
 
     def _watch(self) -> None:
@@ -304,8 +341,9 @@ def warm_up(app: Any) -> None:
     log.info("API process: warmed up in %.0f ms", (time.monotonic() - t0) * 1000)
 
 
-def serve_api(settings: Settings, fd: int, parent_pid: int | None) -> int:
-    """One API process: uvicorn serving the app on the inherited listening socket ``fd``."""
+def serve_api(settings: Settings, fd: int, parent_pid: int | None, ready_fd: int | None = None) -> int:
+    """One API process: uvicorn serving the app on the inherited listening socket ``fd``; a byte
+    on ``ready_fd`` tells the supervisor it is imported and warmed up."""
     from .main import create_app
     from .worker import exit_with_parent
 
@@ -316,6 +354,12 @@ def serve_api(settings: Settings, fd: int, parent_pid: int | None) -> int:
     app = create_app(settings)
     warm_up(app)
     server = uvicorn.Server(uvicorn_config(app, settings, BACKLOG))
+    if ready_fd is not None:
+        try:
+            os.write(ready_fd, b"r")
+        except OSError:  # the supervisor stopped waiting; nothing to tell
+            pass
+        os.close(ready_fd)
     if parent_pid is not None:
         def watch_parent() -> None:  # prctl covers Linux; this covers the rest, within a second
             while not server.should_exit:
@@ -338,11 +382,12 @@ def main(argv: list[str] | None = None) -> int:
     add_overrides(parser, workers=True)
     parser.add_argument("--api-fd", type=int, help=argparse.SUPPRESS)  # internal: run one API process
     parser.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     configure_logging()
     settings = settings_from_args(args)
     if args.api_fd is not None:
-        return serve_api(settings, args.api_fd, args.parent_pid)
+        return serve_api(settings, args.api_fd, args.parent_pid, args.ready_fd)
     return serve(settings)
 
 

@@ -70,13 +70,14 @@ class Step:
 
 #: The specialisations a run may use: a lone case without a history (the lane kernel on the
 #: calling thread), with one (the scalar kernel), and a small Monte Carlo run (the lane kernel on
-#: numba's threads, which FOSM and Monte Carlo use).  typical_s: 93.6 / 49.5 / 16.4 s measured
-#: here with the machine loaded (load average 6 on 2 cores), scaled to the issue's 95 s quiet total.
+#: numba's threads, which FOSM and Monte Carlo use).  typical_s: the three compiled one after
+#: another here took 50 s of CPU in all (208 s of wall time with the machine loaded: load average
+#: 8.6 on 2 cores), 45 / 43 / 10 % of it each.
 STEPS = (
-    Step("lone", "lone case (lane kernel)", {"history": False}, None, 55.0),
-    Step("history", "case with a time history (scalar kernel)", {"history": True}, None, 30.0),
+    Step("lone", "lone case (lane kernel)", {"history": False}, None, 25.0),
+    Step("history", "case with a time history (scalar kernel)", {"history": True}, None, 20.0),
     Step("montecarlo", "Monte Carlo (lane kernel on threads)", {"method": "montecarlo", "samples": 40, "seed": 0},
-         "lone", 10.0),
+         "lone", 6.0),
 )
 
 
