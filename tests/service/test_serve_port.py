@@ -18,6 +18,7 @@ import pytest
 from reliability.support import children, sigkill
 
 from app import portguard
+from app.routers.health import PROCESS_HEADER
 from app.settings import Settings
 
 from .procs import REPO, alive, free_port, running_server, service_env, stop_processes, wait_until
@@ -138,7 +139,11 @@ def test_a_sigkilled_supervisor_does_not_block_the_next_start(tmp_path: Path) ->
 
             wait_until(answers, 120, interval=0.05, what="the new serve to answer")
             took = time.monotonic() - t0
-            assert not any(alive(p) for p in survivors)
+            # The old API processes no longer take connections (they may still be finishing).
+            answered = {int(httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=10).headers[PROCESS_HEADER])
+                        for _ in range(20)}
+            assert not answered & set(survivors) and answered <= set(children(proc.pid, "--api-fd"))
+            wait_until(lambda: not any(alive(p) for p in survivors), 30, what="the old API processes to exit")
         finally:
             stop_processes([proc])
         assert proc.returncode == 0, log.read_text()
