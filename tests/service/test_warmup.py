@@ -149,3 +149,10 @@ def test_a_stand_in_engine_records_nothing(tmp_path: Path, monkeypatch: pytest.M
 def test_the_kernel_key_follows_the_engine_sources() -> None:
     assert warmup.kernel_key() == warmup.kernel_key()
     assert len(warmup.kernel_key()) == 32
+
+
+def test_warm_up_is_a_subcommand_of_the_engine_cli() -> None:
+    from sepengine.cli import _cmd_warm_up, build_parser
+
+    args = build_parser().parse_args(["warm-up", "--jobs", "2"])
+    assert args.func is _cmd_warm_up and args.jobs == 2
