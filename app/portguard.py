@@ -6,7 +6,8 @@ The supervisor's API sockets use ``SO_REUSEPORT`` so that its API processes shar
 binding, the supervisor therefore claims the port: it binds an abstract Unix socket named after
 the port (``@sepengine-serve-port-8000``).  Only one process can bind a name; the kernel frees it
 when the process dies, however it dies, so a SIGKILLed supervisor never blocks the next start, and
-there is no file to clean up.  Abstract names live in the network namespace, like TCP ports, so
+there is no file to clean up.  The name holds the port alone, not the address: two ``serve`` on
+one port but different addresses are refused too (wildcards overlap everything anyway).  Abstract names live in the network namespace, like TCP ports, so
 two containers with their own network each have their own port 8000 and their own claim.  (On a
 system without abstract sockets, an ``flock`` on a file in the temporary directory does the same.)
 
