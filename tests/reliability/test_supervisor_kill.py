@@ -70,7 +70,9 @@ def test_killed_supervisor_leaves_no_worker_and_its_run_completes_once(db_url: s
     assert state == ("queued", None, 0) and outcomes == ["released"], (state, outcomes)
 
     (tmp_path / "second").mkdir()
+    t_start = time.monotonic()
     with running_server(db_url, tmp_path / "second", workers=2, extra_env=ENV) as srv, srv.client() as c:
+        ready_after = time.monotonic() - t_start  # API answering and a worker warmed up (issue 17 item 6)
         final = wait_until(lambda: (r := c.get(f"/v1/runs/{run_id}").json())["status"]
                            in ("succeeded", "failed", "cancelled") and r, 180, interval=0.5,
                            what="the new service to complete the interrupted run")
@@ -83,4 +85,5 @@ def test_killed_supervisor_leaves_no_worker_and_its_run_completes_once(db_url: s
     assert shards == [(i, "succeeded") for i in range(len(shards))] and len(shards) == 5, shards
     report = audit(db, {run_id})
     assert report.problems == []
-    print(f"\nSUPERVISOR KILL: workers gone {gone_after:.1f} s after the kill; run {outcomes}")
+    print(f"\nSUPERVISOR KILL: workers gone {gone_after:.1f} s after the kill; the new service ready "
+          f"{ready_after:.1f} s after its start; run {outcomes}")
