@@ -142,7 +142,8 @@ class Supervisor:
         for r in pipes:
             os.close(r)
         if api:
-            log.info("%d of %d API process(es) ready after %.1f s; starting %d worker(s)", ready, len(api), time.monotonic() - t0, self.settings.workers)
+            log.info("%d of %d API process(es) ready after %.1f s; starting %d worker(s)", ready, len(api),
+                     time.monotonic() - t0, self.settings.workers)
         with self._lock:
             if not self._stopping.is_set():
                 for slot in self.slots:
