@@ -70,14 +70,16 @@ class Step:
 
 #: The specialisations a run may use: a lone case without a history (the lane kernel on the
 #: calling thread), with one (the scalar kernel), and a small Monte Carlo run (the lane kernel on
-#: numba's threads, which FOSM and Monte Carlo use).  typical_s: the three compiled one after
-#: another here took 50 s of CPU in all (208 s of wall time with the machine loaded: load average
-#: 8.6 on 2 cores), 45 / 43 / 10 % of it each.
+#: numba's threads, which FOSM and Monte Carlo use).  typical_s: compiled one after another in one
+#: process here they took 50 s of CPU in all, 45 / 43 / 10 % each (208 s of wall time, the machine
+#: loaded: load average 8.6 on 2 cores); two processes compiling them side by side spend some 20 %
+#: more CPU (the callees they share are compiled by both) but finish in about half the time on an
+#: idle machine.
 STEPS = (
-    Step("lone", "lone case (lane kernel)", {"history": False}, None, 25.0),
-    Step("history", "case with a time history (scalar kernel)", {"history": True}, None, 20.0),
+    Step("lone", "lone case (lane kernel)", {"history": False}, None, 30.0),
+    Step("history", "case with a time history (scalar kernel)", {"history": True}, None, 25.0),
     Step("montecarlo", "Monte Carlo (lane kernel on threads)", {"method": "montecarlo", "samples": 40, "seed": 0},
-         "lone", 6.0),
+         "lone", 8.0),
 )
 
 
