@@ -17,6 +17,7 @@ from .ids import utcnow
 from .repositories import WorkerRepository, schema_revision
 from .schemas import Readiness
 from .settings import Settings
+from .warmup import compile_status
 
 
 @functools.cache
@@ -54,6 +55,8 @@ class HealthService:
                         checks["worker"] = f"last worker heartbeat {age:.0f} s ago"
                     else:
                         checks["worker"] = "ok"
+                    if checks["worker"] != "ok":  # say so while this host's workers compile kernels
+                        checks["worker"] = compile_status() or checks["worker"]
         except Exception as e:  # noqa: BLE001 - readiness reports any failure instead of raising
             checks.setdefault("database", f"unreachable: {type(e).__name__}")
         ready = all(v == "ok" for v in checks.values())

@@ -16,6 +16,11 @@ socket (``pass_fds``).  A dead API process is replaced like a dead worker; its s
 serving meanwhile, and the connections the kernel gives its slot wait in the slot's backlog (the
 supervisor keeps the socket open) until the replacement accepts them: late, but not refused.
 
+Start: the port is claimed (``app.portguard``: one ``serve`` per port), the migrations applied,
+the sockets bound; the API processes start first and the workers once those are ready to accept
+(``Supervisor.start``), so that after a restart the API answers before the workers' kernel
+loading, or compiling (``app.warmup``), takes the cores.
+
 Shutdown: SIGTERM or SIGINT makes the supervisor SIGTERM every child - an API process finishes
 its requests in flight (uvicorn's graceful shutdown), a worker stops at its next checkpoint and
 hands an unfinished run back to the queue - and SIGKILL what is left after a grace period.
@@ -26,9 +31,11 @@ orphan either.
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -41,8 +48,10 @@ from typing import Any
 
 import uvicorn
 
+from . import portguard
 from .auth import KeyService, is_loopback
 from .db import Database, upgrade_to_head
+from .httpserver import uvicorn_config
 from .settings import Settings
 
 log = logging.getLogger("app.serve")
@@ -53,6 +62,8 @@ STOP_GRACE_S = 15.0
 RESTART_BACKOFF_S = 2.0
 #: Pending connections the shared socket queues while every API process is busy (uvicorn's default).
 BACKLOG = 2048
+#: Longest wait for the API processes to be ready before the workers are started anyway, s.
+API_READY_WAIT_S = 30.0
 #: How often an API process checks that its supervisor is still its parent (where prctl is missing), s.
 PARENT_CHECK_S = 1.0
 
@@ -99,15 +110,45 @@ class Supervisor:
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._watch, name="supervisor", daemon=True)
 
-    def _spawn(self, slot: Slot) -> None:
-        slot.proc = subprocess.Popen(slot.cmd, env=self.env, pass_fds=slot.pass_fds)
+    def _spawn(self, slot: Slot, ready_fd: int | None = None) -> None:
+        cmd, fds = slot.cmd, slot.pass_fds
+        if ready_fd is not None:
+            cmd, fds = [*cmd, "--ready-fd", str(ready_fd)], (*fds, ready_fd)
+        slot.proc = subprocess.Popen(cmd, env=self.env, pass_fds=fds)
         slot.started_at = time.monotonic()
         log.info("%s: started pid %d", slot.name, slot.proc.pid)
 
     def start(self) -> None:
+        """Start the API processes, then - once they are ready to accept, or after
+        ``API_READY_WAIT_S`` - the workers.  Started together, the workers' imports and kernel
+        loading (or compiling) took the cores the API processes' imports wanted: after a restart
+        of the whole service under load the API answered only after 15-23 s.  A restarted child
+        later is started at once."""
+        api = [s for s in self.slots if s.kind == "API process"]
         with self._lock:
-            for slot in self.slots:
-                self._spawn(slot)
+            pipes = []
+            for slot in api:
+                r, w = os.pipe()
+                self._spawn(slot, ready_fd=w)
+                os.close(w)
+                pipes.append(r)
+        t0 = time.monotonic()
+        waiting, ready = set(pipes), 0
+        while waiting and not self._stopping.is_set() and time.monotonic() - t0 < API_READY_WAIT_S:
+            readable, _, _ = select.select(list(waiting), [], [], 0.2)
+            for r in readable:  # a byte (ready) or end of file (the process died: its restart is the watcher's)
+                ready += os.read(r, 1) == b"r"
+                waiting.discard(r)
+        for r in pipes:
+            os.close(r)
+        if api:
+            log.info("%d of %d API process(es) ready after %.1f s; starting %d worker(s)", ready, len(api),
+                     time.monotonic() - t0, self.settings.workers)
+        with self._lock:
+            if not self._stopping.is_set():
+                for slot in self.slots:
+                    if slot.kind != "API process":
+                        self._spawn(slot)
         self._thread.start()
 
     def _watch(self) -> None:
@@ -170,11 +211,17 @@ def bind(settings: Settings) -> list[socket.socket]:
     process wakes first, and with idle processes that is nearly always the same one - a test
     with 50 keep-alive clients saw 784 submits on one process and 91 on the other.  The
     supervisor keeps every socket open and listening, so connections that arrive while a slot's
-    process starts or restarts wait in that socket's backlog instead of being refused.  Exits with
-    status 3 if the address is taken (as uvicorn does)."""
+    process starts or restarts wait in that socket's backlog instead of being refused.
+
+    ``SO_REUSEPORT`` would let a second ``serve`` of the same user join the port silently, so the
+    caller claims the port first (``app.portguard``) and this checks that nobody else listens on
+    it.  Raises ``PortBusy`` if the port is taken (exit 2); exits with status 3 if the address
+    cannot be bound for another reason (as uvicorn does)."""
     family = socket.AF_INET6 if ":" in settings.host else socket.AF_INET
     socks: list[socket.socket] = []
     port = settings.port
+    if port:
+        portguard.check_free(settings.host, port, log=log)
     try:
         for _ in range(settings.api_processes):
             sock = socket.socket(family, socket.SOCK_STREAM)
@@ -187,24 +234,47 @@ def bind(settings: Settings) -> list[socket.socket]:
             sock.listen(BACKLOG)
             sock.set_inheritable(True)
     except OSError as e:
-        log.error("cannot listen on %s:%d: %s", settings.host, port, e)
         for sock in socks:
             sock.close()
+        if e.errno == errno.EADDRINUSE:
+            raise portguard.PortBusy(f"port {port} is in use by {portguard.holder_of(settings.host, port)}; "
+                                     "stop it or choose another port (SEP_PORT or --port)") from e
+        log.error("cannot listen on %s: %s", url_host(settings.host, port), e)
         sys.exit(3)
     return socks
+
+
+def url_host(host: str, port: int) -> str:
+    """``host:port`` as a URL writes it (an IPv6 address in brackets)."""
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
 
 
 def serve(settings: Settings) -> int:
     """Apply migrations, bind the socket, start the API processes and the workers; return when
     stopped by a signal.  Refuses (exit 2, before binding anything) to listen on a non-loopback
-    address while no key exists."""
+    address while no key exists, and (exit 2, before migrating anything) to start on a port in use."""
+    try:
+        claim = portguard.claim(settings.port) if settings.port else None
+    except portguard.PortBusy as e:
+        log.error("%s", e)
+        return 2
     upgrade_to_head(settings.database_url)
     if exposed_without_keys(settings):
         log.error("refusing to listen on %s: it is not a loopback address and no API key exists; create one "
                   "with `sepengine keys create --name NAME` or listen on 127.0.0.1", settings.host)
+        if claim is not None:
+            claim.release()
         return 2
     stopping = threading.Event()
-    socks = bind(settings)
+    try:
+        socks = bind(settings)
+    except portguard.PortBusy as e:
+        log.error("%s", e)
+        if claim is not None:
+            claim.release()
+        return 2
+    if claim is None:  # SEP_PORT=0: the kernel chose a free port; claim it for the record
+        claim = portguard.claim(socks[0].getsockname()[1])
     supervisor = Supervisor(settings, listen_fds=[s.fileno() for s in socks])
 
     def _on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -213,8 +283,8 @@ def serve(settings: Settings) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    log.info("supervisor pid %d: listening on http://%s:%d for %d API process(es); %d worker(s)", os.getpid(),
-             settings.host, socks[0].getsockname()[1], settings.api_processes, settings.workers)
+    log.info("supervisor pid %d: listening on http://%s for %d API process(es); %d worker(s)", os.getpid(),
+             url_host(settings.host, socks[0].getsockname()[1]), settings.api_processes, settings.workers)
     supervisor.start()
     try:
         while not stopping.wait(3600):
@@ -225,6 +295,7 @@ def serve(settings: Settings) -> int:
         supervisor.stop()
         for sock in socks:
             sock.close()
+        claim.release()
     return 0
 
 
@@ -271,8 +342,9 @@ def warm_up(app: Any) -> None:
     log.info("API process: warmed up in %.0f ms", (time.monotonic() - t0) * 1000)
 
 
-def serve_api(settings: Settings, fd: int, parent_pid: int | None) -> int:
-    """One API process: uvicorn serving the app on the inherited listening socket ``fd``."""
+def serve_api(settings: Settings, fd: int, parent_pid: int | None, ready_fd: int | None = None) -> int:
+    """One API process: uvicorn serving the app on the inherited listening socket ``fd``; a byte
+    on ``ready_fd`` tells the supervisor it is imported and warmed up."""
     from .main import create_app
     from .worker import exit_with_parent
 
@@ -282,8 +354,13 @@ def serve_api(settings: Settings, fd: int, parent_pid: int | None) -> int:
     sock = socket.socket(fileno=fd)  # family and type read from the descriptor (AF_INET or AF_INET6)
     app = create_app(settings)
     warm_up(app)
-    config = uvicorn.Config(app, log_level="info", lifespan="on", backlog=BACKLOG)
-    server = uvicorn.Server(config)
+    server = uvicorn.Server(uvicorn_config(app, settings, BACKLOG))
+    if ready_fd is not None:
+        try:
+            os.write(ready_fd, b"r")
+        except OSError:  # the supervisor stopped waiting; nothing to tell
+            pass
+        os.close(ready_fd)
     if parent_pid is not None:
         def watch_parent() -> None:  # prctl covers Linux; this covers the rest, within a second
             while not server.should_exit:
@@ -306,11 +383,12 @@ def main(argv: list[str] | None = None) -> int:
     add_overrides(parser, workers=True)
     parser.add_argument("--api-fd", type=int, help=argparse.SUPPRESS)  # internal: run one API process
     parser.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     configure_logging()
     settings = settings_from_args(args)
     if args.api_fd is not None:
-        return serve_api(settings, args.api_fd, args.parent_pid)
+        return serve_api(settings, args.api_fd, args.parent_pid, args.ready_fd)
     return serve(settings)
 
 

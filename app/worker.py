@@ -30,8 +30,7 @@ from typing import Any
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 
-from sepengine import examples
-from sepengine.analysis import AnalysisSpec, run_analysis
+from sepengine.analysis import run_analysis
 
 from .db import Database, current_revision, head_revision, migrate_if_behind, schema_state
 from .queue import execution
@@ -39,6 +38,9 @@ from .queue.port import JobKind
 from .run_queue import Claim, RunQueue, run_kind
 from .settings import Settings
 from .shard_service import ShardClaim, ShardQueue, shard_kind
+from .warmup import Interrupted as _Interrupted
+from .warmup import warm_up
+from .warmup import warming as _warming
 from .worker_registry import WorkerRegistry
 
 log = logging.getLogger("app.worker")
@@ -64,34 +66,6 @@ def execute_shard(shards: ShardQueue, claim: ShardClaim, settings: Settings, sto
     """Run one claimed shard and publish its partial (``reduced`` when its transaction wrote the
     run's result)."""
     return execution.execute(shard_kind(shards), claim, settings, stop_event)
-
-
-class _Interrupted(BaseException):
-    """Raised by the stop-signal handler to abandon the warm-up: compiling the kernels can take
-    minutes on a loaded machine and cannot check a flag, and no run is held yet."""
-
-
-_warming = threading.Event()
-
-
-def warm_up(analyze: Analyze) -> None:
-    """Run a tiny nominal case before reporting alive: the first engine call in a process loads
-    (or, after an engine change, compiles) the Numba kernels, which can take from a second to
-    several minutes; done here, /readyz only counts a worker once it can compute, and that time is
-    not charged to a user's run.  Three times, once per kernel a run may use: a lone case
-    without a history (the lane kernel on the calling thread), with one (the scalar kernel), and a
-    small Monte Carlo run (the lane kernel on the threads, which statistics runs use)."""
-    case = examples.jeyakumar2006().model_copy(deep=True)
-    case.integration.step = 0.5
-    t0 = time.monotonic()
-    _warming.set()
-    try:
-        analyze(case, AnalysisSpec(history=False))
-        analyze(case, AnalysisSpec(history=True))
-        analyze(case, AnalysisSpec(method="montecarlo", samples=40, seed=0))
-    finally:
-        _warming.clear()
-    log.info("engine warm-up took %.1f s", time.monotonic() - t0)
 
 
 def wait_for_schema(db: Database, url: str, stop: threading.Event, interval_s: float = 2.0) -> bool:
