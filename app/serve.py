@@ -377,7 +377,7 @@ def serve_api(settings: Settings, fd: int, parent_pid: int | None, ready_fd: int
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    from .cli import add_overrides, settings_from_args
+    from .cli_args import add_overrides, settings_from_args
 
     parser = argparse.ArgumentParser(prog="python -m app.serve", description="Run the sepengine service.")
     add_overrides(parser, workers=True)
