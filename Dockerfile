@@ -14,6 +14,9 @@ ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
 RUN useradd --create-home --uid 10001 sep && mkdir -p /data && chown sep /data
 COPY --from=build /dist/*.whl /tmp/
 RUN pip install --no-cache-dir "$(ls /tmp/*.whl)[service]" && rm /tmp/*.whl
+# Compile the engine's kernels into the image (minutes on a small machine), so that a container
+# starts in seconds; the cache belongs to the user the service runs as.
+RUN sepengine warm-up --jobs 1 && chown -R sep "$NUMBA_CACHE_DIR"
 COPY migrations /opt/sepengine/migrations
 COPY alembic.ini /opt/sepengine/alembic.ini
 WORKDIR /opt/sepengine

@@ -58,3 +58,17 @@ def test_entrypoint_and_compose_commands_are_real_subcommands() -> None:
         if "build" in svc:
             assert svc["command"][0] in commands, name
             assert re.match(r"postgresql\+psycopg://", svc["environment"]["SEP_DATABASE_URL"])
+
+
+def test_the_image_compiles_the_kernels_at_build_time_for_its_user() -> None:
+    ins = _instructions()
+    runs = [rest for word, rest in ins if word == "RUN"]
+    warm = [r for r in runs if "sepengine warm-up" in r]
+    assert warm and "chown -R sep" in warm[0]
+    # after the wheel is installed, before the image switches to its user
+    order = [rest for _, rest in ins]
+    assert order.index(warm[0]) > next(i for i, r in enumerate(order) if ".whl" in r and "pip install" in r)
+    assert order.index(warm[0]) < next(i for i, (w, _) in enumerate(ins) if w == "USER")
+    args = build_parser().parse_args(["warm-up", "--jobs", "1"])
+    assert args.jobs == 1
+
