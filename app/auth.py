@@ -6,10 +6,13 @@ PBKDF2) protects *low-entropy* secrets against guessing; a 256-bit random key ca
 from its hash, and a fast hash lets every request find its key with one indexed equality lookup.
 
 Authentication is off only while the service listens on a loopback address (``SEP_HOST``, and the
-socket the request came in on when there is one) *and* no unrevoked key exists: the local,
-single-user set-up needs no ceremony, and the first key created switches authentication on.  Off,
-the caller is :data:`LOCAL`, who sees everything.  ``app.serve`` refuses to listen beyond loopback
-while no key exists, so an exposed service is never open.
+socket the request came in on when there is one) *and* no key has ever been created: the local,
+single-user set-up needs no ceremony, and the first key created switches authentication on for
+good.  Revoking keys never switches it off again (issue 17: revoking the last key used to reopen
+the service to every keyless local caller, as the admin); only the operator's explicit
+``SEP_ALLOW_KEYLESS=1``, logged at start-up, restores keyless access while no *active* key exists.
+Off, the caller is :data:`LOCAL`, who sees everything.  ``app.serve`` refuses to listen beyond
+loopback while no active key exists, so an exposed service is never open.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import ipaddress
+import logging
 import secrets
 import uuid
 from dataclasses import dataclass
@@ -31,6 +35,8 @@ from .problems import NotFound, Unauthorized
 from .repositories import ApiKeyRepository, KeyLookupRepository
 
 KEY_PREFIX = "sep_"
+
+log = logging.getLogger("app.auth")
 
 
 @dataclass(frozen=True)
@@ -87,10 +93,17 @@ def _info(row: ApiKey) -> KeyInfo:
 
 
 class KeyService:
-    """Create, list, revoke and check API keys (SQL in ``ApiKeyRepository``)."""
+    """Create, list, revoke and check API keys (SQL in ``ApiKeyRepository``).
 
-    def __init__(self, db: Database) -> None:
+    ``allow_keyless`` is ``Settings.allow_keyless``: whether revoking every key lets keyless
+    loopback callers in again (off by default: once a key existed, one is always required)."""
+
+    def __init__(self, db: Database, allow_keyless: bool = False) -> None:
         self.db = db
+        self.allow_keyless = allow_keyless
+        # Keys are revoked, never deleted, so "a key has existed" never turns false again: once
+        # seen, the per-request lookup is skipped for the life of the process.
+        self._keys_seen = False
 
     def create(self, name: str, admin: bool = False) -> tuple[KeyInfo, str]:
         """A new key: its record and the secret, which exists nowhere else once returned."""
@@ -117,6 +130,18 @@ class KeyService:
     def any_active(self) -> bool:
         with self.db.read_connection() as conn:
             return KeyLookupRepository(conn).any_active()
+
+    def any_ever(self) -> bool:
+        """Whether a key, revoked or not, has ever been created."""
+        if not self._keys_seen:
+            with self.db.read_connection() as conn:
+                self._keys_seen = KeyLookupRepository(conn).any_ever()
+        return self._keys_seen
+
+    def keyless_open(self) -> bool:
+        """Whether a request without a key may act as :data:`LOCAL` (the listener permitting):
+        only before the first key, or with ``allow_keyless`` while no key is active."""
+        return not self.any_active() if self.allow_keyless else not self.any_ever()
 
     def viewer(self, key: str) -> Viewer | None:
         """The viewer a presented key stands for; None for an unknown or revoked key."""
@@ -153,9 +178,17 @@ def authenticate(request: Request,
     if request.headers.get("authorization"):
         raise Unauthorized("the Authorization header must be 'Bearer <API key>'")
     settings = request.app.state.services.settings
-    if is_loopback(settings.host) and _local_socket_is_loopback(request) and not keys.any_active():
+    if is_loopback(settings.host) and _local_socket_is_loopback(request) and keys.keyless_open():
         return LOCAL
     raise Unauthorized("this service requires an API key: send 'Authorization: Bearer <key>'")
+
+
+def log_keyless_setting(allow_keyless: bool) -> None:
+    """Say at start-up that the operator chose keyless access after revocation: the one setting
+    that can reopen a keyed service must never be on silently."""
+    if allow_keyless:
+        log.warning("SEP_ALLOW_KEYLESS is set: once every API key is revoked, keyless callers on loopback "
+                    "act as the local admin again; unset it to require a key for good")
 
 
 #: A route parameter giving the authenticated caller.

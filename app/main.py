@@ -13,7 +13,7 @@ from fastapi.dependencies.models import Dependant
 from sepengine import __version__
 
 from . import problems, ui
-from .auth import KeyService, authenticate
+from .auth import KeyService, authenticate, log_keyless_setting
 from .db import Database
 from .dependencies import Services
 from .middleware import BodySizeLimit
@@ -44,7 +44,9 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
 
     app = FastAPI(title="sepengine", version=__version__, description=DESCRIPTION, lifespan=lifespan)
     app.state.services = Services(settings=settings, db=db, cases=CaseService(db), runs=RunService(db, settings),
-                                  health=HealthService(db, settings), keys=KeyService(db))
+                                  health=HealthService(db, settings),
+                                  keys=KeyService(db, allow_keyless=settings.allow_keyless))
+    log_keyless_setting(settings.allow_keyless)
     problems.install(app)
     app.include_router(health.router)  # probes stay open: orchestrators call them without a key
     # Every other router authenticates even where a route forgets to ask for the caller.
@@ -79,7 +81,7 @@ def _refuse_unscoped(routers: tuple[APIRouter, ...]) -> None:
 
 def _document_optional_auth(app: FastAPI) -> None:
     """Each authenticated operation documents "bearer key, or none": a key is required except
-    while the service listens on loopback and no key exists (``app.auth``), so the OpenAPI
+    while the service listens on loopback and no key was ever created (``app.auth``), so the OpenAPI
     document must not claim that a request without one is always refused."""
     generate = app.openapi
 

@@ -365,6 +365,7 @@ _KEYS = cast(Table, ApiKey.__table__)
 #: The two statements every authenticated request runs, built once: per request SQLAlchemy then
 #: only finds them in its compiled cache instead of building the expression again.
 _ANY_ACTIVE_KEY = select(_KEYS.c.id).where(_KEYS.c.revoked_at.is_(None)).limit(1)
+_ANY_KEY = select(_KEYS.c.id).limit(1)  # revoked or not: whether keys were ever in use (app.auth)
 _ACTIVE_BY_HASH = select(_KEYS.c.id, _KEYS.c.is_admin).where(_KEYS.c.key_hash == bindparam("key_hash"),
                                                             _KEYS.c.revoked_at.is_(None))
 
@@ -399,6 +400,10 @@ class KeyLookupRepository:
 
     def any_active(self) -> bool:
         return self.c.execute(_ANY_ACTIVE_KEY).first() is not None
+
+    def any_ever(self) -> bool:
+        """Whether any key, revoked or not, exists (rows are revoked, never deleted)."""
+        return self.c.execute(_ANY_KEY).first() is not None
 
     def active_by_hash(self, key_hash: str) -> tuple[str, bool] | None:
         """(id, is_admin) of the unrevoked key with this hash, or None."""

@@ -61,6 +61,16 @@ class Settings(BaseSettings):
         "niceness added to each worker process: a worker's computing yields the CPU to the API processes, "
         "so a machine busy with runs still answers requests at once (0: the same priority)"))
 
+    # -- security (issue 17) ---------------------------------------------------------------------
+    allow_keyless: bool = Field(False, description=(
+        "let loopback callers without a key in again once every key is revoked (the state before the "
+        "first key); off, a service that ever had a key requires one for good. Logged at start-up"))
+    export_processes: int = Field(1, ge=1, le=16, description=(
+        "processes that compute samples.csv exports, off the API process (each API process starts "
+        "its own on the first export)"))
+    max_exports: int = Field(4, ge=1, le=64, description=(
+        "exports one API process streams at a time; further ones get 503 with Retry-After"))
+
     @property
     def heartbeat_interval_s(self) -> float:
         """A lease is renewed three times per lease period, so one late beat never loses it."""

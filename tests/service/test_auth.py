@@ -92,7 +92,57 @@ def test_a_key_switches_authentication_on(client: TestClient, database: Database
     assert client.get("/ui/runs", headers=bearer(key)).status_code == 200
     KeyService(database).revoke(info.id)
     assert client.get("/v1/runs", headers=bearer(key)).status_code == 401
-    assert client.get("/v1/runs").status_code == 200  # no active key on loopback: open again
+    assert client.get("/v1/runs").status_code == 401  # revoking the last key does not reopen it
+
+
+OPEN_PATHS = {"/healthz", "/readyz", "/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"}
+
+
+def _walk_keyless(client: TestClient, headers: dict[str, str] | None = None) -> dict[tuple[str, str], int]:
+    """The status of a request to every route but the probes and the documentation."""
+    seen = {}
+    for path, methods in routes(client.app):
+        if path in OPEN_PATHS or path.startswith("/static"):
+            continue
+        url = path.replace("{name}.{fmt}", "distance.png")
+        for param in ("run_id", "case_id", "name", "fmt"):
+            url = url.replace("{" + param + "}", "x")
+        for method in methods - {"HEAD"}:
+            seen[(method, url)] = client.request(method, url, headers=headers).status_code
+    return seen
+
+
+def test_revoking_every_key_keeps_every_route_closed(client: TestClient, database: Database) -> None:
+    """Issue 17.1: the revoked last key used to switch authentication off."""
+    keys = KeyService(database)
+    for info in (keys.create("alice")[0], keys.create("root", admin=True)[0]):
+        keys.revoke(info.id)
+    assert not keys.any_active() and keys.any_ever()
+    seen = _walk_keyless(client)
+    assert len(seen) >= 15 and set(seen.values()) == {401}, seen
+    for path in ("/healthz", "/openapi.json", "/docs"):  # documented as open
+        assert client.get(path).status_code == 200, path
+    assert client.get("/readyz").status_code in (200, 503)
+
+
+def test_only_the_explicit_setting_reopens_keyless_access(settings: Settings, database: Database,
+                                                          caplog: pytest.LogCaptureFixture) -> None:
+    keys = KeyService(database)
+    info, key = keys.create("alice")
+    with caplog.at_level(logging.WARNING, logger="app.auth"):
+        app = create_app(settings.model_copy(update={"allow_keyless": True}), database)
+    assert "SEP_ALLOW_KEYLESS" in caplog.text  # the operator's choice is on record
+    with TestClient(app) as c:
+        assert c.get("/v1/runs").status_code == 401  # an active key still closes it
+        keys.revoke(info.id)
+        assert c.get("/v1/runs").status_code == 200
+        assert c.get("/v1/runs", headers=bearer(key)).status_code == 401  # the revoked key stays refused
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="app.auth"):
+        closed = create_app(settings, database)
+    assert "SEP_ALLOW_KEYLESS" not in caplog.text
+    with TestClient(closed) as c:
+        assert c.get("/v1/runs").status_code == 401
 
 
 def test_a_non_loopback_listener_requires_a_key_even_without_keys(settings: Settings, database: Database) -> None:
@@ -119,18 +169,8 @@ def test_a_connection_arriving_on_a_public_address_is_not_local(settings: Settin
 
 def test_every_route_but_the_probes_requires_a_key(client: TestClient, database: Database) -> None:
     KeyService(database).create("alice")
-    open_paths = {"/healthz", "/readyz", "/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"}
-    checked = 0
-    for path, methods in routes(client.app):
-        if path in open_paths:
-            continue
-        url = path.replace("{name}.{fmt}", "distance.png")
-        for param in ("run_id", "case_id", "name", "fmt"):
-            url = url.replace("{" + param + "}", "x")
-        for method in methods - {"HEAD"}:
-            assert client.request(method, url).status_code == 401, (method, url)
-            checked += 1
-    assert checked >= 15
+    seen = _walk_keyless(client)
+    assert len(seen) >= 15 and set(seen.values()) == {401}, seen
 
 
 # -- ownership -------------------------------------------------------------------------------------
@@ -301,3 +341,28 @@ def test_keys_cli_creates_lists_and_revokes(tmp_path: Path, capsys: pytest.Captu
     assert main(["keys", "list", "--database-url", url]) == 0
     assert capsys.readouterr().out.strip().endswith("revoked " + KeyService(Database.connect(url)).list()[0]
                                                      .revoked_at.isoformat())  # type: ignore[union-attr]
+
+
+def test_a_restarted_server_keeps_requiring_a_key_after_revocation(tmp_path: Path) -> None:
+    """Real ``python -m app.serve`` processes: revoke the only key while serving, restart, and
+    only SEP_ALLOW_KEYLESS=1 (logged) lets a keyless caller in again."""
+    from .procs import running_server
+
+    url = f"sqlite:///{tmp_path / 'revoked.db'}"
+    upgrade_to_head(url)
+    keys = KeyService(Database.connect(url))
+    info, key = keys.create("alice")
+    closed = ("/v1/runs", "/v1/cases", "/ui/runs")
+    with running_server(url, tmp_path, workers=0) as server, server.client() as c:
+        assert c.get("/v1/runs", headers=bearer(key)).status_code == 200
+        keys.revoke(info.id)
+        assert [c.get(p).status_code for p in closed] == [401] * len(closed)
+    with running_server(url, tmp_path, workers=0) as server, server.client() as c:
+        assert [c.get(p).status_code for p in closed] == [401] * len(closed)
+        assert c.post("/v1/runs", json={"case_id": "x"}).status_code == 401
+        assert [c.get(p).status_code for p in ("/healthz", "/openapi.json", "/docs")] == [200] * 3
+    assert "SEP_ALLOW_KEYLESS" not in server.log.read_text()
+    with running_server(url, tmp_path, workers=0, extra_env={"SEP_ALLOW_KEYLESS": "1"}) as server, \
+            server.client() as c:
+        assert c.get("/v1/runs").status_code == 200
+    assert "SEP_ALLOW_KEYLESS is set" in server.log.read_text()
