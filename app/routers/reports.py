@@ -11,6 +11,7 @@ from fastapi import APIRouter, Depends, Query
 from fastapi.responses import HTMLResponse, PlainTextResponse
 
 from ..dependencies import caller_ui
+from ..params import FiniteFloat
 from ..problems import responses
 from ..ui import render_report
 from ..ui_service import Limits, UiService
@@ -24,12 +25,12 @@ router = APIRouter(tags=["runs"])
 def run_report(
     run_id: str,
     ui: Annotated[UiService, Depends(caller_ui)],
-    max_body_rate_deg_s: Annotated[float | None, Query(
-        allow_inf_nan=False, description="limit on the larger body rate, deg/s (the paper's target is 2)")] = None,
-    min_clearance_m: Annotated[float | None, Query(
-        allow_inf_nan=False, description="limit on the smallest critical-point clearance, m")] = None,
-    min_relative_velocity_m_s: Annotated[float | None, Query(
-        allow_inf_nan=False, description="limit on the final relative velocity, m/s")] = None,
+    max_body_rate_deg_s: Annotated[FiniteFloat | None, Query(
+        description="limit on the larger body rate, deg/s (the paper's target is 2)")] = None,
+    min_clearance_m: Annotated[FiniteFloat | None, Query(
+        description="limit on the smallest critical-point clearance, m")] = None,
+    min_relative_velocity_m_s: Annotated[FiniteFloat | None, Query(
+        description="limit on the final relative velocity, m/s")] = None,
 ) -> HTMLResponse:
     """Inputs, tolerance table, results (with bands), sensitivity, plots and a PASS/FAIL verdict
     per limit given.  A FOSM or Monte Carlo run is judged on the unfavourable end of its band."""

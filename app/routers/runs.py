@@ -12,6 +12,7 @@ from fastapi.responses import JSONResponse
 from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field
 
 from ..dependencies import Services, services
+from ..params import FiniteFloat
 from ..problems import responses
 from ..repositories import RunFilter
 from ..schemas import Comparison, Method, RunCreate, RunOut, RunPage, RunStatus
@@ -74,14 +75,14 @@ class RunListQuery(BaseModel):
         None, description="only runs created after this instant (ISO 8601; UTC if no offset)")
     created_before: Instant | None = Field(
         None, description="only runs created before this instant (ISO 8601; UTC if no offset)")
-    max_body_rate_deg_s_gt: float | None = Field(None, description="larger final body rate above this, deg/s")
-    max_body_rate_deg_s_lt: float | None = Field(None, description="larger final body rate below this, deg/s")
-    relative_velocity_m_s_gt: float | None = Field(None, description="final relative velocity above this, m/s")
-    relative_velocity_m_s_lt: float | None = Field(None, description="final relative velocity below this, m/s")
-    relative_distance_m_gt: float | None = Field(None, description="final relative distance above this, m")
-    relative_distance_m_lt: float | None = Field(None, description="final relative distance below this, m")
-    gap_m_gt: float | None = Field(None, description="gap at spring release above this, m")
-    gap_m_lt: float | None = Field(None, description="gap at spring release below this, m")
+    max_body_rate_deg_s_gt: FiniteFloat | None = Field(None, description="larger final body rate above this, deg/s")
+    max_body_rate_deg_s_lt: FiniteFloat | None = Field(None, description="larger final body rate below this, deg/s")
+    relative_velocity_m_s_gt: FiniteFloat | None = Field(None, description="final relative velocity above this, m/s")
+    relative_velocity_m_s_lt: FiniteFloat | None = Field(None, description="final relative velocity below this, m/s")
+    relative_distance_m_gt: FiniteFloat | None = Field(None, description="final relative distance above this, m")
+    relative_distance_m_lt: FiniteFloat | None = Field(None, description="final relative distance below this, m")
+    gap_m_gt: FiniteFloat | None = Field(None, description="gap at spring release above this, m")
+    gap_m_lt: FiniteFloat | None = Field(None, description="gap at spring release below this, m")
     sort: str = Field("-created_at", description=(
         "created_at, max_body_rate_deg_s, relative_velocity_m_s, relative_distance_m or gap_m; prefix - "
         "for descending.  Sorting by a result column lists only runs that have that value"))
