@@ -16,7 +16,7 @@ from . import problems, ui
 from .auth import KeyService, authenticate, log_keyless_setting
 from .db import Database
 from .dependencies import Services
-from .middleware import BodySizeLimit
+from .middleware import BodySizeLimit, SecurityHeaders
 from .routers import cases, health, plots, reports, runs
 from .services import CaseService, HealthService, RunService
 from .settings import Settings
@@ -57,6 +57,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         app.include_router(router, dependencies=[Depends(authenticate)], responses=problems.responses(401, 503))
     _document_optional_auth(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(SecurityHeaders)  # outermost: the body limit's own 413 carries them too
     return app
 
 
