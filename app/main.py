@@ -39,6 +39,9 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
         yield
+        exports = getattr(_app.state, "exports", None)  # app.exports: started on the first export
+        if exports is not None:
+            exports.shutdown()
         if database is None:
             db.dispose()
 

@@ -7,6 +7,7 @@ from a global, so tests can run several differently configured services in one p
 from __future__ import annotations
 
 import os
+from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -65,6 +66,9 @@ class Settings(BaseSettings):
     allow_keyless: bool = Field(False, description=(
         "let loopback callers without a key in again once every key is revoked (the state before the "
         "first key); off, a service that ever had a key requires one for good. Logged at start-up"))
+    export_pool: Literal["process", "thread"] = Field("process", description=(
+        "where exports are computed: a pool of processes (default), or threads of the API process "
+        "(measurably worse: they hold the GIL; kept for bench/exports.py's comparison)"))
     export_processes: int = Field(1, ge=1, le=16, description=(
         "processes that compute samples.csv exports, off the API process (each API process starts "
         "its own on the first export)"))

@@ -7,10 +7,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query
-from fastapi.responses import HTMLResponse, PlainTextResponse
+from fastapi import APIRouter, Depends, Query, Request
+from fastapi.responses import HTMLResponse, StreamingResponse
 
-from ..dependencies import caller_ui
+from ..dependencies import Services, caller_ui, services
+from ..exports import export_pool
 from ..params import FiniteFloat
 from ..problems import responses
 from ..ui import render_report
@@ -43,17 +44,20 @@ def run_report(
 MAX_SAMPLE_ROWS = 100_000
 
 
-@router.get("/v1/runs/{run_id}/samples.csv", response_class=PlainTextResponse,
+@router.get("/v1/runs/{run_id}/samples.csv", response_class=StreamingResponse,
             responses={200: {"description": "one row per sample: index, every dispersed parameter (case units, "
                              "by path), valid, kernel status, the main outputs", "content": {"text/csv": {}}},
                        **responses(404, 422)})
 def run_samples(
     run_id: str,
-    ui: Annotated[UiService, Depends(caller_ui)],
+    request: Request,
+    svc: Annotated[Services, Depends(services)],
     offset: Annotated[int, Query(ge=0, description="first sample")] = 0,
     limit: Annotated[int, Query(ge=1, le=MAX_SAMPLE_ROWS, description="how many samples")] = 10_000,
-) -> PlainTextResponse:
+) -> StreamingResponse:
     """Samples of a succeeded Monte Carlo run, regenerated from its stored seed: the same values
-    the run integrated, bit for bit."""
-    return PlainTextResponse(ui.samples_csv(run_id, offset, limit), media_type="text/csv",
-                             headers={"Content-Disposition": f'attachment; filename="{run_id}-samples.csv"'})
+    the run integrated, bit for bit.  Computed off the API process and streamed (``app.exports``);
+    503 with Retry-After while the process already streams ``SEP_MAX_EXPORTS`` exports."""
+    return export_pool(request.app.state, svc.settings).samples_response(
+        svc.runs, run_id, offset, limit,
+        headers={"Content-Disposition": f'attachment; filename="{run_id}-samples.csv"'})

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import csv
 import datetime as dt
-import io
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Depends, Header, Query, Response, status
+from fastapi import APIRouter, Depends, Header, Query, Request, Response, status
 from fastapi.responses import JSONResponse
 from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field
 
 from ..dependencies import Services, services
+from ..exports import export_pool
 from ..params import FiniteFloat
 from ..problems import responses
 from ..repositories import RunFilter
@@ -119,19 +118,16 @@ def get_run(run_id: str, svc: Annotated[Services, Depends(services)]) -> RunOut:
 def get_timeseries(
     run_id: str,
     svc: Annotated[Services, Depends(services)],
+    request: Request,
     format: Annotated[Literal["json", "csv"], Query(description="json or csv")] = "json",
 ) -> Response:
-    """The nominal time history of a succeeded run; column names carry their units."""
-    cols = svc.runs.timeseries(run_id)
+    """The nominal time history of a succeeded run; column names carry their units.  The CSV is
+    written off the API process and streamed (``app.exports``); 503 with Retry-After while the
+    process already streams ``SEP_MAX_EXPORTS`` exports."""
     if format == "json":
-        return JSONResponse(cols)
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    names = list(cols)
-    w.writerow(names)
-    w.writerows(zip(*(cols[n] for n in names), strict=True))
-    return Response(buf.getvalue(), media_type="text/csv",
-                    headers={"Content-Disposition": f'attachment; filename="{run_id}.csv"'})
+        return JSONResponse(svc.runs.timeseries(run_id))
+    return export_pool(request.app.state, svc.settings).timeseries_response(
+        svc.runs, run_id, headers={"Content-Disposition": f'attachment; filename="{run_id}.csv"'})
 
 
 @router.post("/v1/runs/{run_id}/cancel", response_model=RunOut, responses=responses(404, 409))
