@@ -181,7 +181,16 @@ class ExportPool:
             return self._executor
 
     def submit(self, fn: Callable[..., T], *args: Any) -> cf.Future[T]:
-        return self._pool().submit(fn, *args)
+        pool = self._pool()
+        try:
+            return pool.submit(fn, *args)
+        except cf.process.BrokenProcessPool:
+            # A pool process died (killed, out of memory): the exports it was serving fail, and
+            # the next one gets a fresh pool instead of a pool that refuses work for good.
+            with self._lock:
+                if self._executor is pool:
+                    self._executor = None
+            return self._pool().submit(fn, *args)
 
     def call(self, fn: Callable[..., T], *args: Any) -> T:
         """Run ``fn`` in the pool and wait (from a thread of the API process's thread pool)."""

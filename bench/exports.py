@@ -4,7 +4,8 @@ Starts ``python -m app.serve`` itself (127.0.0.1, a free port, one API process, 
 fresh SQLite file holding one succeeded Monte Carlo run of the paper's case (computed first by a
 ``serve`` with one worker), then, for each export pool kind asked for (``SEP_EXPORT_POOL``):
 
-1. idle: ``GET /v1/runs/{id}`` every ``--interval`` s, ``--reads`` times: the baseline;
+1. idle: ``GET /v1/runs/{id}`` every ``--interval`` s, ``--reads`` times before the exports and
+   as many after them: the baseline;
 2. loaded: the same reads while ``--exports`` concurrent ``samples.csv?limit=--limit`` (or the
    time-history CSV with ``--kind timeseries``) stream;
 
@@ -94,16 +95,17 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def peak_rss_mb(pid: int) -> float:
+def rss_mb(pid: int, field: str = "VmHWM") -> float:
+    """The process's peak (VmHWM) or current (VmRSS) resident set, MB."""
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
+        if line.startswith(field + ":"):
             return int(line.split()[1]) / 1024
     return float("nan")
 
 
 async def reads(c: httpx.AsyncClient, run_id: str, n: int | None, interval: float,
                 until: asyncio.Event | None = None) -> list[float]:
-    lat = []
+    lat: list[float] = []
     while (n is None or len(lat) < n) and not (until is not None and until.is_set()):
         t = time.perf_counter()
         r = await c.get(f"/v1/runs/{run_id}")
@@ -120,6 +122,7 @@ async def measure(base: str, pid: int, run_id: str, args: argparse.Namespace) ->
         warm = await c.get(url.replace(f"limit={args.limit}", "limit=10"))  # starts the pool, loads numba
         assert warm.status_code == 200, warm.text
         idle = await reads(c, run_id, args.reads, args.interval)
+        rss_before = rss_mb(pid, "VmRSS")
         done = asyncio.Event()
         cpu0, t0 = cpu_s(pid), time.perf_counter()
         sizes: list[int] = []
@@ -138,7 +141,10 @@ async def measure(base: str, pid: int, run_id: str, args: argparse.Namespace) ->
 
         _, loaded = await asyncio.gather(exports(), reads(c, run_id, None, args.interval, done))
         wall, cpu = time.perf_counter() - t0, cpu_s(pid) - cpu0
-    out = {"wall_s": wall, "api_cpu_s": cpu, "api_peak_rss_mb": peak_rss_mb(pid), "export_mb": sizes[0] / 1e6,
+        # a second idle stretch after the exports: the machine is shared, and a baseline taken on
+        # both sides of the loaded stretch is less at the mercy of what else ran meanwhile
+        idle += await reads(c, run_id, args.reads, args.interval)
+    out = {"wall_s": wall, "api_cpu_s": cpu, "api_rss_before_mb": rss_before, "api_peak_rss_mb": rss_mb(pid), "export_mb": sizes[0] / 1e6,
            "reads_loaded": len(loaded)}
     for name, q in (("p50", 50), ("p95", 95), ("max", 100)):
         i, lo = percentile(idle, q), percentile(loaded, q)
@@ -174,13 +180,14 @@ def main() -> int:
             while (st := httpx.get(f"{base}/v1/runs/{run_id}").json()["status"]) in ("queued", "running"):
                 time.sleep(1)
             assert st == "succeeded", st
-        print(f"load average at start: {os.getloadavg()}", flush=True)
         for kind in args.pools.split(","):
+            print(f"\nload average before the {kind} pool: {os.getloadavg()}", flush=True)
             with serve(url, tmp, SEP_WORKERS="0", SEP_EXPORT_POOL=kind,
                        SEP_MAX_EXPORTS=str(max(4, args.exports))) as (base, proc):
                 r = asyncio.run(measure(base, api_pid(proc.pid), run_id, args))
-            print(f"\n== pool: {kind} ({args.exports} x {args.kind} {r['export_mb']:.1f} MB, "
-                  f"{r['wall_s']:.1f} s; API process CPU {r['api_cpu_s']:.2f} s, peak RSS {r['api_peak_rss_mb']:.0f} MB)")
+            print(f"== pool: {kind} ({args.exports} x {args.kind} {r['export_mb']:.1f} MB, "
+                  f"{r['wall_s']:.1f} s; API process CPU {r['api_cpu_s']:.2f} s, "
+                  f"RSS {r['api_rss_before_mb']:.0f} MB before, peak {r['api_peak_rss_mb']:.0f} MB)")
             print("GET /v1/runs/{id}      p50       p95       max")
             print(f"  idle ms      {r['idle_p50_ms']:9.1f} {r['idle_p95_ms']:9.1f} {r['idle_max_ms']:9.1f}")
             print(f"  loaded ms    {r['loaded_p50_ms']:9.1f} {r['loaded_p95_ms']:9.1f} {r['loaded_max_ms']:9.1f}"

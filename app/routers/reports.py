@@ -56,8 +56,8 @@ def run_samples(
     limit: Annotated[int, Query(ge=1, le=MAX_SAMPLE_ROWS, description="how many samples")] = 10_000,
 ) -> StreamingResponse:
     """Samples of a succeeded Monte Carlo run, regenerated from its stored seed: the same values
-    the run integrated, bit for bit.  Computed off the API process and streamed (``app.exports``);
-    503 with Retry-After while the process already streams ``SEP_MAX_EXPORTS`` exports."""
+    the run integrated, bit for bit.  Computed outside the API process and streamed; 503 with
+    Retry-After while the server already streams its most exports at once."""
     return export_pool(request.app.state, svc.settings).samples_response(
         svc.runs, run_id, offset, limit,
         headers={"Content-Disposition": f'attachment; filename="{run_id}-samples.csv"'})

@@ -122,8 +122,8 @@ def get_timeseries(
     format: Annotated[Literal["json", "csv"], Query(description="json or csv")] = "json",
 ) -> Response:
     """The nominal time history of a succeeded run; column names carry their units.  The CSV is
-    written off the API process and streamed (``app.exports``); 503 with Retry-After while the
-    process already streams ``SEP_MAX_EXPORTS`` exports."""
+    written outside the API process and streamed; 503 with Retry-After while the server already
+    streams its most exports at once."""
     if format == "json":
         return JSONResponse(svc.runs.timeseries(run_id))
     return export_pool(request.app.state, svc.settings).timeseries_response(

@@ -199,3 +199,20 @@ def test_four_large_exports_and_reads_over_a_real_socket(settings: Settings, run
 
         bodies, codes = asyncio.run(main())
     assert all(b == expected for b in bodies) and codes == [200] * 10
+
+
+def test_a_killed_pool_process_is_replaced(client: TestClient, runs: dict[str, Any]) -> None:
+    import os
+    import signal
+
+    url = f"/v1/runs/{runs['mc']}/samples.csv"
+    assert client.get(url, params={"limit": 5}).status_code == 200
+    pool = client.app.state.exports  # type: ignore[attr-defined]
+    for pid in list(pool._executor._processes):
+        os.kill(pid, signal.SIGKILL)
+    try:  # the export in flight when the pool breaks may fail; the service must not stay broken
+        client.get(url, params={"limit": 5})
+    except Exception:  # a failed stream surfaces as an error of the test client
+        pass
+    r = client.get(url, params={"limit": 5})
+    assert r.status_code == 200 and r.content.count(b"\n") == 6

@@ -111,3 +111,17 @@ def test_a_header_the_app_sets_itself_is_kept(settings: Settings, database: Data
 
     with TestClient(app) as c:
         assert c.get("/custom").headers.get_list("content-security-policy") == ["default-src 'none'"]
+
+
+def test_user_text_is_escaped_on_every_page(client: TestClient, database: Database, settings: Settings,
+                                            cheap_case: dict) -> None:
+    """The first wall (the policy is the second): a case named like markup shows as text."""
+    evil = '<script>alert(1)</script><img src=x onerror=alert(2)>"\''
+    r = client.post("/v1/runs", json={"case": {**cheap_case, "name": evil}, "analysis": {"method": "nominal"}})
+    rid, cid = r.json()["id"], r.json()["case_id"]
+    work_all(database, settings)
+    for url in (f"/ui/runs/{rid}", f"/ui/cases/{cid}", f"/v1/runs/{rid}/report", "/ui/runs"):
+        html = client.get(url).text
+        assert "<script>alert(1)" not in html and "<img src=x" not in html, url
+        if url != "/ui/runs":  # the list shows ids, not names
+            assert "&lt;script&gt;alert(1)&lt;/script&gt;" in html, url
