@@ -6,8 +6,8 @@ formatting of every value, and ``csv.writer.writerows`` holds the GIL for its wh
 for 41k samples here), so a thread stalls every request of its process; measured with
 ``bench/exports.py`` (``--pool thread`` against the default ``process``), figures in
 docs/reliability.md "Security".  The pool's processes start on the first export of each API
-process (spawned, not forked: the API process has threads), run at the workers' niceness so the
-API process wins the CPU, and read what they need from the database by id - the API process
+process (spawned, not forked: the API process has threads), run at the workers' niceness and
+with one kernel thread (``SEP_EXPORT_THREADS``) so the API process keeps a core, and read what they need from the database by id - the API process
 only checks that the caller may see the run (and gets the 404/409 right) before handing the id
 over.  ``SEP_EXPORT_PROCESSES`` sizes the pool; ``SEP_MAX_EXPORTS`` bounds the exports one API
 process streams at once (further ones get a 503 with Retry-After).
@@ -68,10 +68,15 @@ class ExportsBusy(Problem):
 _child: dict[str, Any] = {}
 
 
-def _init_child(nice: int) -> None:
-    """Pool process start-up: lower its priority below the API process's."""
+def _init_child(nice: int, threads: int) -> None:
+    """Pool process start-up: lower its priority below the API process's and give the kernel
+    ``threads`` threads (1 by default: an export then leaves the other cores to the API
+    processes; samples are integrated independently, so the values do not depend on it)."""
     if nice:
         os.nice(nice)
+    import numba
+
+    numba.set_num_threads(min(threads, numba.get_num_threads()))  # at most the configured count
 
 
 def _database(settings: Settings) -> Database:
@@ -177,7 +182,8 @@ class ExportPool:
                 else:
                     self._executor = cf.ProcessPoolExecutor(
                         self.settings.export_processes, mp_context=multiprocessing.get_context("spawn"),
-                        initializer=_init_child, initargs=(self.settings.worker_nice,))
+                        initializer=_init_child,
+                        initargs=(self.settings.worker_nice, self.settings.export_threads))
             return self._executor
 
     def submit(self, fn: Callable[..., T], *args: Any) -> cf.Future[T]:

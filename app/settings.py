@@ -72,6 +72,8 @@ class Settings(BaseSettings):
     export_processes: int = Field(1, ge=1, le=16, description=(
         "processes that compute samples.csv exports, off the API process (each API process starts "
         "its own on the first export)"))
+    export_threads: int = Field(1, ge=1, le=256, description=(
+        "kernel threads of each export process (1: an export leaves the other cores to the API)"))
     max_exports: int = Field(4, ge=1, le=64, description=(
         "exports one API process streams at a time; further ones get 503 with Retry-After"))
 
