@@ -13,11 +13,11 @@ from fastapi.dependencies.models import Dependant
 from sepengine import __version__
 
 from . import api_docs, problems, ui
-from .auth import KeyService, authenticate
+from .auth import KeyService, authenticate, log_keyless_setting
 from .db import Database
 from .dependencies import Services
 from .health_service import HealthService
-from .middleware import BodySizeLimit
+from .middleware import BodySizeLimit, SecurityHeaders
 from .routers import cases, health, plots, reports, runs
 from .services import CaseService, RunService
 from .settings import Settings
@@ -40,6 +40,9 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
         yield
+        exports = getattr(_app.state, "exports", None)  # app.exports: started on the first export
+        if exports is not None:
+            exports.shutdown()
         if database is None:
             db.dispose()
 
@@ -49,7 +52,9 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
                   docs_url=None, redoc_url=None)
     api_docs.install(app)
     app.state.services = Services(settings=settings, db=db, cases=CaseService(db), runs=RunService(db, settings),
-                                  health=HealthService(db, settings), keys=KeyService(db))
+                                  health=HealthService(db, settings),
+                                  keys=KeyService(db, allow_keyless=settings.allow_keyless))
+    log_keyless_setting(settings.allow_keyless)
     problems.install(app)
     app.include_router(health.router)  # probes stay open: orchestrators call them without a key
     # Every other router authenticates even where a route forgets to ask for the caller.
@@ -60,6 +65,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         app.include_router(router, dependencies=[Depends(authenticate)], responses=problems.responses(401, 503))
     _document_optional_auth(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(SecurityHeaders)  # outermost: the body limit's own 413 carries them too
     return app
 
 
@@ -84,7 +90,7 @@ def _refuse_unscoped(routers: tuple[APIRouter, ...]) -> None:
 
 def _document_optional_auth(app: FastAPI) -> None:
     """Each authenticated operation documents "bearer key, or none": a key is required except
-    while the service listens on loopback and no key exists (``app.auth``), so the OpenAPI
+    while the service listens on loopback and no key was ever created (``app.auth``), so the OpenAPI
     document must not claim that a request without one is always refused."""
     generate = app.openapi
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ipaddress
 import os
+from typing import Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -89,6 +90,21 @@ class Settings(BaseSettings):
                                  "in SEP_PORT)") from None
             return inner
         return v
+
+    # -- security (issue 17) ---------------------------------------------------------------------
+    allow_keyless: bool = Field(False, description=(
+        "let loopback callers without a key in again once every key is revoked (the state before the "
+        "first key); off, a service that ever had a key requires one for good. Logged at start-up"))
+    export_pool: Literal["process", "thread"] = Field("process", description=(
+        "where exports are computed: a pool of processes (default), or threads of the API process "
+        "(measurably worse: they hold the GIL; kept for bench/exports.py's comparison)"))
+    export_processes: int = Field(1, ge=1, le=16, description=(
+        "processes that compute samples.csv exports, off the API process (each API process starts "
+        "its own on the first export)"))
+    export_threads: int = Field(1, ge=1, le=256, description=(
+        "kernel threads of each export process (1: an export leaves the other cores to the API)"))
+    max_exports: int = Field(4, ge=1, le=64, description=(
+        "exports one API process streams at a time; further ones get 503 with Retry-After"))
 
     @property
     def heartbeat_interval_s(self) -> float:
