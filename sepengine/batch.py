@@ -2,7 +2,8 @@
 
 ``pack`` turns one case into its nominal arrays (layout.py); ``tile`` repeats them into a batch;
 ``set_parameter`` writes B values of one dispersible parameter, named by its stable path (for
-example ``bodies.spent.mass_kg`` or ``springs.stiffness_n_per_m[3]``), into a batch.  Paths are
+example ``bodies.spent.mass_kg``, ``springs.stiffness_n_per_m[3]`` or ``springs.force_curve_scale``),
+into a batch.  Paths are
 the same ones the service and the comparisons use.  Values are in the case's own units (degrees
 for ``_deg`` fields); conversion to SI radians happens here, at the edge.
 """
@@ -16,6 +17,7 @@ import numpy as np
 
 from . import layout as L
 from .case import Quantity, SeparationCase
+from .springs import curve_force_n, pchip_table
 
 _BODY_FIELDS = {
     "mass_kg": L.B_MASS, "cg_x_m": L.B_CGX, "cg_y_m": L.B_CGY, "cg_z_m": L.B_CGZ,
@@ -27,7 +29,8 @@ _MISSION_FIELDS = {
     "psi_deg": L.PSI0, "theta_deg": L.THETA0, "phi_deg": L.PHI0,
     "disturbance_rate_deg_s": L.DIST_RATE,
 }
-_SPRING_FIELDS = {"stiffness_n_per_m": L.S_K, "stroke_m": L.S_XI, "radius_m": L.S_RADIUS}
+_SPRING_FIELDS = {"stiffness_n_per_m": L.S_K, "stroke_m": L.S_XI, "radius_m": L.S_RADIUS,
+                  "force_curve_scale": L.S_FSCALE}
 
 
 @dataclass
@@ -75,9 +78,25 @@ def pack(case: SeparationCase) -> CaseArrays:
     p[L.SPRING_MODEL] = L.SPRING_MODEL_CONTACT if case.springs.model == "contact" else L.SPRING_MODEL_PAPER
     p[L.COAST_S] = i.coast_duration_s
     sp = case.springs
-    springs = np.zeros((sp.count, L.N_SPRING))
+    # force curves: the PCHIP coefficients once here (springs.pchip_table), per-spring tables after
+    # the fixed columns (layout.S_CURVE0), as wide as the longest
+    tables = [None if (c := sp.spring_curve(j)) is None else pchip_table(c) for j in range(sp.count)]
+    width = max((len(tb[0]) for tb in tables if tb is not None), default=0)
+    springs = np.zeros((sp.count, L.N_SPRING + L.N_CURVE_COLS * width))
     for j in range(sp.count):
-        springs[j, L.S_K] = sp.spring_value(j, "stiffness_n_per_m")
+        tb = tables[j]
+        if tb is None:
+            springs[j, L.S_K] = sp.spring_value(j, "stiffness_n_per_m")
+        else:
+            n = len(tb[0])
+            xi = sp.spring_value(j, "stroke_m")
+            scale = sp.spring_value(j, "force_curve_scale")
+            springs[j, L.S_K] = float(curve_force_n(np.array(xi), tb[0], tb[1], scale)) / xi  # secant: t_q only
+            springs[j, L.S_CURVE_N] = n
+            springs[j, L.S_FSCALE] = scale
+            rows = springs[j, L.S_CURVE0:L.S_CURVE0 + L.N_CURVE_COLS * n].reshape(n, L.N_CURVE_COLS)
+            rows[:, 0] = tb[0]
+            rows[:, 1:] = tb[1]
         springs[j, L.S_XI] = sp.spring_value(j, "stroke_m")
         springs[j, L.S_RADIUS] = sp.spring_value(j, "radius_m")
         springs[j, L.S_AZ] = math.radians(sp.azimuth_deg(j))
@@ -143,6 +162,8 @@ def parameters(case: SeparationCase, dispersed_only: bool = True) -> list[Parame
     sp = case.springs
     for name in _SPRING_FIELDS:
         qty = getattr(sp, name)
+        if qty is None or (name == "force_curve_scale" and sp.force_curve is None):
+            continue  # a linear system has no curve factor, a tabulated one no stiffness
         if case.spring_tolerances == "independent" and name != "radius_m":
             for j in range(sp.count):
                 if sp.spring_enabled(j):

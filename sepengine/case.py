@@ -97,7 +97,7 @@ class _QuantityFields(_Model):
             return data
         out = dict(data)
         for name, field in cls.model_fields.items():
-            if field.annotation is Quantity and name in out:
+            if field.annotation in (Quantity, Quantity | None) and name in out:
                 out[name] = _as_quantity(out[name])
         return out
 
@@ -165,15 +165,45 @@ def check_inertia(ixx: float, iyy: float, izz: float, ixy: float, ixz: float, iy
         )
 
 
+#: Most points a force-compression table may have (bounds the per-spring arrays of a case).
+MAX_CURVE_POINTS = 32
+
+ForceCurve = list[tuple[Finite, Finite]]
+
+
+def _check_curve_table(v: ForceCurve | None) -> ForceCurve | None:
+    """A force-compression table the PCHIP interpolant can take and a spring can have."""
+    if v is None:
+        return v
+    if len(v) < 2:
+        raise ValueError(f"a force curve needs at least 2 (compression_m, force_n) points, got {len(v)}")
+    if len(v) > MAX_CURVE_POINTS:
+        raise ValueError(f"a force curve has at most {MAX_CURVE_POINTS} points, got {len(v)}")
+    if v[0][0] != 0.0:
+        raise ValueError("the first point must be at zero compression (its force is the preload, 0 for none)")
+    for i in range(1, len(v)):
+        if not v[i][0] > v[i - 1][0]:
+            raise ValueError(f"the compression must increase strictly (point {i}: {v[i][0]} after {v[i - 1][0]})")
+    for i, (_, f) in enumerate(v):
+        if f < 0.0:
+            raise ValueError(f"the force cannot be negative (point {i}: {f} N): a spring only pushes")
+    return v
+
+
 class SpringOverride(_Model):
     """Per-spring departures from the spring system's common values (0-based ``index``)."""
 
     index: int = Field(ge=0, lt=MAX_SPRINGS)
     enabled: bool = True
     stiffness_n_per_m: Finite | None = Field(None, gt=0.0)
+    force_curve: ForceCurve | None = Field(
+        None, description="this spring's own force-compression table (a spring system with a force_curve only)")
+    force_curve_scale: Finite | None = Field(None, gt=0.0, description="this spring's own curve factor")
     stroke_m: Finite | None = Field(None, gt=0.0)
     radius_m: Finite | None = Field(None, ge=0.0)
     azimuth_deg: Finite | None = None
+
+    _curve = field_validator("force_curve")(_check_curve_table)
 
 
 class SpringSystem(_QuantityFields):
@@ -192,7 +222,18 @@ class SpringSystem(_QuantityFields):
         "quarter period (eqs 14-15); contact: push-only linear springs between the seats, force from "
         "each spring's own compression along its own line of action",
     )
-    stiffness_n_per_m: Quantity = Field(description="stiffness of each spring, N/m")
+    stiffness_n_per_m: Quantity | None = Field(
+        None, description="stiffness of each spring, N/m (a linear spring; or give force_curve)")
+    force_curve: ForceCurve | None = Field(
+        None,
+        description="tabulated force-compression curve of each spring (instead of stiffness_n_per_m; "
+        "contact model): [(compression_m, force_n), ...], at least 2 points, compression strictly "
+        "increasing from 0 (the force there is the preload, 0 for none), forces >= 0, the initial "
+        "compression (stroke_m) within the table; interpolated by the monotone C1 PCHIP cubic",
+    )
+    force_curve_scale: Quantity = Field(
+        q(1.0), description="factor on the whole force curve (nominal 1; a tolerance in percent disperses "
+        "every spring's curve together, or each spring's with spring_tolerances independent)")
     stroke_m: Quantity = Field(description="stroke (initial compression) of each spring, m")
     radius_m: Quantity = Field(q(0.5), description="radial location of the springs from the geometric axis, m")
     azimuths_deg: list[Finite] | None = Field(
@@ -203,10 +244,17 @@ class SpringSystem(_QuantityFields):
     station_spent_m: Finite = Field(description="station of the spring seats on the spent body, m")
     overrides: list[SpringOverride] = Field(default_factory=list)
 
+    _curve = field_validator("force_curve")(_check_curve_table)
+
     @model_validator(mode="after")
     def _physical(self) -> SpringSystem:
-        if self.stiffness_n_per_m.nominal <= 0.0:
+        if self.stiffness_n_per_m is None and self.force_curve is None:
+            raise ValueError("stiffness_n_per_m: give the springs a stiffness or a force_curve")
+        if self.stiffness_n_per_m is not None and self.force_curve is not None:
+            raise ValueError("force_curve: give the springs a stiffness or a force_curve, not both")
+        if self.stiffness_n_per_m is not None and self.stiffness_n_per_m.nominal <= 0.0:
             raise ValueError("stiffness_n_per_m: the spring stiffness must be positive")
+        self._check_curves()
         if self.stroke_m.nominal <= 0.0:
             raise ValueError("stroke_m: the stroke must be positive")
         if self.radius_m.nominal < 0.0:
@@ -229,6 +277,45 @@ class SpringSystem(_QuantityFields):
             raise ValueError("overrides: at least one spring must be enabled")
         return self
 
+    def _check_curves(self) -> None:
+        if self.force_curve is None:
+            if any(o.force_curve is not None or o.force_curve_scale is not None for o in self.overrides):
+                raise ValueError("overrides: a spring's force_curve or force_curve_scale needs a force_curve "
+                                 "for the spring system (its springs are linear)")
+            fs = self.force_curve_scale
+            if fs.nominal != 1.0 or fs.tolerance != 0.0:
+                raise ValueError("force_curve_scale: scales a force_curve; these springs are linear "
+                                 "(disperse stiffness_n_per_m)")
+            return
+        if self.model == "paper":
+            raise ValueError("force_curve: the paper model prescribes the force in time (eqs 14-15); a force "
+                             "curve needs a compression-driven model (contact)")
+        if any(o.stiffness_n_per_m is not None for o in self.overrides):
+            raise ValueError("overrides: a spring's stiffness_n_per_m needs a stiffness for the spring system "
+                             "(its springs have a force_curve: override force_curve)")
+        if self.force_curve_scale.nominal <= 0.0:
+            raise ValueError("force_curve_scale: the curve factor must be positive")
+        for j in range(self.count):
+            curve = self.spring_curve(j)
+            assert curve is not None
+            xi = self.spring_value(j, "stroke_m")
+            own = self._override(j) is not None and self._override(j).force_curve is not None  # type: ignore[union-attr]
+            name = "overrides" if own else "force_curve"
+            if xi > curve[-1][0]:
+                raise ValueError(f"{name}: spring {j}'s initial compression (stroke_m = {xi} m) lies beyond its "
+                                 f"table, which ends at {curve[-1][0]} m")
+            from .springs import curve_force_n, pchip_table
+
+            if not float(curve_force_n(np.array(xi), *pchip_table(curve))) > 0.0:
+                raise ValueError(f"{name}: spring {j} pushes with no force at its initial compression")
+
+    def spring_curve(self, j: int) -> ForceCurve | None:
+        """Spring j's force-compression table (its override's or the system's), None if linear."""
+        o = self._override(j)
+        if o is not None and o.force_curve is not None:
+            return o.force_curve
+        return self.force_curve
+
     def _override(self, j: int) -> SpringOverride | None:
         for o in self.overrides:
             if o.index == j:
@@ -248,9 +335,10 @@ class SpringSystem(_QuantityFields):
         return self.first_azimuth_deg + 360.0 * j / self.count
 
     def spring_value(self, j: int, name: str) -> float:
-        """Nominal value of ``stiffness_n_per_m``, ``stroke_m`` or ``radius_m`` for spring j."""
+        """Nominal value of ``stiffness_n_per_m``, ``stroke_m``, ``radius_m`` or
+        ``force_curve_scale`` for spring j."""
         o = self._override(j)
-        if o is not None and getattr(o, name) is not None:
+        if o is not None and getattr(o, name, None) is not None:
             return float(getattr(o, name))
         return getattr(self, name).nominal
 

@@ -3,7 +3,8 @@
 A batch of cases is three float64 arrays with a leading batch axis:
 
 * ``params``  (B, N_PARAMS): scalar physical parameters, SI units, angles in radians;
-* ``springs`` (B, n_springs, N_SPRING): one row per spring;
+* ``springs`` (B, n_springs, N_SPRING + 5 k): one row per spring; a case with tabulated force
+  curves carries k curve intervals per row after the N_SPRING fixed columns (``S_CURVE0``);
 * ``points``  (B, n_pairs, 6): critical-point pairs (ongoing x, y, station; spent x, y, station).
 
 The state of one case is 24 numbers, 12 per body (the paper's 12 dof, Sec. 2.1), ongoing body
@@ -47,8 +48,15 @@ SPRING_MODEL_PAPER = 0.0
 SPRING_MODEL_CONTACT = 1.0
 
 # --- per spring -----------------------------------------------------------------------------
-S_K, S_XI, S_RADIUS, S_AZ, S_STATION_M, S_STATION_S, S_ENABLED = range(7)
-N_SPRING = 7
+# S_K of a spring with a force curve is its secant stiffness F(xi)/xi at the initial compression
+# (it sets only the quarter period t_q, the unit of the step); S_CURVE_N is its number of curve
+# intervals (0: linear, kappa * compression), S_FSCALE the factor on the whole curve (nominal 1).
+S_K, S_XI, S_RADIUS, S_AZ, S_STATION_M, S_STATION_S, S_ENABLED, S_CURVE_N, S_FSCALE = range(9)
+N_SPRING = 9
+#: Curve interval i of a spring: (compression at its start, m; the PCHIP cubic's coefficients c3,
+#: c2, c1, c0 in powers of (compression - start), N/m^3, N/m^2, N/m, N) at S_CURVE0 + 5 i.
+S_CURVE0 = N_SPRING
+N_CURVE_COLS = 5
 
 # --- kernel result codes ------------------------------------------------------------------------
 STATUS_OK = 0

@@ -82,8 +82,9 @@ def _checked(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: 
     if params.ndim != 2 or params.shape[1] != L.N_PARAMS:
         raise ValueError(f"params must have shape (B, {L.N_PARAMS})")
     nb = params.shape[0]
-    if springs.ndim != 3 or springs.shape[0] != nb or springs.shape[2] != L.N_SPRING:
-        raise ValueError(f"springs must have shape (B, n, {L.N_SPRING})")
+    if (springs.ndim != 3 or springs.shape[0] != nb or springs.shape[2] < L.N_SPRING
+            or (springs.shape[2] - L.N_SPRING) % L.N_CURVE_COLS):
+        raise ValueError(f"springs must have shape (B, n, {L.N_SPRING} + {L.N_CURVE_COLS} k)")
     if points.ndim != 3 or points.shape[0] != nb or points.shape[2] != 6:
         raise ValueError("points must have shape (B, m, 6)")
     if not (0.0 < step <= 0.5):

@@ -16,6 +16,13 @@ Two models:
   bodies and along the line joining the points of application, it conserves linear and angular
   momentum exactly.
 
+Force laws of the compression-driven models: linear, kappa_j c, or a tabulated force-compression
+curve (measured data, ``SpringSystem.force_curve``) times its factor (``force_curve_scale``),
+interpolated by the monotone C1 piecewise cubic of Fritsch & Carlson (PCHIP, scipy's
+``PchipInterpolator``): ``pchip_table`` gives its coefficients (computed once, at pack time) and
+``curve_force_n`` evaluates them as the kernel does; beyond the table's ends the end intervals'
+cubics continue (scipy's ``extrapolate=True``).
+
 Spring seat geometry (Sec. 2.3): lateral position (r_s cos delta, -r_s sin delta) from the geometric
 axis, at the seat station; relative to a CG at (X, Y, station Z) the body-axis arm is
 (r_s cos delta - X, -r_s sin delta - Y, Z - station).  Units: N/m, m, kg, s, rad.
@@ -24,6 +31,7 @@ axis, at the seat station; relative to a CG at (X, Y, station Z) the body-axis a
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -81,12 +89,38 @@ def paper_force_moment(t_s: np.ndarray, omega_rad_s: np.ndarray, stiffness_n_per
 
 def contact_force_cbi(seat_ongoing_cbi_m: np.ndarray, seat_spent_cbi_m: np.ndarray,
                       stiffness_n_per_m: np.ndarray, free_length_m: np.ndarray,
-                      engaged: np.ndarray) -> np.ndarray:
+                      engaged: np.ndarray, curve_force: Callable[[np.ndarray], np.ndarray] | None = None,
+                      ) -> np.ndarray:
     """Contact model: force on the ongoing body's seat from each spring, CBI axes, (B, n, 3).
 
     kappa (L_free - L) along the unit vector from the spent seat to the ongoing seat, for engaged
-    springs; the spent body's seat gets the opposite force."""
+    springs, or ``curve_force(L_free - L)`` (B, n) for tabulated springs (``curve_force_n``); the
+    spent body's seat gets the opposite force."""
     d = np.asarray(seat_ongoing_cbi_m, float) - np.asarray(seat_spent_cbi_m, float)
     length = np.linalg.norm(d, axis=-1)
-    f = np.asarray(stiffness_n_per_m) * (np.asarray(free_length_m) - length) * (np.asarray(engaged) > 0.5)
+    c = np.asarray(free_length_m) - length
+    law = np.asarray(stiffness_n_per_m) * c if curve_force is None else curve_force(c)
+    f = law * (np.asarray(engaged) > 0.5)
     return (f / length)[..., None] * d
+
+
+def pchip_table(points: list[tuple[float, float]] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The PCHIP interpolant of a force-compression table [(compression_m, force_n), ...]: the
+    interval starts (n-1,), m, and the cubic coefficients (n-1, 4) in powers of (c - start), highest
+    first (N/m^3, N/m^2, N/m, N).  Two points give the straight line through them."""
+    from scipy.interpolate import PchipInterpolator
+
+    a = np.asarray(points, float)
+    pp = PchipInterpolator(a[:, 0], a[:, 1], extrapolate=True)
+    return np.asarray(pp.x[:-1], float), np.ascontiguousarray(np.asarray(pp.c, float).T)
+
+
+def curve_force_n(compression_m: np.ndarray, starts_m: np.ndarray, coefficients: np.ndarray,
+                  factor: float = 1.0) -> np.ndarray:
+    """factor * F(c) for the table of ``pchip_table``, N: the cubic of the interval holding c
+    (Horner's rule, the kernel's evaluation order), the end intervals' cubics beyond the table."""
+    c = np.asarray(compression_m, float)
+    i = np.clip(np.searchsorted(starts_m, c, side="right") - 1, 0, len(starts_m) - 1)
+    k = np.asarray(coefficients, float)[i]
+    dx = c - np.asarray(starts_m, float)[i]
+    return factor * (((k[..., 0] * dx + k[..., 1]) * dx + k[..., 2]) * dx + k[..., 3])

@@ -244,6 +244,15 @@ def _n_cx(ns: int) -> int:
     return _CX_ARMS + 9 * ns
 
 
+# The curve block (the scalar kernel's cx only; the lane kernel runs no compression-driven model and
+# allocates _n_cx): at cb = _n_cx(ns), cx[cb] = tw, the floats per spring, then spring j's
+# spr[j, S_CURVE_N:] at cb + 1 + tw j: its interval count (0: linear), its curve factor and its
+# intervals (layout.S_CURVE0).
+@njit(cache=True)
+def _n_cx_curves(ns: int, ncol: int) -> int:
+    return _CX_ARMS + 9 * ns + 1 + ns * (ncol - L.S_CURVE_N)
+
+
 @njit(cache=True)
 def _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged, fcoef, mcoef, sc,
              cx) -> None:
@@ -283,7 +292,8 @@ def _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfre
 def _case_constants(p: np.ndarray, spr: np.ndarray, pts: np.ndarray, y0: np.ndarray, pt_arms: np.ndarray,
                     cx: np.ndarray) -> None:
     """A case's initial state y0, critical-pair arms pt_arms (m, 2, 3) and packed constants cx
-    (length _n_cx(n_springs)): _setup then _pack_cx, with their scratch."""
+    (length _n_cx(n_springs), or _n_cx_curves(n_springs, spr.shape[1]) with the curve block):
+    _setup then _pack_cx, with their scratch."""
     ns = spr.shape[0]
     mass = np.empty(2)
     inertia = np.zeros((2, 3, 3))
@@ -301,4 +311,11 @@ def _case_constants(p: np.ndarray, spr: np.ndarray, pts: np.ndarray, y0: np.ndar
     _setup(p, spr, pts, y0, mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged,
            fcoef, mcoef, sc, pt_arms)
     _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged, fcoef, mcoef, sc, cx)
+    cb = _CX_ARMS + 9 * ns
+    if cx.shape[0] > cb:  # the curve block, when the caller allocated it (_n_cx_curves)
+        tw = spr.shape[1] - L.S_CURVE_N
+        cx[cb] = tw
+        for j in range(ns):
+            for i in range(tw):
+                cx[cb + 1 + tw * j + i] = spr[j, L.S_CURVE_N + i]
 

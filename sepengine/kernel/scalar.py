@@ -292,10 +292,25 @@ def _springs_paper_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) 
 
 
 @njit(cache=True, inline='always', error_model='numpy')
+def _curve_force_w(cx: np.ndarray, o: int, x: float) -> float:
+    """A spring's tabulated force at compression x, N: its PCHIP cubic (springs.pchip_table) on the
+    interval holding x, the first or last interval's cubic extended beyond the table; the curve
+    record (interval count, factor, intervals) starts at cx[o] (packing's curve block)."""
+    n = int(cx[o])
+    i = 0
+    while i + 1 < n and x >= cx[o + 2 + 5 * (i + 1)]:
+        i += 1
+    c = o + 2 + 5 * i
+    dx = x - cx[c]
+    return cx[o + 1] * (((cx[c + 1] * dx + cx[c + 2]) * dx + cx[c + 3]) * dx + cx[c + 4])
+
+
+@njit(cache=True, inline='always', error_model='numpy')
 def _springs_contact_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) -> tuple[
         float, float, float, float, float, float, float, float, float, float, float, float]:
     """The contact model (springs.py): each engaged spring pushes its two seats apart along the
-    line joining them with kappa (L_free - L), eqs (16)-(17) for the moments.
+    line joining them with kappa (L_free - L), or with its tabulated curve F(L_free - L) (a spring
+    whose curve record has intervals), eqs (16)-(17) for the moments.
 
     The springs' forces and moments (about each CG) are summed in CBI axes and the sums turned into
     body axes once: T (r x f) = (T r) x (T f), so this is the per-spring body-axis sum of eqs
@@ -306,6 +321,8 @@ def _springs_contact_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray
     fcx = fcy = fcz = 0.0  # on the ongoing body; the spent body gets the opposite
     n0x = n0y = n0z = 0.0
     n1x = n1y = n1z = 0.0
+    cb = _CX_ARMS + 9 * ns
+    tw = int(cx[cb])
     for j in range(ns):
         if cx[_CX_ARMS + 8 * ns + j] < 0.5:
             continue
@@ -315,7 +332,11 @@ def _springs_contact_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray
         bx, by, bz = _seat_w(w, yo, ao, 1, cx[rb], cx[rb + 1], cx[rb + 2])
         dx, dy, dz = ax - bx, ay - by, az - bz
         ln = math.sqrt(dx * dx + dy * dy + dz * dz)
-        f = cx[_CX_ARMS + 6 * ns + j] * (cx[_CX_ARMS + 7 * ns + j] - ln) / ln
+        o = cb + 1 + tw * j
+        if cx[o] > 0.5:
+            f = _curve_force_w(cx, o, cx[_CX_ARMS + 7 * ns + j] - ln) / ln
+        else:
+            f = cx[_CX_ARMS + 6 * ns + j] * (cx[_CX_ARMS + 7 * ns + j] - ln) / ln
         fx, fy, fz = f * dx, f * dy, f * dz  # CBI force on the ongoing seat
         fcx += fx
         fcy += fy

@@ -38,7 +38,7 @@ from .packing import (
     _W_Y,
     _W_YN,
     _case_constants,
-    _n_cx,
+    _n_cx_curves,
 )
 from .scalar import _att, _compressions_w, _pair_distance_w, _rhs_w, _rk4_w
 
@@ -73,7 +73,7 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
     w = np.empty(_N_W)
     y = w[_W_Y:_W_Y + 24]  # views for the bookkeeping outside the step
     ynew = w[_W_YN:_W_YN + 24]
-    cx = np.empty(_n_cx(ns))
+    cx = np.empty(_n_cx_curves(ns, spr.shape[1]))
     _case_constants(p, spr, pts, y, pt_arms, cx)
     eng = _CX_ARMS + 8 * ns  # engaged flags live in cx
     contact = cx[_CX_SC + _SC_MODEL] > 0.5
@@ -323,7 +323,7 @@ def _rhs_batch(t, y, params, springs, out) -> None:
     ns = springs.shape[1]
     for i in range(y.shape[0]):
         y0 = np.empty(24)
-        cx = np.empty(_n_cx(ns))
+        cx = np.empty(_n_cx_curves(ns, springs.shape[2]))
         _case_constants(params[i], springs[i], np.empty((0, 6)), y0, np.empty((1, 2, 3)), cx)
         w = np.empty(_N_W)
         for k in range(24):

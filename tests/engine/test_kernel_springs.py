@@ -23,7 +23,7 @@ def _packed(model: float):
     p, s, q = a.params[0].copy(), a.springs[0], a.points[0]
     p[L.SPRING_MODEL] = model
     y0 = np.empty(24)
-    cx = np.empty(packing._n_cx(s.shape[0]))
+    cx = np.empty(packing._n_cx_curves(s.shape[0], s.shape[1]))
     packing._case_constants(p, s, q, y0, np.empty((max(q.shape[0], 1), 2, 3)), cx)
     w = np.zeros(packing._N_W)
     w[packing._W_Y:packing._W_Y + 24] = y0
