@@ -75,7 +75,8 @@ def pack(case: SeparationCase) -> CaseArrays:
     i = case.integration
     p[L.GRAVITY_ON] = float(i.gravity)
     p[L.GRAVITY_MOMENT_ON] = float(i.gravity and i.gravity_moment)
-    p[L.SPRING_MODEL] = L.SPRING_MODEL_CONTACT if case.springs.model == "contact" else L.SPRING_MODEL_PAPER
+    p[L.SPRING_MODEL] = {"paper": L.SPRING_MODEL_PAPER, "contact": L.SPRING_MODEL_CONTACT,
+                         "plunger": L.SPRING_MODEL_PLUNGER}[case.springs.model]
     p[L.COAST_S] = i.coast_duration_s
     sp = case.springs
     # force curves: the PCHIP coefficients once here (springs.pchip_table), per-spring tables after
@@ -98,6 +99,7 @@ def pack(case: SeparationCase) -> CaseArrays:
             rows[:, 0] = tb[0]
             rows[:, 1:] = tb[1]
         springs[j, L.S_XI] = sp.spring_value(j, "stroke_m")
+        springs[j, L.S_HOUSING] = L.HOUSING_SPENT if sp.spring_housing(j) == "spent" else L.HOUSING_ONGOING
         springs[j, L.S_RADIUS] = sp.spring_value(j, "radius_m")
         springs[j, L.S_AZ] = math.radians(sp.azimuth_deg(j))
         springs[j, L.S_STATION_M] = sp.station_ongoing_m

@@ -36,7 +36,7 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 #: Default RK4 step (quarter periods) per spring model: the largest steps meeting 1e-8 relative
 #: accuracy on the reported quantities (convergence study, docs/validation.md).
-DEFAULT_STEP = {"paper": 0.02, "contact": 0.0025}
+DEFAULT_STEP = {"paper": 0.02, "contact": 0.0025, "plunger": 0.0025}
 
 
 class _Model(BaseModel):
@@ -199,6 +199,8 @@ class SpringOverride(_Model):
     force_curve: ForceCurve | None = Field(
         None, description="this spring's own force-compression table (a spring system with a force_curve only)")
     force_curve_scale: Finite | None = Field(None, gt=0.0, description="this spring's own curve factor")
+    housing: Literal["spent", "ongoing"] | None = Field(None, description="plunger model: the body holding "
+                                                        "this spring's housing")
     stroke_m: Finite | None = Field(None, gt=0.0)
     radius_m: Finite | None = Field(None, ge=0.0)
     azimuth_deg: Finite | None = None
@@ -216,18 +218,22 @@ class SpringSystem(_QuantityFields):
     """
 
     count: int = Field(12, ge=1, le=MAX_SPRINGS, description="number of springs")
-    model: Literal["paper", "contact"] = Field(
+    model: Literal["paper", "contact", "plunger"] = Field(
         "paper",
         description="paper: prescribed force kappa*xi*cos(w t) along each body's roll axis until the "
-        "quarter period (eqs 14-15); contact: push-only linear springs between the seats, force from "
-        "each spring's own compression along its own line of action",
+        "quarter period (eqs 14-15); contact: push-only springs between the seats, force from "
+        "each spring's own compression along its own line of action; plunger: guided plungers, the "
+        "housing fixed in one body along its roll axis, the tip pushing the other body's flat pad along "
+        "the housing axis with the force of its compression along that axis (no pad friction)",
     )
+    housing: Literal["spent", "ongoing"] = Field(
+        "spent", description="plunger model: the body holding the springs' housings (the other holds the pads)")
     stiffness_n_per_m: Quantity | None = Field(
         None, description="stiffness of each spring, N/m (a linear spring; or give force_curve)")
     force_curve: ForceCurve | None = Field(
         None,
         description="tabulated force-compression curve of each spring (instead of stiffness_n_per_m; "
-        "contact model): [(compression_m, force_n), ...], at least 2 points, compression strictly "
+        "contact and plunger models): [(compression_m, force_n), ...], at least 2 points, compression strictly "
         "increasing from 0 (the force there is the preload, 0 for none), forces >= 0, the initial "
         "compression (stroke_m) within the table; interpolated by the monotone C1 PCHIP cubic",
     )
@@ -289,7 +295,7 @@ class SpringSystem(_QuantityFields):
             return
         if self.model == "paper":
             raise ValueError("force_curve: the paper model prescribes the force in time (eqs 14-15); a force "
-                             "curve needs a compression-driven model (contact)")
+                             "curve needs a compression-driven model (contact or plunger)")
         if any(o.stiffness_n_per_m is not None for o in self.overrides):
             raise ValueError("overrides: a spring's stiffness_n_per_m needs a stiffness for the spring system "
                              "(its springs have a force_curve: override force_curve)")
@@ -308,6 +314,11 @@ class SpringSystem(_QuantityFields):
 
             if not float(curve_force_n(np.array(xi), *pchip_table(curve))) > 0.0:
                 raise ValueError(f"{name}: spring {j} pushes with no force at its initial compression")
+
+    def spring_housing(self, j: int) -> str:
+        """The body holding spring j's plunger housing (plunger model)."""
+        o = self._override(j)
+        return o.housing if o is not None and o.housing is not None else self.housing
 
     def spring_curve(self, j: int) -> ForceCurve | None:
         """Spring j's force-compression table (its override's or the system's), None if linear."""
@@ -434,8 +445,8 @@ class Integration(_Model):
     step: Finite | None = Field(
         None, gt=1e-5, le=0.5,
         description="RK4 step in units of the spring quarter period (the paper uses 0.001). Omitted: "
-        "0.02 for the paper spring model, 0.0025 for the contact model - the largest steps that give "
-        "1e-8 relative accuracy in the convergence study of docs/validation.md",
+        "0.02 for the paper spring model, 0.0025 for the contact and plunger models - the largest steps that "
+        "give 1e-8 relative accuracy in the convergence study of docs/validation.md",
     )
     coast_duration_s: Finite = Field(0.0, ge=0.0, le=600.0, description="coast after spring release (springs off, gravity on), s")
     output_every: int = Field(1, ge=1, le=100000, description="keep every n-th step in the time histories")

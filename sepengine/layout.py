@@ -46,13 +46,16 @@ N_PARAMS = _m + 30
 
 SPRING_MODEL_PAPER = 0.0
 SPRING_MODEL_CONTACT = 1.0
+SPRING_MODEL_PLUNGER = 2.0
 
 # --- per spring -----------------------------------------------------------------------------
 # S_K of a spring with a force curve is its secant stiffness F(xi)/xi at the initial compression
 # (it sets only the quarter period t_q, the unit of the step); S_CURVE_N is its number of curve
-# intervals (0: linear, kappa * compression), S_FSCALE the factor on the whole curve (nominal 1).
-S_K, S_XI, S_RADIUS, S_AZ, S_STATION_M, S_STATION_S, S_ENABLED, S_CURVE_N, S_FSCALE = range(9)
-N_SPRING = 9
+# intervals (0: linear, kappa * compression), S_FSCALE the factor on the whole curve (nominal 1);
+# S_HOUSING the body holding a plunger's housing (HOUSING_SPENT or HOUSING_ONGOING).
+S_K, S_XI, S_RADIUS, S_AZ, S_STATION_M, S_STATION_S, S_ENABLED, S_CURVE_N, S_FSCALE, S_HOUSING = range(10)
+N_SPRING = 10
+HOUSING_ONGOING, HOUSING_SPENT = 0.0, 1.0
 #: Curve interval i of a spring: (compression at its start, m; the PCHIP cubic's coefficients c3,
 #: c2, c1, c0 in powers of (compression - start), N/m^3, N/m^2, N/m, N) at S_CURVE0 + 5 i.
 S_CURVE0 = N_SPRING

@@ -1,7 +1,7 @@
 """Helical compression springs between the two bodies (Jeyakumar & Nageswara Rao 2006, Sec. 2.3,
 eqs 14-17).
 
-Two models:
+Three models:
 
 * ``paper`` - eqs (14)-(15): spring j pushes each body along that body's own roll axis with the
   prescribed force kappa_j xi_j cos(w t), w = sqrt(sum_j kappa_j / m*), m* = m_M m_S / (m_M + m_S),
@@ -15,6 +15,13 @@ Two models:
   the spring is compressed, none once it reaches its free length.  Equal and opposite on the two
   bodies and along the line joining the points of application, it conserves linear and angular
   momentum exactly.
+* ``plunger`` - a guided plunger per spring (``plunger_force_cbi``): the housing is fixed in one
+  body (``housing``, default the spent body) along that body's roll axis; the plunger tip pushes
+  the other body's flat pad along the housing axis, at the point where that axis meets the pad,
+  with the force of its compression along the axis, push-only, none beyond full extension.  Unlike
+  ``contact`` the line of action does not lean as the bodies turn, so the tip-off does not depend
+  on the spring length; unlike ``paper`` the force follows the compression and each spring leaves
+  at its own instant.  No pad friction in this version.
 
 Force laws of the compression-driven models: linear, kappa_j c, or a tabulated force-compression
 curve (measured data, ``SpringSystem.force_curve``) times its factor (``force_curve_scale``),
@@ -124,3 +131,25 @@ def curve_force_n(compression_m: np.ndarray, starts_m: np.ndarray, coefficients:
     k = np.asarray(coefficients, float)[i]
     dx = c - np.asarray(starts_m, float)[i]
     return factor * (((k[..., 0] * dx + k[..., 1]) * dx + k[..., 2]) * dx + k[..., 3])
+
+
+def plunger_force_cbi(housing_seat_cbi_m: np.ndarray, housing_axis_cbi: np.ndarray, pad_seat_cbi_m: np.ndarray,
+                      pad_normal_cbi: np.ndarray, stiffness_n_per_m: np.ndarray, free_length_m: np.ndarray,
+                      engaged: np.ndarray, curve_force: Callable[[np.ndarray], np.ndarray] | None = None,
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Plunger model: each spring's housing, fixed in one body with its seat B and its axis u (that
+    body's roll axis, pointing at the other body), guides a plunger whose tip meets the other body's
+    flat pad (the plane through that body's seat Q normal to its roll axis n) at C = B + s u,
+    s = n.(Q - B) / n.u.  The spring pushes with kappa c or ``curve_force(c)``, c = L_free - s,
+    along u on the pad at C; the housing takes the opposite force on the same line (momenta
+    conserved exactly).  Pad friction: none in this version.  All (B, n, 3) CBI, u and n unit.
+
+    Returns the force on the pad body at C (B, n, 3), C (B, n, 3) and the compression c (B, n)."""
+    b = np.asarray(housing_seat_cbi_m, float)
+    u = np.asarray(housing_axis_cbi, float)
+    nrm = np.asarray(pad_normal_cbi, float)
+    s = np.sum(nrm * (np.asarray(pad_seat_cbi_m, float) - b), axis=-1) / np.sum(nrm * u, axis=-1)
+    c = np.asarray(free_length_m) - s
+    law = np.asarray(stiffness_n_per_m) * c if curve_force is None else curve_force(c)
+    f = law * (np.asarray(engaged) > 0.5)
+    return f[..., None] * u, b + s[..., None] * u, c

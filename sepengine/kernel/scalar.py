@@ -161,10 +161,37 @@ def _seat_w(w: np.ndarray, yo: int, ao: int, b: int, a0: float, a1: float, a2: f
     )
 
 
+@njit(cache=True, inline='always', error_model='numpy')
+def _plunger_reach_w(w: np.ndarray, yo: int, ao: int, cx: np.ndarray, ns: int, j: int) -> tuple[
+        float, float, float, float, float, float, float, int]:
+    """Plunger j (springs.plunger_force_cbi): its reach s from the housing seat B along the housing
+    axis u to the other body's pad plane, B and u (CBI), and the housing body (0 ongoing, 1 spent).
+    u is the housing body's roll axis, pointing at the other body: +z from the spent body."""
+    o = _CX_ARMS + 9 * ns + 1 + int(cx[_CX_ARMS + 9 * ns]) * j
+    hb = 1 if cx[o + 2] > 0.5 else 0  # layout.HOUSING_SPENT
+    pb = 1 - hb
+    rh = _CX_ARMS + 3 * ns * hb + 3 * j
+    rp = _CX_ARMS + 3 * ns * pb + 3 * j
+    bx, by, bz = _seat_w(w, yo, ao, hb, cx[rh], cx[rh + 1], cx[rh + 2])
+    qx, qy, qz = _seat_w(w, yo, ao, pb, cx[rp], cx[rp + 1], cx[rp + 2])
+    ch = ao + _N_ATT * hb + _AT_CB
+    cp = ao + _N_ATT * pb + _AT_CB
+    sg = 1.0 if hb == 1 else -1.0
+    ux, uy, uz = sg * w[ch + 6], sg * w[ch + 7], sg * w[ch + 8]
+    nx, ny, nz = w[cp + 6], w[cp + 7], w[cp + 8]
+    s = (nx * (qx - bx) + ny * (qy - by) + nz * (qz - bz)) / (nx * ux + ny * uy + nz * uz)
+    return s, bx, by, bz, ux, uy, uz, hb
+
+
 @njit(cache=True, error_model='numpy')
 def _compressions_w(w: np.ndarray, yo: int, ao: int, cx: np.ndarray, out: np.ndarray) -> None:
-    """L_free_j - L_j for every spring (positive while the spring is compressed), m."""
+    """L_free_j - L_j for every spring (positive while the spring is compressed), m; for the
+    plunger model L_j is the plunger's reach along its housing axis (_plunger_reach_w)."""
     ns = out.shape[0]
+    if cx[_CX_SC + _SC_MODEL] > 1.5:  # layout.SPRING_MODEL_PLUNGER
+        for j in range(ns):
+            out[j] = cx[_CX_ARMS + 7 * ns + j] - _plunger_reach_w(w, yo, ao, cx, ns, j)[0]
+        return
     for j in range(ns):
         ra = _CX_ARMS + 3 * j
         rb = _CX_ARMS + 3 * ns + 3 * j
@@ -295,12 +322,12 @@ def _springs_paper_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) 
 def _curve_force_w(cx: np.ndarray, o: int, x: float) -> float:
     """A spring's tabulated force at compression x, N: its PCHIP cubic (springs.pchip_table) on the
     interval holding x, the first or last interval's cubic extended beyond the table; the curve
-    record (interval count, factor, intervals) starts at cx[o] (packing's curve block)."""
+    record (interval count, factor, housing, intervals) starts at cx[o] (packing's curve block)."""
     n = int(cx[o])
     i = 0
-    while i + 1 < n and x >= cx[o + 2 + 5 * (i + 1)]:
+    while i + 1 < n and x >= cx[o + 3 + 5 * (i + 1)]:
         i += 1
-    c = o + 2 + 5 * i
+    c = o + 3 + 5 * i
     dx = x - cx[c]
     return cx[o + 1] * (((cx[c + 1] * dx + cx[c + 2]) * dx + cx[c + 3]) * dx + cx[c + 4])
 
@@ -367,11 +394,69 @@ def _springs_contact_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray
 
 
 @njit(cache=True, inline='always', error_model='numpy')
+def _springs_plunger_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) -> tuple[
+        float, float, float, float, float, float, float, float, float, float, float, float]:
+    """The guided-plunger model (springs.plunger_force_cbi): each engaged plunger pushes the other
+    body's pad along its housing axis u with kappa c or its curve F(c), c = L_free - s, at the point
+    C = B + s u where the axis meets the pad, and the housing body with the opposite force on the
+    same line; moments about each CG as eqs (16)-(17), summed in CBI axes as the contact model."""
+    ns = int(cx[_CX_NS])
+    x0, y0, z0 = w[yo + L.X], w[yo + L.Y], w[yo + L.Z]
+    x1, y1, z1 = w[yo + 12 + L.X], w[yo + 12 + L.Y], w[yo + 12 + L.Z]
+    fcx = fcy = fcz = 0.0  # on the ongoing body; the spent body gets the opposite
+    n0x = n0y = n0z = 0.0
+    n1x = n1y = n1z = 0.0
+    cb = _CX_ARMS + 9 * ns
+    tw = int(cx[cb])
+    for j in range(ns):
+        if cx[_CX_ARMS + 8 * ns + j] < 0.5:
+            continue
+        s, bx, by, bz, ux, uy, uz, hb = _plunger_reach_w(w, yo, ao, cx, ns, j)
+        c = cx[_CX_ARMS + 7 * ns + j] - s
+        o = cb + 1 + tw * j
+        if cx[o] > 0.5:
+            f = _curve_force_w(cx, o, c)
+        else:
+            f = cx[_CX_ARMS + 6 * ns + j] * c
+        if hb == 0:  # the housing is in the ongoing body: it is pushed back along u
+            f = -f
+        fx, fy, fz = f * ux, f * uy, f * uz  # CBI force on the ongoing body
+        ex, ey, ez = bx + s * ux, by + s * uy, bz + s * uz  # the contact point C on the pad
+        fcx += fx
+        fcy += fy
+        fcz += fz
+        px, py, pz = ex - x0, ey - y0, ez - z0  # CBI arms
+        qx, qy, qz = ex - x1, ey - y1, ez - z1
+        n0x += py * fz - pz * fy
+        n0y += pz * fx - px * fz
+        n0z += px * fy - py * fx
+        n1x -= qy * fz - qz * fy
+        n1y -= qz * fx - qx * fz
+        n1z -= qx * fy - qy * fx
+    c0 = ao + _AT_CB
+    c1 = ao + _N_ATT + _AT_CB
+    return (w[c0 + 0] * fcx + w[c0 + 1] * fcy + w[c0 + 2] * fcz,
+            w[c0 + 3] * fcx + w[c0 + 4] * fcy + w[c0 + 5] * fcz,
+            w[c0 + 6] * fcx + w[c0 + 7] * fcy + w[c0 + 8] * fcz,
+            w[c0 + 0] * n0x + w[c0 + 1] * n0y + w[c0 + 2] * n0z,
+            w[c0 + 3] * n0x + w[c0 + 4] * n0y + w[c0 + 5] * n0z,
+            w[c0 + 6] * n0x + w[c0 + 7] * n0y + w[c0 + 8] * n0z,
+            -(w[c1 + 0] * fcx + w[c1 + 1] * fcy + w[c1 + 2] * fcz),
+            -(w[c1 + 3] * fcx + w[c1 + 4] * fcy + w[c1 + 5] * fcz),
+            -(w[c1 + 6] * fcx + w[c1 + 7] * fcy + w[c1 + 8] * fcz),
+            w[c1 + 0] * n1x + w[c1 + 1] * n1y + w[c1 + 2] * n1z,
+            w[c1 + 3] * n1x + w[c1 + 4] * n1y + w[c1 + 5] * n1z,
+            w[c1 + 6] * n1x + w[c1 + 7] * n1y + w[c1 + 8] * n1z)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
 def _springs_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) -> tuple[
         float, float, float, float, float, float, float, float, float, float, float, float]:
     """The spring forces and moments of the case's model (the one place this kernel selects it)."""
     if cx[_CX_SC + _SC_MODEL] < 0.5:  # layout.SPRING_MODEL_PAPER
         return _springs_paper_w(t, w, yo, ao, cx)
+    if cx[_CX_SC + _SC_MODEL] > 1.5:  # layout.SPRING_MODEL_PLUNGER
+        return _springs_plunger_w(t, w, yo, ao, cx)
     return _springs_contact_w(t, w, yo, ao, cx)  # layout.SPRING_MODEL_CONTACT
 
 

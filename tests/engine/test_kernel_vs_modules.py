@@ -16,9 +16,26 @@ import pytest
 from sepengine import frames, gravity, rigidbody, springs
 from sepengine import layout as L
 from sepengine.batch import pack, tile
-from sepengine.case import inertia_tensor
+from sepengine.case import SeparationCase, inertia_tensor
 from sepengine.examples import jeyakumar2006
 from sepengine.separation import rhs, simulate
+
+
+def _curve_law(s: np.ndarray):
+    """F(c) (B, n) of the packed springs (B, n, cols): springs.curve_force_n on each spring's
+    table, kappa c for a linear one; None when no spring has a table."""
+    if not np.any(s[:, :, L.S_CURVE_N] > 0):
+        return None
+
+    def law(c: np.ndarray) -> np.ndarray:
+        out = s[:, :, L.S_K] * c
+        for b, j in zip(*np.nonzero(s[:, :, L.S_CURVE_N] > 0)):
+            n = int(s[b, j, L.S_CURVE_N])
+            rows = s[b, j, L.S_CURVE0:L.S_CURVE0 + L.N_CURVE_COLS * n].reshape(n, L.N_CURVE_COLS)
+            out[b, j] = springs.curve_force_n(c[b, j], rows[:, 0], rows[:, 1:], s[b, j, L.S_FSCALE])
+        return out
+
+    return law
 
 
 def _reference_rhs(t: float, y: np.ndarray, p: np.ndarray, s: np.ndarray, y0: np.ndarray) -> np.ndarray:
@@ -52,7 +69,18 @@ def _reference_rhs(t: float, y: np.ndarray, p: np.ndarray, s: np.ndarray, y0: np
     # plus the stroke
     seat0 = [y0[:, bd["o"] + L.X:bd["o"] + L.Z + 1][:, None, :] + bd["arms"] for bd in bodies]
     free_length = np.linalg.norm(seat0[0] - seat0[1], axis=-1) + s[:, :, L.S_XI]
-    f_contact = springs.contact_force_cbi(seat_cbi[0], seat_cbi[1], s[:, :, L.S_K], free_length, s[:, :, L.S_ENABLED])
+    curve_force = _curve_law(s)
+    f_contact = springs.contact_force_cbi(seat_cbi[0], seat_cbi[1], s[:, :, L.S_K], free_length, s[:, :, L.S_ENABLED],
+                                          curve_force)
+    plunger = p[:, L.SPRING_MODEL] == L.SPRING_MODEL_PLUNGER
+    # plungers: housing (seat, roll axis towards the other body) in the spent body or the ongoing one
+    in_spent = (s[:, :, L.S_HOUSING] > 0.5)[..., None]
+    roll = [bd["t_cb"][:, None, 2, :] for bd in bodies]  # each body's roll axis, CBI, (B, 1, 3)
+    f_pad, contact_point, _ = springs.plunger_force_cbi(
+        np.where(in_spent, seat_cbi[1], seat_cbi[0]), np.where(in_spent, roll[1], -roll[0]),
+        np.where(in_spent, seat_cbi[0], seat_cbi[1]), np.where(in_spent, roll[0], roll[1]),
+        s[:, :, L.S_K], free_length, s[:, :, L.S_ENABLED], curve_force)
+    f_plunger = np.where(in_spent, f_pad, -f_pad)  # on the ongoing body
     for b, bd in enumerate(bodies):
         o, c = bd["o"], bd["c"]
         pos = y[:, o + L.X:o + L.Z + 1]
@@ -66,8 +94,11 @@ def _reference_rhs(t: float, y: np.ndarray, p: np.ndarray, s: np.ndarray, y0: np
                                             s[:, :, L.S_ENABLED], bd["arms"], sign)  # eqs (14)-(15)
         fc_body = sign * np.einsum("bij,bkj->bki", bd["t_cb"], f_contact)
         fc, mc = fc_body.sum(axis=1), np.cross(bd["arms"], fc_body).sum(axis=1)
-        force += np.where(contact[:, None], fc, fp)
-        moment += np.where(contact[:, None], mc, mp)
+        fq = sign * f_plunger.sum(axis=1)
+        mq = np.cross(contact_point - pos[:, None, :], sign * f_plunger).sum(axis=1)
+        fq, mq = np.einsum("bij,bj->bi", bd["t_cb"], fq), np.einsum("bij,bj->bi", bd["t_cb"], mq)
+        force += np.where(plunger[:, None], fq, np.where(contact[:, None], fc, fp))
+        moment += np.where(plunger[:, None], mq, np.where(contact[:, None], mc, mp))
         out[:, o:o + 12] = rigidbody.body_derivative(  # eqs (4)-(6)
             np.ascontiguousarray(y[:, o:o + 3]), np.ascontiguousarray(y[:, o + L.R:o + L.P + 1]),
             np.ascontiguousarray(y[:, o + L.PSI:o + L.PHI + 1]), np.ascontiguousarray(bd["t_cb"]),
@@ -76,16 +107,33 @@ def _reference_rhs(t: float, y: np.ndarray, p: np.ndarray, s: np.ndarray, y0: np
     return out
 
 
-@pytest.mark.parametrize("model", ["paper", "contact"])
+#: A measured-style curve (preload, stiffening) through the paper's 9360 N/m near the stroke.
+_CURVE = [(0.0, 40.0), (0.03, 320.0), (0.06, 600.0), (0.09, 880.0), (0.12, 1250.0)]
+
+
+def _model_case(model: str) -> SeparationCase:
+    d = jeyakumar2006().model_dump()
+    name, _, law = model.partition("_")
+    d["springs"]["model"] = name
+    if law == "curve":
+        d["springs"].update(stiffness_n_per_m=None, force_curve=_CURVE,
+                            overrides=[{"index": 5, "force_curve": [(0.0, 0.0), (0.05, 500.0), (0.1, 990.0)]}])
+    if name == "plunger":  # housings in both bodies
+        d["springs"]["overrides"] = d["springs"].get("overrides", []) + [{"index": 2, "housing": "ongoing"},
+                                                                         {"index": 7, "housing": "ongoing"}]
+    return SeparationCase.model_validate(d)
+
+
+@pytest.mark.parametrize("model", ["paper", "contact", "contact_curve", "plunger", "plunger_curve"])
 def test_kernel_rhs_is_the_modules_physics(model: str) -> None:
-    case = jeyakumar2006()
-    case.springs.model = model
+    case = _model_case(model)
     arrays = tile(pack(case), 8)
     rng = np.random.default_rng(3)
     # disperse the cases a little so every term is exercised off its nominal
     arrays.params[1:, L.BODY0 + L.B_CGX] += rng.normal(0, 0.01, 7)
     arrays.params[1:, L.BODY0 + L.N_BODY_PARAMS + L.B_IXY] += rng.normal(0, 200, 7)
     arrays.springs[1:, :, L.S_K] *= rng.uniform(0.95, 1.05, (7, case.springs.count))
+    arrays.springs[1:, :, L.S_FSCALE] *= np.random.default_rng(4).uniform(0.95, 1.05, (7, case.springs.count))
     y0 = simulate(arrays.params, arrays.springs, arrays.points, 0.1).y0
     y = y0.copy()
     # a state mid-stroke: moved, turned and spinning, the springs still compressed
