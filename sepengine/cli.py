@@ -189,6 +189,12 @@ def run_summary(run: dict[str, Any], server: str | None = None) -> list[str]:
 def _cmd_example(args: argparse.Namespace) -> int:
     from .examples import EXAMPLES
 
+    if args.list:
+        for name in sorted(EXAMPLES):
+            print(f"{name:16s} {(EXAMPLES[name].__doc__ or '').strip()}")
+        return EXIT_OK
+    if args.name is None:
+        raise BadInput(f"name: give an example name or --list (known: {', '.join(sorted(EXAMPLES))})")
     if args.name not in EXAMPLES:
         raise BadInput(f"name: unknown example {args.name!r} (known: {', '.join(sorted(EXAMPLES))})")
     print(_json(EXAMPLES[args.name]().model_dump(mode="json")))
@@ -442,7 +448,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("example", help="print a built-in case as JSON")
-    s.add_argument("name", help="example name, e.g. jeyakumar2006")
+    s.add_argument("name", nargs="?", help="example name, e.g. jeyakumar2006")
+    s.add_argument("--list", action="store_true", help="list the built-in examples")
     s.set_defaults(func=_cmd_example)
 
     s = sub.add_parser("run", help="run the nominal case")

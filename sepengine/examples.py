@@ -1,10 +1,14 @@
-"""Built-in example cases.
+"""Built-in example cases (``sepengine example --list``).
 
 ``jeyakumar2006`` is the case of Jeyakumar & Nageswara Rao (2006), Tables 1-2 and Sec. 4: twelve
 springs of 9360 N/m +- 3 % and 93.8 mm +- 3 %.  The paper does not give the spring radius, the
 spring azimuths or the seat stations; the values chosen here are documented in the case's
 ``description`` and in docs/validation.md.  None of them changes the paper-model results except
 through the CG offsets' moment arms, which do not depend on them (eq 15 with a force along k).
+
+``smallsat_ring`` is illustrative, not a flight case: a small satellite pushed off an upper stage by
+six guided plunger springs with a measured-style force-stroke curve (the plunger model), the kind of
+case a ring-separation study disperses.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ JEYAKUMAR2006_DESCRIPTION = (
 
 
 def jeyakumar2006() -> SeparationCase:
+    """The paper's case: 12 paper-model springs between a 1583 kg satellite and a 3200 kg stage."""
     pct = "percent"
     return SeparationCase.model_validate({
         "name": "jeyakumar2006",
@@ -86,4 +91,76 @@ def jeyakumar2006() -> SeparationCase:
     })
 
 
-EXAMPLES = {"jeyakumar2006": jeyakumar2006}
+SMALLSAT_RING_DESCRIPTION = (
+    "Illustrative small-satellite ring separation (not a flight case; every number is made up to be "
+    "plausible): a 120 kg satellite on a 15-inch-class ring (springs at radius 0.19 m) pushed off a "
+    "900 kg upper stage by six guided plunger springs, housings in the stage, pads on the satellite's "
+    "ring, each with a measured-style force-stroke curve (90 N preload rising to 300 N at 40 mm, "
+    "38 mm initial compression), curve tolerance +-5 % and stroke +-3 % (3 sigma) on each spring "
+    "independently. Satellite CG 5 mm off the axis (+-3 mm). Separation state: the orbit of the "
+    "jeyakumar2006 example, small residual rates, a 0 +-0.3 deg/s separation-system disturbance."
+)
+
+#: Force (N) against compression (m) of one plunger spring, as a spring-test report would tabulate it.
+SMALLSAT_RING_CURVE = [(0.0, 90.0), (0.01, 134.0), (0.02, 183.0), (0.03, 238.0), (0.04, 300.0)]
+
+
+def smallsat_ring() -> SeparationCase:
+    """Illustrative: 6 plunger springs with a force curve push a 120 kg satellite off a 900 kg stage."""
+    pct = "percent"
+    return SeparationCase.model_validate({
+        "name": "smallsat_ring",
+        "description": SMALLSAT_RING_DESCRIPTION,
+        "mission": {
+            "position_eci_m": [-5.04096e6, 4.2639e6, -3.63485e5],
+            "r_deg_s": 0.02, "q_deg_s": -0.01, "p_deg_s": 0.05,
+            "psi_deg": 1.0, "theta_deg": 142.0, "phi_deg": 0.0,
+            "disturbance_rate_deg_s": {"nominal": 0.0, "tolerance": 0.3},
+            "disturbance_axis": [1.0, 0.0, 0.0],
+        },
+        "launch_site": {"longitude_deg": 80.23621, "geodetic_latitude_deg": 13.73204, "azimuth_deg": 102.0},
+        "bodies": {
+            "ongoing": {
+                "mass_kg": {"nominal": 120.0, "tolerance": 2.0},
+                "cg_x_m": {"nominal": 0.003, "tolerance": 0.003},
+                "cg_y_m": {"nominal": 0.004, "tolerance": 0.003},
+                "cg_z_m": {"nominal": 0.55, "tolerance": 0.01},
+                "ixx_kg_m2": {"nominal": 12.5, "tolerance": 5.0, "tolerance_kind": pct},
+                "iyy_kg_m2": {"nominal": 13.2, "tolerance": 5.0, "tolerance_kind": pct},
+                "izz_kg_m2": {"nominal": 9.1, "tolerance": 5.0, "tolerance_kind": pct},
+                "ixy_kg_m2": {"nominal": 0.2, "tolerance": 0.2},
+            },
+            "spent": {
+                "mass_kg": {"nominal": 900.0, "tolerance": 10.0},
+                "cg_x_m": {"nominal": -0.01, "tolerance": 0.01},
+                "cg_y_m": {"nominal": 0.008, "tolerance": 0.01},
+                "cg_z_m": {"nominal": 2.2, "tolerance": 0.05},
+                "ixx_kg_m2": {"nominal": 720.0, "tolerance": 10.0, "tolerance_kind": pct},
+                "iyy_kg_m2": {"nominal": 705.0, "tolerance": 10.0, "tolerance_kind": pct},
+                "izz_kg_m2": {"nominal": 310.0, "tolerance": 10.0, "tolerance_kind": pct},
+            },
+        },
+        "springs": {
+            "count": 6,
+            "model": "plunger",
+            "housing": "spent",
+            "force_curve": SMALLSAT_RING_CURVE,
+            "force_curve_scale": {"nominal": 1.0, "tolerance": 5.0, "tolerance_kind": pct},
+            "stroke_m": {"nominal": 0.038, "tolerance": 3.0, "tolerance_kind": pct},
+            "radius_m": 0.19,
+            "first_azimuth_deg": 30.0,
+            "station_ongoing_m": 1.0,
+            "station_spent_m": 1.06,
+        },
+        "spring_tolerances": "independent",
+        "critical_pairs": [
+            {"name": "ring_rim_0deg", "ongoing": {"x_m": 0.2, "y_m": 0.0, "z_m": 1.0},
+             "spent": {"x_m": 0.2, "y_m": 0.0, "z_m": 1.0}},
+            {"name": "ring_rim_90deg", "ongoing": {"x_m": 0.0, "y_m": -0.2, "z_m": 1.0},
+             "spent": {"x_m": 0.0, "y_m": -0.2, "z_m": 1.0}},
+        ],
+        "integration": {"coast_duration_s": 2.0},
+    })
+
+
+EXAMPLES = {"jeyakumar2006": jeyakumar2006, "smallsat_ring": smallsat_ring}
