@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from enginecases import KAPPA, M_ONGOING, M_SPENT, N_SPRINGS, XI, base_dict, make_case, merge, momenta_cbi, run
 from pydantic import ValidationError
 from scipy.interpolate import PchipInterpolator
 
@@ -18,8 +19,6 @@ from sepengine import batch
 from sepengine import layout as L
 from sepengine.case import SeparationCase, validation_problems
 from sepengine.kernel import packing, scalar
-
-from enginecases import KAPPA, M_ONGOING, M_SPENT, N_SPRINGS, XI, base_dict, make_case, merge, momenta_cbi, run
 
 #: A measured-style curve: 40 N preload, stiffening past 60 mm, table to 120 mm (stroke 93.8 mm).
 CURVE = [(0.0, 40.0), (0.02, 230.0), (0.04, 410.0), (0.06, 600.0), (0.08, 860.0), (0.1, 1210.0), (0.12, 1700.0)]
