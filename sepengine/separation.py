@@ -77,8 +77,26 @@ PARALLEL_BLOCK = 16
 CHUNK_CASES = 16384
 
 
+#: The spring rows' width before the curve and housing columns (layout.S_CURVE_N on).
+_LEGACY_SPRING_COLUMNS = 7
+
+
+def _spring_columns(springs: np.ndarray) -> np.ndarray:
+    """``springs`` with the columns of today's layout: rows of the 7-column layout written before the
+    force curves and plungers (stored arrays, tests/perf_equivalence/reference.npz) get linear
+    springs (no curve, factor 1) with housings in the spent body, which is what they meant."""
+    springs = np.asarray(springs)
+    if springs.ndim != 3 or springs.shape[2] != _LEGACY_SPRING_COLUMNS:
+        return springs
+    out = np.zeros(springs.shape[:2] + (L.N_SPRING,))
+    out[:, :, :_LEGACY_SPRING_COLUMNS] = springs
+    out[:, :, L.S_FSCALE] = 1.0
+    out[:, :, L.S_HOUSING] = L.HOUSING_SPENT
+    return out
+
+
 def _checked(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: float):
-    params, springs, points = np.asarray(params), np.asarray(springs), np.asarray(points)
+    params, springs, points = np.asarray(params), _spring_columns(springs), np.asarray(points)
     if params.ndim != 2 or params.shape[1] != L.N_PARAMS:
         raise ValueError(f"params must have shape (B, {L.N_PARAMS})")
     nb = params.shape[0]
@@ -205,5 +223,6 @@ def rhs(t_s: float, y: np.ndarray, params: np.ndarray, springs: np.ndarray) -> n
     for tests and for the reference driver in `integrator.py`.  Contact springs are all engaged."""
     y = np.ascontiguousarray(y, dtype=np.float64)
     out = np.empty_like(y)
-    _rhs_batch(float(t_s), y, np.ascontiguousarray(params, np.float64), np.ascontiguousarray(springs, np.float64), out)
+    _rhs_batch(float(t_s), y, np.ascontiguousarray(params, np.float64),
+               np.ascontiguousarray(_spring_columns(springs), np.float64), out)
     return out
