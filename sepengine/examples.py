@@ -159,7 +159,7 @@ def smallsat_ring() -> SeparationCase:
             {"name": "ring_rim_90deg", "ongoing": {"x_m": 0.0, "y_m": -0.2, "z_m": 1.0},
              "spent": {"x_m": 0.0, "y_m": -0.2, "z_m": 1.0}},
         ],
-        "integration": {"coast_duration_s": 2.0},
+        "integration": {"coast_duration_s": 0.5},
     })
 
 

@@ -27,8 +27,11 @@ from the case's ``springs.model``):
    contract is written above those functions), and its branch in ``scalar._springs_w``, the one
    place the scalar kernel reads the model code.  A compression-driven model (every code above
    the paper's) has its releases located as events on ``scalar._compressions_w`` (L_free - the
-   seat distance); a model whose compression is measured otherwise (a plunger's, along its
-   housing axis) gives its own compression there, selected by the same code.
+   seat distance); a model whose compression is measured otherwise (``plunger``'s, along its
+   housing axis: ``scalar._plunger_reach_w``) gives its own compression there, selected by the
+   same code.  A force law beyond kappa c reads the spring's record in the curve block of ``cx``
+   (``packing._n_cx_curves``: interval count, curve factor, housing, PCHIP intervals; the
+   ``layout.S_CURVE_N`` columns on); ``scalar._curve_force_w`` evaluates a tabulated curve.
 2. lane kernel: one function ``_springs_<name>(t, Y, C, ph, l)`` in ``lanes.py`` under
    ``# spring models``, its branch in ``lanes._springs``, and its code in
    ``lanes.LANE_SPRING_MODELS``; until then its cases run on the scalar kernel (``runs_on_lanes``

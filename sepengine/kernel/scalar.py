@@ -318,7 +318,9 @@ def _springs_paper_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) 
     return -0.0, -0.0, f0z, m0x, m0y, m0z, -0.0, -0.0, f1z, m1x, m1y, m1z
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+# Not inlined (nor _springs_plunger_w): compiled once, not into each _rhs_w specialisation (they
+# doubled the scalar kernel's cold compile); a call costs ~ns, paid only by curve springs and plungers.
+@njit(cache=True, error_model='numpy')
 def _curve_force_w(cx: np.ndarray, o: int, x: float) -> float:
     """A spring's tabulated force at compression x, N: its PCHIP cubic (springs.pchip_table) on the
     interval holding x, the first or last interval's cubic extended beyond the table; the curve
@@ -393,7 +395,7 @@ def _springs_contact_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray
             w[c1 + 6] * n1x + w[c1 + 7] * n1y + w[c1 + 8] * n1z)
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, error_model='numpy')
 def _springs_plunger_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) -> tuple[
         float, float, float, float, float, float, float, float, float, float, float, float]:
     """The guided-plunger model (springs.plunger_force_cbi): each engaged plunger pushes the other

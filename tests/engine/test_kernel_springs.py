@@ -16,6 +16,8 @@ def test_the_lane_kernel_takes_the_models_it_has_and_rounds_codes_as_the_kernels
     codes = np.array([L.SPRING_MODEL_PAPER, L.SPRING_MODEL_CONTACT, 0.3, 0.5, 2.0])
     np.testing.assert_array_equal(lanes.runs_on_lanes(codes), [True, False, True, False, False])
     assert L.SPRING_MODEL_CONTACT not in lanes.LANE_SPRING_MODELS
+    assert L.SPRING_MODEL_PLUNGER not in lanes.LANE_SPRING_MODELS and not lanes.runs_on_lanes(
+        np.array([L.SPRING_MODEL_PLUNGER]))[0]
 
 
 def _packed(model: float):
@@ -35,7 +37,8 @@ def _packed(model: float):
 
 def test_the_model_code_selects_the_models_function():
     t = 0.01
-    for model, fn in ((L.SPRING_MODEL_PAPER, scalar._springs_paper_w), (L.SPRING_MODEL_CONTACT, scalar._springs_contact_w)):
+    for model, fn in ((L.SPRING_MODEL_PAPER, scalar._springs_paper_w), (L.SPRING_MODEL_CONTACT, scalar._springs_contact_w),
+                      (L.SPRING_MODEL_PLUNGER, scalar._springs_plunger_w)):
         w, cx = _packed(model)
         got = scalar._springs_w(t, w, packing._W_Y, packing._W_ATY, cx)
         want = fn(t, w, packing._W_Y, packing._W_ATY, cx)
