@@ -126,3 +126,16 @@ def test_the_paper_model_refuses_a_curve_and_linear_springs_refuse_a_curve_facto
     with pytest.raises(ValidationError) as err:
         SeparationCase.model_validate(d)
     assert "springs.force_curve_scale" in [pr["field"] for pr in validation_problems(err.value)]
+
+
+def test_fosm_disperses_the_curve_factor():
+    """Only the curve factor dispersed (6 %, 3 sigma: sigma 0.02): v_R grows as sqrt(factor), so
+    FOSM's std of v_R is v_R sigma / 2 (central differences of sqrt at +-sigma: 1e-4 relative)."""
+    from sepengine.fosm import engine_fosm
+
+    case = _curved(force_curve_scale={"nominal": 1.0, "tolerance": 6.0, "tolerance_kind": "percent"})
+    fo = engine_fosm(case)
+    assert fo.ok and [p.path for p in fo.params] == ["springs.force_curve_scale"]
+    k = fo.names.index("relative_velocity_m_s")
+    v = fo.result.mean[k]
+    assert fo.result.std[k] == pytest.approx(v * 0.02 / 2.0, rel=1e-3)
