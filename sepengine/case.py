@@ -36,7 +36,7 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 #: Default RK4 step (quarter periods) per spring model: the largest steps meeting 1e-8 relative
 #: accuracy on the reported quantities (convergence study, docs/validation.md).
-DEFAULT_STEP = {"paper": 0.02, "contact": 0.0025}
+DEFAULT_STEP = {"paper": 0.02, "contact": 0.0025, "plunger": 0.0025}
 
 
 class _Model(BaseModel):
@@ -97,7 +97,7 @@ class _QuantityFields(_Model):
             return data
         out = dict(data)
         for name, field in cls.model_fields.items():
-            if field.annotation is Quantity and name in out:
+            if field.annotation in (Quantity, Quantity | None) and name in out:
                 out[name] = _as_quantity(out[name])
         return out
 
@@ -165,15 +165,47 @@ def check_inertia(ixx: float, iyy: float, izz: float, ixy: float, ixz: float, iy
         )
 
 
+#: Most points a force-compression table may have (bounds the per-spring arrays of a case).
+MAX_CURVE_POINTS = 32
+
+ForceCurve = list[tuple[Finite, Finite]]
+
+
+def _check_curve_table(v: ForceCurve | None) -> ForceCurve | None:
+    """A force-compression table the PCHIP interpolant can take and a spring can have."""
+    if v is None:
+        return v
+    if len(v) < 2:
+        raise ValueError(f"a force curve needs at least 2 (compression_m, force_n) points, got {len(v)}")
+    if len(v) > MAX_CURVE_POINTS:
+        raise ValueError(f"a force curve has at most {MAX_CURVE_POINTS} points, got {len(v)}")
+    if v[0][0] != 0.0:
+        raise ValueError("the first point must be at zero compression (its force is the preload, 0 for none)")
+    for i in range(1, len(v)):
+        if not v[i][0] > v[i - 1][0]:
+            raise ValueError(f"the compression must increase strictly (point {i}: {v[i][0]} after {v[i - 1][0]})")
+    for i, (_, f) in enumerate(v):
+        if f < 0.0:
+            raise ValueError(f"the force cannot be negative (point {i}: {f} N): a spring only pushes")
+    return v
+
+
 class SpringOverride(_Model):
     """Per-spring departures from the spring system's common values (0-based ``index``)."""
 
     index: int = Field(ge=0, lt=MAX_SPRINGS)
     enabled: bool = True
     stiffness_n_per_m: Finite | None = Field(None, gt=0.0)
+    force_curve: ForceCurve | None = Field(
+        None, description="this spring's own force-compression table (a spring system with a force_curve only)")
+    force_curve_scale: Finite | None = Field(None, gt=0.0, description="this spring's own curve factor")
+    housing: Literal["spent", "ongoing"] | None = Field(None, description="plunger model: the body holding "
+                                                        "this spring's housing")
     stroke_m: Finite | None = Field(None, gt=0.0)
     radius_m: Finite | None = Field(None, ge=0.0)
     azimuth_deg: Finite | None = None
+
+    _curve = field_validator("force_curve")(_check_curve_table)
 
 
 class SpringSystem(_QuantityFields):
@@ -186,13 +218,28 @@ class SpringSystem(_QuantityFields):
     """
 
     count: int = Field(12, ge=1, le=MAX_SPRINGS, description="number of springs")
-    model: Literal["paper", "contact"] = Field(
+    model: Literal["paper", "contact", "plunger"] = Field(
         "paper",
         description="paper: prescribed force kappa*xi*cos(w t) along each body's roll axis until the "
-        "quarter period (eqs 14-15); contact: push-only linear springs between the seats, force from "
-        "each spring's own compression along its own line of action",
+        "quarter period (eqs 14-15); contact: push-only springs between the seats, force from "
+        "each spring's own compression along its own line of action; plunger: guided plungers, the "
+        "housing fixed in one body along its roll axis, the tip pushing the other body's flat pad along "
+        "the housing axis with the force of its compression along that axis (no pad friction)",
     )
-    stiffness_n_per_m: Quantity = Field(description="stiffness of each spring, N/m")
+    housing: Literal["spent", "ongoing"] = Field(
+        "spent", description="plunger model: the body holding the springs' housings (the other holds the pads)")
+    stiffness_n_per_m: Quantity | None = Field(
+        None, description="stiffness of each spring, N/m (a linear spring; or give force_curve)")
+    force_curve: ForceCurve | None = Field(
+        None,
+        description="tabulated force-compression curve of each spring (instead of stiffness_n_per_m; "
+        "contact and plunger models): [(compression_m, force_n), ...], at least 2 points, compression strictly "
+        "increasing from 0 (the force there is the preload, 0 for none), forces >= 0, the initial "
+        "compression (stroke_m) within the table; interpolated by the monotone C1 PCHIP cubic",
+    )
+    force_curve_scale: Quantity = Field(
+        q(1.0), description="factor on the whole force curve (nominal 1; a tolerance in percent disperses "
+        "every spring's curve together, or each spring's with spring_tolerances independent)")
     stroke_m: Quantity = Field(description="stroke (initial compression) of each spring, m")
     radius_m: Quantity = Field(q(0.5), description="radial location of the springs from the geometric axis, m")
     azimuths_deg: list[Finite] | None = Field(
@@ -203,10 +250,17 @@ class SpringSystem(_QuantityFields):
     station_spent_m: Finite = Field(description="station of the spring seats on the spent body, m")
     overrides: list[SpringOverride] = Field(default_factory=list)
 
+    _curve = field_validator("force_curve")(_check_curve_table)
+
     @model_validator(mode="after")
     def _physical(self) -> SpringSystem:
-        if self.stiffness_n_per_m.nominal <= 0.0:
+        if self.stiffness_n_per_m is None and self.force_curve is None:
+            raise ValueError("stiffness_n_per_m: give the springs a stiffness or a force_curve")
+        if self.stiffness_n_per_m is not None and self.force_curve is not None:
+            raise ValueError("force_curve: give the springs a stiffness or a force_curve, not both")
+        if self.stiffness_n_per_m is not None and self.stiffness_n_per_m.nominal <= 0.0:
             raise ValueError("stiffness_n_per_m: the spring stiffness must be positive")
+        self._check_curves()
         if self.stroke_m.nominal <= 0.0:
             raise ValueError("stroke_m: the stroke must be positive")
         if self.radius_m.nominal < 0.0:
@@ -229,6 +283,50 @@ class SpringSystem(_QuantityFields):
             raise ValueError("overrides: at least one spring must be enabled")
         return self
 
+    def _check_curves(self) -> None:
+        if self.force_curve is None:
+            if any(o.force_curve is not None or o.force_curve_scale is not None for o in self.overrides):
+                raise ValueError("overrides: a spring's force_curve or force_curve_scale needs a force_curve "
+                                 "for the spring system (its springs are linear)")
+            fs = self.force_curve_scale
+            if fs.nominal != 1.0 or fs.tolerance != 0.0:
+                raise ValueError("force_curve_scale: scales a force_curve; these springs are linear "
+                                 "(disperse stiffness_n_per_m)")
+            return
+        if self.model == "paper":
+            raise ValueError("force_curve: the paper model prescribes the force in time (eqs 14-15); a force "
+                             "curve needs a compression-driven model (contact or plunger)")
+        if any(o.stiffness_n_per_m is not None for o in self.overrides):
+            raise ValueError("overrides: a spring's stiffness_n_per_m needs a stiffness for the spring system "
+                             "(its springs have a force_curve: override force_curve)")
+        if self.force_curve_scale.nominal <= 0.0:
+            raise ValueError("force_curve_scale: the curve factor must be positive")
+        for j in range(self.count):
+            curve = self.spring_curve(j)
+            assert curve is not None
+            xi = self.spring_value(j, "stroke_m")
+            own = self._override(j) is not None and self._override(j).force_curve is not None  # type: ignore[union-attr]
+            name = "overrides" if own else "force_curve"
+            if xi > curve[-1][0]:
+                raise ValueError(f"{name}: spring {j}'s initial compression (stroke_m = {xi} m) lies beyond its "
+                                 f"table, which ends at {curve[-1][0]} m")
+            from .springs import curve_force_n, pchip_table
+
+            if not float(curve_force_n(np.array(xi), *pchip_table(curve))) > 0.0:
+                raise ValueError(f"{name}: spring {j} pushes with no force at its initial compression")
+
+    def spring_housing(self, j: int) -> str:
+        """The body holding spring j's plunger housing (plunger model)."""
+        o = self._override(j)
+        return o.housing if o is not None and o.housing is not None else self.housing
+
+    def spring_curve(self, j: int) -> ForceCurve | None:
+        """Spring j's force-compression table (its override's or the system's), None if linear."""
+        o = self._override(j)
+        if o is not None and o.force_curve is not None:
+            return o.force_curve
+        return self.force_curve
+
     def _override(self, j: int) -> SpringOverride | None:
         for o in self.overrides:
             if o.index == j:
@@ -248,9 +346,10 @@ class SpringSystem(_QuantityFields):
         return self.first_azimuth_deg + 360.0 * j / self.count
 
     def spring_value(self, j: int, name: str) -> float:
-        """Nominal value of ``stiffness_n_per_m``, ``stroke_m`` or ``radius_m`` for spring j."""
+        """Nominal value of ``stiffness_n_per_m``, ``stroke_m``, ``radius_m`` or
+        ``force_curve_scale`` for spring j."""
         o = self._override(j)
-        if o is not None and getattr(o, name) is not None:
+        if o is not None and getattr(o, name, None) is not None:
             return float(getattr(o, name))
         return getattr(self, name).nominal
 
@@ -346,8 +445,8 @@ class Integration(_Model):
     step: Finite | None = Field(
         None, gt=1e-5, le=0.5,
         description="RK4 step in units of the spring quarter period (the paper uses 0.001). Omitted: "
-        "0.02 for the paper spring model, 0.0025 for the contact model - the largest steps that give "
-        "1e-8 relative accuracy in the convergence study of docs/validation.md",
+        "0.02 for the paper spring model, 0.0025 for the contact and plunger models - the largest steps that "
+        "give 1e-8 relative accuracy in the convergence study of docs/validation.md",
     )
     coast_duration_s: Finite = Field(0.0, ge=0.0, le=600.0, description="coast after spring release (springs off, gravity on), s")
     output_every: int = Field(1, ge=1, le=100000, description="keep every n-th step in the time histories")

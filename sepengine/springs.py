@@ -1,7 +1,7 @@
 """Helical compression springs between the two bodies (Jeyakumar & Nageswara Rao 2006, Sec. 2.3,
 eqs 14-17).
 
-Two models:
+Three models:
 
 * ``paper`` - eqs (14)-(15): spring j pushes each body along that body's own roll axis with the
   prescribed force kappa_j xi_j cos(w t), w = sqrt(sum_j kappa_j / m*), m* = m_M m_S / (m_M + m_S),
@@ -15,6 +15,20 @@ Two models:
   the spring is compressed, none once it reaches its free length.  Equal and opposite on the two
   bodies and along the line joining the points of application, it conserves linear and angular
   momentum exactly.
+* ``plunger`` - a guided plunger per spring (``plunger_force_cbi``): the housing is fixed in one
+  body (``housing``, default the spent body) along that body's roll axis; the plunger tip pushes
+  the other body's flat pad along the housing axis, at the point where that axis meets the pad,
+  with the force of its compression along the axis, push-only, none beyond full extension.  Unlike
+  ``contact`` the line of action does not lean as the bodies turn, so the tip-off does not depend
+  on the spring length; unlike ``paper`` the force follows the compression and each spring leaves
+  at its own instant.  No pad friction in this version.
+
+Force laws of the compression-driven models: linear, kappa_j c, or a tabulated force-compression
+curve (measured data, ``SpringSystem.force_curve``) times its factor (``force_curve_scale``),
+interpolated by the monotone C1 piecewise cubic of Fritsch & Carlson (PCHIP, scipy's
+``PchipInterpolator``): ``pchip_table`` gives its coefficients (computed once, at pack time) and
+``curve_force_n`` evaluates them as the kernel does; beyond the table's ends the end intervals'
+cubics continue (scipy's ``extrapolate=True``).
 
 Spring seat geometry (Sec. 2.3): lateral position (r_s cos delta, -r_s sin delta) from the geometric
 axis, at the seat station; relative to a CG at (X, Y, station Z) the body-axis arm is
@@ -24,6 +38,7 @@ axis, at the seat station; relative to a CG at (X, Y, station Z) the body-axis a
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -81,12 +96,60 @@ def paper_force_moment(t_s: np.ndarray, omega_rad_s: np.ndarray, stiffness_n_per
 
 def contact_force_cbi(seat_ongoing_cbi_m: np.ndarray, seat_spent_cbi_m: np.ndarray,
                       stiffness_n_per_m: np.ndarray, free_length_m: np.ndarray,
-                      engaged: np.ndarray) -> np.ndarray:
+                      engaged: np.ndarray, curve_force: Callable[[np.ndarray], np.ndarray] | None = None,
+                      ) -> np.ndarray:
     """Contact model: force on the ongoing body's seat from each spring, CBI axes, (B, n, 3).
 
     kappa (L_free - L) along the unit vector from the spent seat to the ongoing seat, for engaged
-    springs; the spent body's seat gets the opposite force."""
+    springs, or ``curve_force(L_free - L)`` (B, n) for tabulated springs (``curve_force_n``); the
+    spent body's seat gets the opposite force."""
     d = np.asarray(seat_ongoing_cbi_m, float) - np.asarray(seat_spent_cbi_m, float)
     length = np.linalg.norm(d, axis=-1)
-    f = np.asarray(stiffness_n_per_m) * (np.asarray(free_length_m) - length) * (np.asarray(engaged) > 0.5)
+    c = np.asarray(free_length_m) - length
+    law = np.asarray(stiffness_n_per_m) * c if curve_force is None else curve_force(c)
+    f = law * (np.asarray(engaged) > 0.5)
     return (f / length)[..., None] * d
+
+
+def pchip_table(points: list[tuple[float, float]] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The PCHIP interpolant of a force-compression table [(compression_m, force_n), ...]: the
+    interval starts (n-1,), m, and the cubic coefficients (n-1, 4) in powers of (c - start), highest
+    first (N/m^3, N/m^2, N/m, N).  Two points give the straight line through them."""
+    from scipy.interpolate import PchipInterpolator
+
+    a = np.asarray(points, float)
+    pp = PchipInterpolator(a[:, 0], a[:, 1], extrapolate=True)
+    return np.asarray(pp.x[:-1], float), np.ascontiguousarray(np.asarray(pp.c, float).T)
+
+
+def curve_force_n(compression_m: np.ndarray, starts_m: np.ndarray, coefficients: np.ndarray,
+                  factor: float = 1.0) -> np.ndarray:
+    """factor * F(c) for the table of ``pchip_table``, N: the cubic of the interval holding c
+    (Horner's rule, the kernel's evaluation order), the end intervals' cubics beyond the table."""
+    c = np.asarray(compression_m, float)
+    i = np.clip(np.searchsorted(starts_m, c, side="right") - 1, 0, len(starts_m) - 1)
+    k = np.asarray(coefficients, float)[i]
+    dx = c - np.asarray(starts_m, float)[i]
+    return factor * (((k[..., 0] * dx + k[..., 1]) * dx + k[..., 2]) * dx + k[..., 3])
+
+
+def plunger_force_cbi(housing_seat_cbi_m: np.ndarray, housing_axis_cbi: np.ndarray, pad_seat_cbi_m: np.ndarray,
+                      pad_normal_cbi: np.ndarray, stiffness_n_per_m: np.ndarray, free_length_m: np.ndarray,
+                      engaged: np.ndarray, curve_force: Callable[[np.ndarray], np.ndarray] | None = None,
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Plunger model: each spring's housing, fixed in one body with its seat B and its axis u (that
+    body's roll axis, pointing at the other body), guides a plunger whose tip meets the other body's
+    flat pad (the plane through that body's seat Q normal to its roll axis n) at C = B + s u,
+    s = n.(Q - B) / n.u.  The spring pushes with kappa c or ``curve_force(c)``, c = L_free - s,
+    along u on the pad at C; the housing takes the opposite force on the same line (momenta
+    conserved exactly).  Pad friction: none in this version.  All (B, n, 3) CBI, u and n unit.
+
+    Returns the force on the pad body at C (B, n, 3), C (B, n, 3) and the compression c (B, n)."""
+    b = np.asarray(housing_seat_cbi_m, float)
+    u = np.asarray(housing_axis_cbi, float)
+    nrm = np.asarray(pad_normal_cbi, float)
+    s = np.sum(nrm * (np.asarray(pad_seat_cbi_m, float) - b), axis=-1) / np.sum(nrm * u, axis=-1)
+    c = np.asarray(free_length_m) - s
+    law = np.asarray(stiffness_n_per_m) * c if curve_force is None else curve_force(c)
+    f = law * (np.asarray(engaged) > 0.5)
+    return f[..., None] * u, b + s[..., None] * u, c
