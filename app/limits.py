@@ -15,6 +15,8 @@ from sepengine import layout as L
 from sepengine.analysis import AnalysisSpec
 from sepengine.batch import pack
 from sepengine.case import SeparationCase
+from sepengine.fosm import output_names
+from sepengine.requirements import check_outputs
 from sepengine.separation import history_capacity
 from sepengine.springs import quarter_period_s, reduced_mass_kg
 
@@ -45,6 +47,8 @@ def _refuse(field: str, reason: str) -> InvalidRequest:
 def check_run(case: SeparationCase, spec: AnalysisSpec, settings: Settings, case_field: str) -> None:
     """Refuse a run over the configured limits.  ``case_field`` is where the case came from in the
     request (``case`` inline, ``case_id`` for a stored one), so the error names what to change."""
+    for i, reason in check_outputs(output_names(case), spec.requirements):
+        raise _refuse(f"analysis.requirements.{i}.output", reason)
     if spec.method == "montecarlo" and spec.samples > settings.max_samples:
         raise _refuse("analysis.samples", f"at most {settings.max_samples} samples per run")
     where = "case." if case_field == "case" else "the stored case's "

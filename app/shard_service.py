@@ -256,7 +256,7 @@ class ShardQueue:
         spec = AnalysisSpec.model_validate(run.analysis)
         plan = statistics.restore_plan(SeparationCase.model_validate(case_row.body), spec.samples, plan_row.seed,
                                        spec.sampling, statistics.array_from_json(plan_row.edges), plan_row.block_size,
-                                       invalid_samples=spec.invalid_samples)
+                                       invalid_samples=spec.invalid_samples, requirements=spec.requirements)
         parts = [statistics.partial_from_json(p) for p in ShardRepository(s).partials(run_id)]
         mc = statistics.finalize(plan, statistics.merge(plan, parts))
         return statistics.montecarlo_result(plan_row.head, plan_row.fosm_ok, mc)
@@ -284,7 +284,7 @@ def shard_kind(shards: ShardQueue) -> JobKind[ShardClaim]:
         spec = AnalysisSpec.model_validate(claim.analysis)
         plan = statistics.restore_plan(case, spec.samples, claim.seed, spec.sampling,
                                        statistics.array_from_json(claim.edges), claim.block_size,
-                                       invalid_samples=spec.invalid_samples)
+                                       invalid_samples=spec.invalid_samples, requirements=spec.requirements)
         return statistics.run_blocks(plan, claim.block_start, claim.block_stop, progress=checkpoint.progress,
                                      should_cancel=checkpoint.should_cancel)
 

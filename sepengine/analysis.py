@@ -11,6 +11,8 @@ from .case import MAX_SAMPLES, AnalysisSpec, SeparationCase
 from .montecarlo import Cancelled, Progress, ShouldCancel
 from .nominal import run_nominal
 from .report import AnalysisReport, parse_report
+from .fosm import output_names
+from .requirements import check_outputs, verdicts
 
 __all__ = ["MAX_SAMPLES", "AnalysisSpec", "Cancelled", "Progress", "ShouldCancel", "run_analysis", "run_report"]
 
@@ -19,8 +21,13 @@ def run_analysis(case: SeparationCase, spec: AnalysisSpec, *, progress: Progress
                  should_cancel: ShouldCancel | None = None) -> dict[str, Any]:
     """Run ``spec`` on ``case``; returns the JSON-ready result (the CLI's ``--json`` shape, stored
     by the service), whose schema is ``report.AnalysisReport``."""
+    bad = check_outputs(output_names(case), spec.requirements)
+    if bad:
+        raise ValueError(f"analysis.requirements.{bad[0][0]}.output: {bad[0][1]}")
     if spec.method == "nominal":
         out = run_nominal(case, history=spec.history)
+        if spec.requirements:
+            out["requirements"] = verdicts(out, spec.requirements)
         if progress:
             progress(1.0)
         return out

@@ -416,6 +416,48 @@ def validation_problems(err: object) -> list[dict[str, str]]:
 MAX_SAMPLES = 10_000_000
 
 
+#: Most requirements one analysis may carry (each costs two integer counters per Monte Carlo block).
+MAX_REQUIREMENTS = 64
+#: Default probability a requirement must hold with: 3 sigma one-sided, Phi(3).
+DEFAULT_REQUIREMENT_PROBABILITY = 0.9986501019683699
+
+
+class Requirement(BaseModel):
+    """A requirement on one output (``sepengine.requirements`` judges it): the output must lie in
+    [min, max] (either bound may be omitted) with at least ``probability``, and the Monte Carlo
+    verdict is stated at ``confidence``.  Which outputs exist depends on the case (its critical
+    pairs), so ``requirements.check_outputs`` checks ``output`` where the case is known."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    output: str = Field(min_length=1, max_length=200, description="an output of the statistics, e.g. "
+                        "body_rate_deg_s.ongoing, relative_velocity_m_s, gap_m, clearance.<pair>.min_m, ongoing.p_deg_s")
+    min: Finite | None = Field(None, description="the output must be >= min (output unit)")
+    max: Finite | None = Field(None, description="the output must be <= max (output unit)")
+    probability: float = Field(DEFAULT_REQUIREMENT_PROBABILITY, gt=0.0, lt=1.0,
+                               description="the probability the requirement must hold with (default 0.99865 = 3 sigma "
+                               "one-sided)")
+    confidence: float = Field(0.95, gt=0.5, lt=1.0, description="confidence of the Monte Carlo verdict (each "
+                              "one-sided Clopper-Pearson bound); above 0.5 so the two bounds cannot cross")
+    name: str | None = Field(None, max_length=100, description="a label for the requirement (default: output and bounds)")
+
+    @model_validator(mode="after")
+    def _bounds(self) -> Requirement:
+        if self.min is None and self.max is None:
+            raise ValueError("max: give min, max or both")
+        if self.min is not None and self.max is not None and not self.min < self.max:
+            raise ValueError("min: min must be below max")
+        return self
+
+    @property
+    def label(self) -> str:
+        if self.name:
+            return self.name
+        if self.min is not None and self.max is not None:
+            return f"{self.output} in [{self.min:g}, {self.max:g}]"
+        return f"{self.output} >= {self.min:g}" if self.min is not None else f"{self.output} <= {self.max:g}"
+
+
 class AnalysisSpec(BaseModel):
     """What to compute for a case (the ``analysis`` object of a run request)."""
 
@@ -430,3 +472,8 @@ class AnalysisSpec(BaseModel):
         "triangle inequality): dropped (reject: fewer valid samples) or replaced by new draws from the seed "
         "(resample: exactly `samples` valid samples); the statistics are of the truncated distribution either way")
     history: bool = Field(True, description="keep the nominal time history (nominal runs)")
+    requirements: list[Requirement] = Field(
+        default_factory=list, max_length=MAX_REQUIREMENTS,
+        description="requirements on outputs, each judged in the result's `requirements` (met / not met / undecided: "
+        "Monte Carlo by the Clopper-Pearson bounds of the violation probability, FOSM by the reliability index, a "
+        "nominal run by its value; docs/statistics.md)")

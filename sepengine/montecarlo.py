@@ -17,6 +17,11 @@ Invalid samples (``dispersion.validity``: a body no physics admits) are handled 
 
 Either way the statistics are those of the parameter distribution truncated to physical bodies,
 and the result says how many draws were rejected, why, and under which policy (``rejected``).
+
+Requirements (``case.Requirement``): a partial also counts, per requirement, the finite values
+of its output and those outside the bounds (``requirements.count_violations``), integers summed
+over blocks, so the counts merge exactly and the verdicts (``requirements.verdicts``) are the
+same for any sharding.
 """
 
 from __future__ import annotations
@@ -32,8 +37,9 @@ import numpy as np
 
 from . import batch, dispersion
 from . import layout as L
+from . import requirements as req
 from .batch import CaseArrays, Parameter
-from .case import SeparationCase
+from .case import Requirement, SeparationCase
 from .fosm import TAIL_P, EngineFosm, _f, engine_fosm, engine_outputs, output_names
 
 #: Samples per Monte Carlo block: the unit of random streams, of reduction and of sharding.
@@ -77,6 +83,16 @@ class MonteCarloPlan:
     edges: np.ndarray  # (K, HIST_BINS + 1)
     base: CaseArrays = field(repr=False)
     invalid_samples: str = "reject"  # the policy for physically impossible draws (module doc)
+    requirements: tuple[Requirement, ...] = ()  # whose violations each block counts (module doc)
+
+    def __post_init__(self) -> None:
+        # resolved once (and checked: an unknown output is misuse here; the service refuses it with a 422)
+        object.__setattr__(self, "_bounds", req.bounds_array(self.names, self.requirements))
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(output index, lower, upper) per requirement (``requirements.bounds_array``)."""
+        return self._bounds  # type: ignore[attr-defined, no-any-return]
 
     @property
     def blocks(self) -> int:
@@ -98,7 +114,8 @@ class Partial:
     ``moments[k]`` = (count, mean, M2, min, max) rows (5, K) of block k; ``low``/``high`` = the
     ``tail`` smallest / largest values per output (K, tail), padded with +inf / -inf;
     ``hist`` = counts (K, HIST_BINS + 2): underflow, bins, overflow; ``invalid`` = rejected
-    samples per reason; ``failed`` = integrated samples per failing kernel status."""
+    samples per reason; ``failed`` = integrated samples per failing kernel status;
+    ``violations`` = (R, 2) int64 [finite values, violations] per requirement of the plan."""
 
     moments: dict[int, np.ndarray]
     low: np.ndarray
@@ -106,6 +123,7 @@ class Partial:
     hist: np.ndarray
     invalid: dict[str, int]
     failed: dict[str, int]
+    violations: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
 
 
 def _histogram_edges(f: EngineFosm) -> np.ndarray:
@@ -121,9 +139,10 @@ def _histogram_edges(f: EngineFosm) -> np.ndarray:
 
 def plan_montecarlo(case: SeparationCase, samples: int, seed: int | None = None, sampling: str = "random",
                     fosm_result: EngineFosm | None = None, block_size: int = BLOCK_SIZE,
-                    invalid_samples: str = "reject") -> MonteCarloPlan:
+                    invalid_samples: str = "reject", requirements: Sequence[Requirement] = ()) -> MonteCarloPlan:
     """Fix a Monte Carlo analysis.  ``seed`` None draws a fresh 63-bit seed from ``secrets`` (it is
-    stored in the plan and the result, so the run can be repeated)."""
+    stored in the plan and the result, so the run can be repeated); ``requirements`` are those
+    whose violations are counted."""
     if samples < 1:
         raise ValueError("samples must be positive")
     if sampling not in ("random", "lhs"):
@@ -134,7 +153,7 @@ def plan_montecarlo(case: SeparationCase, samples: int, seed: int | None = None,
         seed = secrets.randbits(63)
     f = engine_fosm(case) if fosm_result is None else fosm_result
     return MonteCarloPlan(case, tuple(f.params), tuple(f.names), int(seed), int(samples), sampling,
-                          int(block_size), _histogram_edges(f), batch.pack(case), invalid_samples)
+                          int(block_size), _histogram_edges(f), batch.pack(case), invalid_samples, tuple(requirements))
 
 
 def block_values(plan: MonteCarloPlan, k: int) -> np.ndarray:
@@ -172,7 +191,8 @@ def empty_partial(plan: MonteCarloPlan) -> Partial:
     """The partial of no blocks."""
     kk = len(plan.names)
     return Partial({}, np.full((kk, plan.tail), np.inf), np.full((kk, plan.tail), -np.inf),
-                   np.zeros((kk, HIST_BINS + 2), dtype=np.int64), {}, {})
+                   np.zeros((kk, HIST_BINS + 2), dtype=np.int64), {}, {},
+                   np.zeros((len(plan.requirements), 2), dtype=np.int64))
 
 
 def _add_counts(into: dict[str, int], more: dict[str, int]) -> None:
@@ -210,6 +230,8 @@ def reduce_block(plan: MonteCarloPlan, k: int, psi: np.ndarray, status: np.ndarr
             idx = np.searchsorted(plan.edges[j], v, side="right")  # 0 underflow .. HIST_BINS+1 overflow
             acc.hist[j] += np.bincount(idx, minlength=HIST_BINS + 2)
     acc.moments[k] = mom
+    if plan.requirements:
+        acc.violations = acc.violations + req.count_violations(psi, *plan.bounds)
     acc.low = np.sort(np.concatenate([acc.low, low], axis=1), axis=1)[:, :tail]
     acc.high = -np.sort(-np.concatenate([acc.high, high], axis=1), axis=1)[:, :tail]
 
@@ -286,6 +308,10 @@ def merge(plan: MonteCarloPlan, partials: Sequence[Partial]) -> Partial:
         acc.hist += p.hist
         _add_counts(acc.invalid, p.invalid)
         _add_counts(acc.failed, p.failed)
+        if p.violations.shape != acc.violations.shape:
+            raise ValueError(f"a partial counts {p.violations.shape[0]} requirements, the plan has "
+                             f"{acc.violations.shape[0]}")
+        acc.violations = acc.violations + p.violations
     return acc
 
 
@@ -311,25 +337,29 @@ def partial_to_json(p: Partial) -> dict[str, Any]:
     moments = np.stack([p.moments[k] for k in blocks]) if blocks else np.zeros((0, 5, p.low.shape[0]))
     return {"blocks": blocks, "moments": array_to_json(moments), "low": array_to_json(p.low),
             "high": array_to_json(p.high), "hist": array_to_json(p.hist),
-            "invalid": dict(p.invalid), "failed": dict(p.failed)}
+            "invalid": dict(p.invalid), "failed": dict(p.failed), "violations": array_to_json(p.violations)}
 
 
 def partial_from_json(d: dict[str, Any]) -> Partial:
     """The inverse of ``partial_to_json``."""
     moments = array_from_json(d["moments"])
+    # a partial stored before requirements existed counts none (its run had none)
+    violations = array_from_json(d["violations"]) if "violations" in d else np.zeros((0, 2), dtype=np.int64)
     return Partial({int(k): moments[i] for i, k in enumerate(d["blocks"])}, array_from_json(d["low"]),
                    array_from_json(d["high"]), array_from_json(d["hist"]),
-                   {str(k): int(v) for k, v in d["invalid"].items()}, {str(k): int(v) for k, v in d["failed"].items()})
+                   {str(k): int(v) for k, v in d["invalid"].items()}, {str(k): int(v) for k, v in d["failed"].items()},
+                   violations)
 
 
 def restore_plan(case: SeparationCase, samples: int, seed: int, sampling: str, edges: np.ndarray,
-                 block_size: int = BLOCK_SIZE, invalid_samples: str = "reject") -> MonteCarloPlan:
+                 block_size: int = BLOCK_SIZE, invalid_samples: str = "reject",
+                 requirements: Sequence[Requirement] = ()) -> MonteCarloPlan:
     """The plan ``plan_montecarlo`` made, rebuilt from its stored seed and histogram edges without
     the FOSM (the table and output names follow from the case alone), so every shard of a run
     samples and bins exactly as the process that planned it."""
     return MonteCarloPlan(case, tuple(dispersion.table(case)), tuple(output_names(case)), int(seed), int(samples),
                           sampling, int(block_size), np.asarray(edges, dtype=float), batch.pack(case),
-                          invalid_samples)
+                          invalid_samples, tuple(requirements))
 
 
 def _quantile(low: np.ndarray, high: np.ndarray, n: int, p: float) -> tuple[float, float]:
@@ -417,6 +447,8 @@ def finalize(plan: MonteCarloPlan, part: Partial) -> dict[str, Any]:
                      "; the statistics are of the parameter distribution truncated to physical bodies"),
         },
         "failed_samples": dict(sorted(part.failed.items())),
+        "requirement_counts": [{"requirement": r.model_dump(mode="json"), "n": int(c[0]), "violations": int(c[1])}
+                               for r, c in zip(plan.requirements, part.violations, strict=True)],
         "statistics": stats,
         "histograms": {
             name: {"edges": [float(e) for e in plan.edges[j]],

@@ -124,6 +124,65 @@ class EngineInfo(_Part):
     events: int | None = Field(None, description="located events (nominal runs)")
 
 
+# ----------------------------------------------------------------------------- requirements
+
+Verdict = Literal["met", "not met", "undecided"]
+
+
+class FosmVerdict(_Part):
+    """A requirement under FOSM (``requirements.gaussian_verdict``): the output as a Gaussian
+    with the FOSM row's mean and std, the reliability index beta = margin / sigma."""
+
+    verdict: Verdict
+    beta: Num = Field(None, description="margin / sigma of the governing bound (None: infinite)")
+    required_beta: Num = Field(None, description="Phi^-1(probability): the beta a one-sided requirement needs")
+    probability: Num = Field(None, description="Phi(beta_max) - Phi(-beta_min): the implied probability of holding")
+    violation_probability: Num = None
+    mean: Num = None
+    std: Num = None
+    gaussian: str | None = Field(None, description="which Gaussian: eqs 21-22, or a norm's components' FOSM")
+    fosm_reliable: bool | None = Field(None, description="the output row's flag (false: FOSM does not represent it well)")
+    fosm_caveat: str | None = None
+    note: str | None = None
+
+
+class MonteCarloVerdict(_Part):
+    """A requirement under Monte Carlo (``requirements.binomial_verdict``): violations among the
+    finite samples and the one-sided Clopper-Pearson bounds of the violation probability."""
+
+    verdict: Verdict
+    n: int = Field(description="samples whose output is finite")
+    violations: int
+    violation_probability: Num = Field(None, description="violations / n")
+    interval: list[float] | None = Field(None, description="[lower, upper]: one-sided Clopper-Pearson bounds at the "
+                                         "confidence each")
+    allowed_violation_probability: Num = Field(None, description="1 - probability")
+    failed: int | None = Field(None, description="valid samples whose output is not finite (not counted)")
+    zero_failure_samples: int | None = Field(None, description="samples with no violation that would demonstrate "
+                                             "the probability at the confidence")
+    truncated: bool | None = Field(None, description="samples were rejected: the samples are of the truncated "
+                                   "distribution")
+
+
+class RequirementVerdict(_Part):
+    """One requirement of ``analysis.requirements`` judged (docs/statistics.md, Requirements)."""
+
+    name: str
+    output: str
+    min: Num = None
+    max: Num = None
+    probability: Num = None
+    confidence: Num = None
+    nominal: Num = Field(None, description="the output at the nominal case")
+    verdict: Verdict = Field(description="the run's verdict: Monte Carlo's in a Monte Carlo run, else FOSM's or the "
+                             "nominal value's")
+    basis: Literal["nominal", "fosm", "montecarlo"]
+    fosm: FosmVerdict | None = None
+    montecarlo: MonteCarloVerdict | None = None
+    disagree: bool | None = Field(None, description="Monte Carlo decided and FOSM says the other")
+    note: str | None = None
+
+
 class _ReportBase(_Part):
     case: str | None = Field(None, description="the case's name")
     status: str = Field(description="ok, or the numerical failure (diverged, gimbal_lock, no_release, event_failure, "
@@ -133,6 +192,8 @@ class _ReportBase(_Part):
     metrics: Metrics | None = None
     final_state: BodyStates | None = None
     release_state: BodyStates | None = None
+    requirements: list[RequirementVerdict] | None = Field(None, description="a verdict per requirement of "
+                                                          "analysis.requirements")
 
 
 class NominalReport(_ReportBase):

@@ -68,9 +68,9 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__, dispersion
+from . import __version__, dispersion, requirements
 from . import layout as L
-from .case import AnalysisSpec, SeparationCase
+from .case import AnalysisSpec, Requirement, SeparationCase
 from .fosm import (  # noqa: F401  (re-exported: the statistics API is one namespace)
     BAND_DIRECT,
     BAND_NORM,
@@ -239,7 +239,8 @@ def prepare_montecarlo(case: SeparationCase, spec: AnalysisSpec) -> MonteCarloSe
     head, f, rep = _analysis_head(case, spec)
     head["fosm"] = {"statistics": rep["statistics"], "statistics_postprocessed": rep["statistics_postprocessed"]}
     return MonteCarloSetup(head, f.ok, plan_montecarlo(case, spec.samples, spec.seed, spec.sampling, f,
-                                                       invalid_samples=spec.invalid_samples))
+                                                       invalid_samples=spec.invalid_samples,
+                                                       requirements=spec.requirements))
 
 
 def montecarlo_result(head: dict[str, Any], fosm_ok: bool, mc: dict[str, Any]) -> dict[str, Any]:
@@ -259,6 +260,10 @@ def montecarlo_result(head: dict[str, Any], fosm_ok: bool, mc: dict[str, Any]) -
     ) if fosm_ok else None
     if mc["valid_samples"] == 0 or all(s["n"] == 0 for s in mc["statistics"].values()):
         out.update(status="failed", reason="Monte Carlo: no sample could be integrated")
+    counted = mc.get("requirement_counts") or []
+    if counted:
+        out["requirements"] = requirements.verdicts(out, [Requirement.model_validate(c["requirement"]) for c in counted],
+                                                    [(c["n"], c["violations"]) for c in counted])
     return out
 
 
@@ -281,6 +286,8 @@ def analyze(case: SeparationCase, spec: AnalysisSpec, progress: Progress | None 
         out["statistics"] = rep["statistics"]
         out["statistics_postprocessed"] = rep["statistics_postprocessed"]
         out["comparison"] = None
+        if spec.requirements:
+            out["requirements"] = requirements.verdicts(out, spec.requirements)
         return out
     setup = prepare_montecarlo(case, spec)
     if progress is not None:
