@@ -151,6 +151,7 @@ class RunView:
     sensitivity: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     parameters: list[dict[str, Any]] = field(default_factory=list)
     rejected: dict[str, Any] | None = None  # Monte Carlo: the draws rejected (``UiService.rejected``)
+    requirements: list[dict[str, Any]] = field(default_factory=list)  # ``UiService.requirement_rows``
 
     @property
     def title(self) -> str:
@@ -298,6 +299,7 @@ class UiService:
         case = self.cases.get(run.case_id)
         view = RunView(run=run, case=case, plots=self.plot_names(run))
         res = run.result or {}
+        view.requirements = self.requirement_rows(res)
         if run.method == "nominal":
             view.metrics = metric_groups(res)
             view.parameters = case_parameters(case.case, dispersed_only=True)
@@ -330,6 +332,18 @@ class UiService:
                                 fosm_lower=f.get("lower") if mc else None, fosm_upper=f.get("upper") if mc else None,
                                 flag=(comparison.get(o) or {}).get("flag"), band_method=f.get("band_method"),
                                 fosm_reliable=f.get("fosm_reliable"), fosm_caveat=f.get("fosm_caveat")))
+        return rows
+
+    @staticmethod
+    def requirement_rows(res: dict[str, Any]) -> list[dict[str, Any]]:
+        """The result's requirement verdicts (``sepengine.requirements``) as table rows: the
+        stored verdict plus its bounds as text and a CSS-safe verdict class."""
+        rows = []
+        for v in res.get("requirements") or []:
+            lo, hi = v.get("min"), v.get("max")
+            bounds = (f"[{lo:g}, {hi:g}]" if lo is not None and hi is not None
+                      else f">= {lo:g}" if lo is not None else f"<= {hi:g}" if hi is not None else "-")
+            rows.append({**v, "bounds": bounds, "css": str(v.get("verdict", "undecided")).replace(" ", "-")})
         return rows
 
     @staticmethod

@@ -59,6 +59,20 @@ def load_case(source: str):  # -> SeparationCase
         raise BadInput(format_validation_error(exc)) from exc
 
 
+def load_requirements(source: str | None) -> list[Any]:
+    """``--requirements FILE``: a JSON/YAML list of requirement objects (``case.Requirement``), or
+    an object holding one under ``requirements``; [] when not given."""
+    if source is None:
+        return []
+    doc = load_document(source)
+    if isinstance(doc, dict) and "requirements" in doc:
+        doc = doc["requirements"]
+    if not isinstance(doc, list):
+        raise BadInput(f"{source}: requirements must be a JSON/YAML list of {{output, min?, max?, probability?, "
+                       "confidence?, name?}} objects")
+    return doc
+
+
 def _json(obj: Any) -> str:
     return json.dumps(obj, indent=2, allow_nan=False)
 
@@ -131,7 +145,7 @@ def result_summary(result: dict[str, Any]) -> list[str]:
         rows += [(f"clearance.{n}.min_m", cp.get("min_m")) for n, cp in (m.get("critical_points") or {}).items()]
         for name, v in rows:
             lines.append(f"  {name:40s} {_fmt(v):>12s} {_unit(name)}")
-        return lines
+        return lines + requirement_lines(result)
     stats = result.get("statistics") or {}
     fosm_rows = stats if method == "fosm" else ((result.get("fosm") or {}).get("statistics") or {})
     nominal = result.get("nominal") or {}
@@ -166,6 +180,28 @@ def result_summary(result: dict[str, Any]) -> list[str]:
             lines.append(f"  ... and {len(flagged) - 10} more (--json)")
     elif fosm_rows:
         lines.append("FOSM flags: none (every output passes the FOSM reliability checks)")
+    return lines + requirement_lines(result)
+
+
+def requirement_lines(result: dict[str, Any]) -> list[str]:
+    """The verdicts of ``analysis.requirements`` (``sepengine.requirements``), one line each plus its note."""
+    rows = result.get("requirements") or []
+    if not rows:
+        return []
+    lines = [f"requirements ({len(rows)}):"]
+    for v in rows:
+        how = f"nominal {_fmt(v.get('nominal'), 5)}"
+        f = v.get("fosm") or {}
+        if f:
+            how = f"FOSM beta {_fmt(f.get('beta'), 4)} (P {_fmt(f.get('probability'), 6)}: {f.get('verdict')})"
+        mc = v.get("montecarlo") or {}
+        if mc:
+            ci = mc.get("interval") or [None, None]
+            how += (f"; MC {mc.get('violations')}/{mc.get('n')} violate, p_viol in [{_fmt(ci[0], 3)}, {_fmt(ci[1], 3)}] "
+                    f"vs {_fmt(mc.get('allowed_violation_probability'), 3)} at {100 * float(v.get('confidence') or 0):g} %")
+        lines.append(f"  {str(v.get('verdict')).upper():9s} {v.get('name')}: {how}")
+        if v.get("note"):
+            lines.append(f"            {v['note']}")
     return lines
 
 
@@ -275,9 +311,15 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     case = load_case(args.case)
     try:
         spec = AnalysisSpec(method=args.method, samples=args.samples, seed=args.seed, sampling=args.sampling,
-                            invalid_samples=args.invalid_samples, history=False)
+                            invalid_samples=args.invalid_samples, history=False,
+                            requirements=load_requirements(args.requirements))
     except ValidationError as exc:
         raise BadInput(format_validation_error(exc)) from exc
+    from .fosm import output_names
+    from .requirements import check_outputs
+
+    for i, reason in check_outputs(output_names(case), spec.requirements):
+        raise BadInput(f"--requirements: requirements.{i}.output: {reason}")
     bar = _Progress()
     try:
         result = run_analysis(case, spec, progress=bar)
@@ -343,6 +385,8 @@ def _cmd_submit(args: argparse.Namespace) -> int:
         analysis["seed"] = args.seed
     if args.invalid_samples is not None:
         analysis["invalid_samples"] = args.invalid_samples
+    if args.requirements is not None:
+        analysis["requirements"] = load_requirements(args.requirements)
     with _client(args) as c:
         run = c.submit(case=case, analysis=analysis, idempotency_key=args.idempotency_key, wait=args.wait,
                        progress=args.wait)
@@ -467,6 +511,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--invalid-samples", choices=("reject", "resample"), default="reject",
                    help="Monte Carlo draws of impossible bodies: drop them or draw replacements")
     s.add_argument("--samples-csv", metavar="CSV", help="write every Monte Carlo sample (inputs and outputs) to CSV")
+    s.add_argument("--requirements", metavar="FILE", help="JSON/YAML list of requirements {output, min, max, "
+                   "probability, confidence, name} to judge (docs/statistics.md, Requirements)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_analyze)
 
@@ -477,6 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int)
     s.add_argument("--idempotency-key", help="retry-safe key (default: a fresh one)")
     s.add_argument("--invalid-samples", choices=("reject", "resample"))
+    s.add_argument("--requirements", metavar="FILE", help="JSON/YAML list of requirements to judge")
     s.add_argument("--wait", action="store_true", help="wait for the run and print a summary")
     s.add_argument("--json", action="store_true", help="print the whole run document as JSON")
     _add_remote(s)
