@@ -8,10 +8,10 @@ from typing import Any
 
 from . import statistics
 from .case import MAX_SAMPLES, AnalysisSpec, SeparationCase
+from .fosm import output_names
 from .montecarlo import Cancelled, Progress, ShouldCancel
 from .nominal import run_nominal
 from .report import AnalysisReport, parse_report
-from .fosm import output_names
 from .requirements import check_outputs, verdicts
 
 __all__ = ["MAX_SAMPLES", "AnalysisSpec", "Cancelled", "Progress", "ShouldCancel", "run_analysis", "run_report"]

@@ -3,6 +3,7 @@ verdict rules, exact violation counts across shards, and the verdicts of each me
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -14,7 +15,7 @@ from sepengine import requirements as R
 from sepengine import statistics as S
 from sepengine.analysis import AnalysisSpec, run_analysis
 from sepengine.case import Requirement
-from sepengine.report import parse_report
+from sepengine.report import parse_report, report_json
 
 
 @pytest.mark.parametrize("n", [1, 10, 2218, 100_000])
@@ -136,7 +137,9 @@ def test_verdicts_of_each_method(paper_case) -> None:
     nominal = run_analysis(paper_case, AnalysisSpec(method="nominal", **spec))
     fosm = run_analysis(paper_case, AnalysisSpec(method="fosm", **spec))
     for doc in (nominal, fosm):
-        parse_report(doc)
+        typed = parse_report(doc)
+        assert typed.requirements is not None and len(typed.requirements) == len(REQS)
+        assert report_json(typed) == json.loads(json.dumps(doc))  # the typed result drops nothing
     for vn, vf, r in zip(nominal["requirements"], fosm["requirements"], REQS, strict=True):
         # the nominal run's value read off its metrics is the statistical result's nominal table
         assert vn["nominal"] == pytest.approx(fosm["nominal"][r.output], rel=1e-12)
