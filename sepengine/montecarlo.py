@@ -92,7 +92,7 @@ class MonteCarloPlan:
     @property
     def bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(output index, lower, upper) per requirement (``requirements.bounds_array``)."""
-        return self._bounds  # type: ignore[attr-defined, no-any-return]
+        return self._bounds  # type: ignore[attr-defined]
 
     @property
     def blocks(self) -> int:
