@@ -23,6 +23,8 @@ def flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
             key: Any = i
             if isinstance(v, dict):
                 field = next((f for f in ("parameter", "path") if isinstance(v.get(f), str)), None)
+                if field is None and "verdict" in v and isinstance(v.get("name"), str):
+                    field = "name"  # a requirement's verdict (result.requirements): runs line up by requirement
                 if field is not None:
                     key = v[field]
                     v = {k: x for k, x in v.items() if k != field}

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 from sepengine import labels
 
@@ -52,6 +53,8 @@ class CompareView:
     others: list[CompareRow] = field(default_factory=list)  # differing leaves that are not outputs
     partial: list[CompareRow] = field(default_factory=list)  # a value some runs do not have
     same: list[CompareRow] = field(default_factory=list)  # equal in every run
+    #: (requirement name, output, [that run's verdict or None per run]), by name over the runs
+    requirements: list[tuple[str, str, list[dict[str, Any] | None]]] = field(default_factory=list)
 
     @property
     def total(self) -> int:
@@ -98,4 +101,17 @@ def compare_view(comparison: Comparison, runs: list[RunOut], threshold_percent: 
             view.smaller.append(row)
     for rows in (view.outputs, view.smaller, view.others):
         rows.sort(key=lambda r: -r.score)  # stable: equal scores keep the result's order
+    view.requirements = requirement_verdicts(runs)
     return view
+
+
+def requirement_verdicts(runs: list[RunOut]) -> list[tuple[str, str, list[dict[str, Any] | None]]]:
+    """Each requirement any run was judged against (``result.requirements``), by name in first-seen
+    order, with each run's verdict (None: that run had no such requirement)."""
+    by_run = [{v["name"]: v for v in ((r.result or {}).get("requirements") or []) if isinstance(v, dict)}
+              for r in runs]
+    names: dict[str, str] = {}
+    for verdicts in by_run:
+        for name, v in verdicts.items():
+            names.setdefault(name, str(v.get("output")))
+    return [(name, output, [verdicts.get(name) for verdicts in by_run]) for name, output in names.items()]

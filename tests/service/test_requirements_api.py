@@ -78,6 +78,12 @@ def test_fosm_and_montecarlo_runs_return_the_verdicts(client: TestClient, databa
         assert report.status_code == 200 and 'id="requirements"' in report.text
         if method == "montecarlo":
             assert "Clopper" in page.text and "violations / n" in report.text
+    # the comparison lines the runs up by requirement: the API's leaves and the page's verdict table
+    pair = [("run_id", ids["fosm"]), ("run_id", ids["montecarlo"])]
+    paths = {m["path"] for m in client.get("/v1/compare", params=pair).json()["metrics"]}
+    assert {"requirements.v_R band.fosm.beta", "requirements.v_R band.montecarlo.interval.1"} <= paths
+    page = client.get("/ui/compare", params=pair).text
+    assert 'id="compare-requirements"' in page and "v_R band" in page and "montecarlo:" in page
 
 
 def test_a_sharded_run_gives_the_in_process_verdicts(database: Database, settings: Settings, cheap_case: dict) -> None:
