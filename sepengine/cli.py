@@ -193,7 +193,9 @@ def requirement_lines(result: dict[str, Any]) -> list[str]:
         how = f"nominal {_fmt(v.get('nominal'), 5)}"
         f = v.get("fosm") or {}
         if f:
-            how = f"FOSM beta {_fmt(f.get('beta'), 4)} (P {_fmt(f.get('probability'), 6)}: {f.get('verdict')})"
+            b = _fmt(f.get("beta"), 4) if f.get("beta") is not None or f.get("beta_moments") is None else (
+                f"beyond the draws (moments {_fmt(f.get('beta_moments'), 4)})")
+            how = f"FOSM beta {b} (P {_fmt(f.get('probability'), 6)}: {f.get('verdict')})"
         mc = v.get("montecarlo") or {}
         if mc:
             ci = mc.get("interval") or [None, None]

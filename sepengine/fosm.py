@@ -240,11 +240,9 @@ def _cholesky(cov: np.ndarray) -> list[list[float]]:
     return lo
 
 
-def norm_of_gaussian(mu: np.ndarray, cov: np.ndarray, draws: int = NORM_DRAWS,
-                     seed: int = NORM_SEED) -> dict[str, float]:
-    """Mean, std and the TAIL_P / 1 - TAIL_P points of |X| for X ~ N(mu, cov), from ``draws``
-    samples X = mu + L z of the Gaussian with a fixed seed (``_cholesky``; a singular ``cov`` is
-    allowed).  Element-wise arithmetic only, so the band is bit-identical in every process."""
+def norm_draws(mu: np.ndarray, cov: np.ndarray, draws: int = NORM_DRAWS, seed: int = NORM_SEED) -> np.ndarray:
+    """``draws`` samples of |X| for X ~ N(mu, cov) (X = mu + L z, fixed seed): the sample behind
+    ``norm_of_gaussian``'s band, and behind a norm requirement's FOSM verdict (``requirements``)."""
     mu = np.asarray(mu, dtype=float)
     cov = np.asarray(cov, dtype=float)
     lo = _cholesky(0.5 * (cov + cov.T))
@@ -256,7 +254,15 @@ def norm_of_gaussian(mu: np.ndarray, cov: np.ndarray, draws: int = NORM_DRAWS,
             if lo[i][j] != 0.0:
                 x += lo[i][j] * z[j]
         r2 += x * x
-    r = np.sqrt(r2)
+    return np.sqrt(r2)
+
+
+def norm_of_gaussian(mu: np.ndarray, cov: np.ndarray, draws: int = NORM_DRAWS,
+                     seed: int = NORM_SEED) -> dict[str, float]:
+    """Mean, std and the TAIL_P / 1 - TAIL_P points of |X| for X ~ N(mu, cov), from ``draws``
+    samples X = mu + L z of the Gaussian with a fixed seed (``_cholesky``; a singular ``cov`` is
+    allowed).  Element-wise arithmetic only, so the band is bit-identical in every process."""
+    r = norm_draws(mu, cov, draws, seed)
     q_lo, q_hi = np.quantile(r, [TAIL_P, 1.0 - TAIL_P])
     return {"mean": float(np.mean(r)), "std": float(np.std(r, ddof=1)), "lower": float(q_lo), "upper": float(q_hi)}
 

@@ -134,8 +134,11 @@ class FosmVerdict(_Part):
     with the FOSM row's mean and std, the reliability index beta = margin / sigma."""
 
     verdict: Verdict
-    beta: Num = Field(None, description="margin / sigma of the governing bound (None: infinite)")
+    beta: Num = Field(None, description="margin / sigma of the governing bound; for a norm Phi^-1(1 - violation "
+                      "probability of its draws) (None: infinite or beyond the draws)")
     required_beta: Num = Field(None, description="Phi^-1(probability): the beta a one-sided requirement needs")
+    beta_moments: Num = Field(None, description="norm outputs: margin / sigma of the norm's FOSM mean and std")
+    draws: int | None = Field(None, description="norm outputs: draws of the components' FOSM Gaussian counted")
     probability: Num = Field(None, description="Phi(beta_max) - Phi(-beta_min): the implied probability of holding")
     violation_probability: Num = None
     mean: Num = None

@@ -15,14 +15,19 @@ demonstration, whose zero-failure case is the success-run formula upper = 1 - (1
 (n >= ln(1 - c) / ln(P) = 2218 samples for the defaults).  Together the two bounds are a
 two-sided interval of level 2c - 1 (90 % for c = 95 %); c > 0.5 keeps them ordered.
 
-FOSM.  The output is taken as Gaussian with the FOSM row's mean and standard deviation (eqs
-21-22; for a norm output - |omega|, v_R, d_R - the mean and std of the norm of the components'
-FOSM Gaussian, the row's ``norm_of_gaussian_components`` moments).  The reliability index of a
-bound is beta = margin / sigma (margin = mean - min or max - mean); the probability of violation
-is Phi(-beta_min) + Phi(-beta_max) (the sides are disjoint), the probability of holding its
-complement, and the verdict is met when that probability >= P - for a one-sided requirement the
-same as beta >= Phi^-1(P) (3 for the default P).  The row's ``fosm_reliable`` flag and caveat are
-carried into the verdict.
+FOSM.  An ordinary output is taken as Gaussian with the FOSM row's mean and standard deviation
+(eqs 21-22).  The reliability index of a bound is beta = margin / sigma (margin = mean - min or
+max - mean); the probability of violation is Phi(-beta_min) + Phi(-beta_max) (the sides are
+disjoint), the probability of holding its complement, and the verdict is met when that
+probability >= P - for a one-sided requirement the same as beta >= Phi^-1(P) (3 for the default
+P).  A norm output (|omega|, v_R, d_R) is not Gaussian where it is near zero (the spent |omega|
+of the paper's case is skewed: its 99.865 % point is 2.16 deg/s where mean + 3 std is 1.70), so
+its violation probability is counted on the 2^20 draws of |X|, X the components' FOSM Gaussian,
+that give its band (``fosm.norm_draws``, ``norm_counts``); beta is then the generalised index
+Phi^-1(1 - p_violation) (= margin / sigma for a Gaussian), and the moments' margin / sigma is kept
+as ``beta_moments``.  When no draw violates and 1 - P is below 3 / 2^20 (the draws cannot resolve
+it) the moments' Gaussian decides.  The row's ``fosm_reliable`` flag and caveat are carried into
+the verdict.
 
 A Monte Carlo run has both: its verdict is the Monte Carlo's, ``disagree`` is True when the
 Monte Carlo decided (met / not met) and the FOSM says the other.  A nominal run is its value
@@ -39,8 +44,10 @@ import numpy as np
 from scipy.stats import beta as beta_dist
 from scipy.stats import norm
 
+from . import dispersion
 from . import layout as L
 from .case import Requirement
+from .fosm import NORM_OUTPUTS, EngineFosm, component_gaussian, norm_draws
 
 MET, NOT_MET, UNDECIDED = "met", "not met", "undecided"
 
@@ -149,6 +156,28 @@ def count_violations(psi: np.ndarray, j: np.ndarray, lo: np.ndarray, hi: np.ndar
     return out
 
 
+def norm_counts(f: EngineFosm, requirements: Sequence[Requirement]) -> list[list[int] | None]:
+    """Per requirement on a norm output: [draws, violating draws] of |X| for X the components'
+    FOSM Gaussian (the draws of the row's band); None for other outputs or a failed FOSM."""
+    idx = {n: k for k, n in enumerate(f.names)}
+    variance = dispersion.variances(f.params)
+    out: list[list[int] | None] = []
+    cache: dict[str, np.ndarray] = {}
+    for r in requirements:
+        comps = NORM_OUTPUTS.get(r.output)
+        if comps is None or not f.ok or not all(p in idx and (m is None or m in idx) for p, m in comps):
+            out.append(None)
+            continue
+        if r.output not in cache:
+            mu, cov, _ = component_gaussian(f.result, idx, comps, variance)
+            cache[r.output] = norm_draws(mu, cov)
+        x = cache[r.output]
+        lo = -math.inf if r.min is None else r.min
+        hi = math.inf if r.max is None else r.max
+        out.append([int(x.size), int(np.count_nonzero((x < lo) | (x > hi)))])
+    return out
+
+
 def nominal_value(result: dict[str, Any], output: str) -> float | None:
     """An output's nominal value: the ``nominal`` table of a statistical result, else read off a
     nominal run's metrics and final state (the same numbers, ``results.outputs``)."""
@@ -174,22 +203,34 @@ def _head(r: Requirement, result: dict[str, Any]) -> dict[str, Any]:
             "confidence": r.confidence, "nominal": nominal_value(result, r.output)}
 
 
-def _fosm(r: Requirement, row: dict[str, Any] | None) -> dict[str, Any]:
+def _fosm(r: Requirement, row: dict[str, Any] | None, drawn: Sequence[int] | None) -> dict[str, Any]:
     if not row or row.get("mean") is None or row.get("std") is None:
         return {"verdict": UNDECIDED, "note": "no FOSM mean and standard deviation for this output",
                 "fosm_reliable": False}
     out = gaussian_verdict(float(row["mean"]), float(row["std"]), r.min, r.max, r.probability)
     out.update(mean=row["mean"], std=row["std"], fosm_reliable=row.get("fosm_reliable"),
-               fosm_caveat=row.get("fosm_caveat"))
-    out["gaussian"] = ("norm of the components' FOSM Gaussian: its mean and std" if row.get("band_method") ==
-                       "norm_of_gaussian_components" else "eqs 21-22: E and sqrt(Var)")
+               fosm_caveat=row.get("fosm_caveat"), gaussian="eqs 21-22: E and sqrt(Var)")
+    if drawn is None:
+        return out
+    n, k = int(drawn[0]), int(drawn[1])
+    out["beta_moments"] = out["beta"]
+    if k == 0 and 1.0 - r.probability < 3.0 / n:
+        out["gaussian"] = ("norm of the components' FOSM Gaussian: no draw of its band violates but the draws "
+                           "cannot resolve 1 - probability, so the Gaussian of its mean and std decides")
+        return out
+    p = k / n
+    out.update(verdict=MET if p <= 1.0 - r.probability else NOT_MET, violation_probability=p,
+               probability=1.0 - p, beta=float(norm.isf(p)) if 0 < k < n else None, draws=n,
+               gaussian="norm of the components' FOSM Gaussian: the violating share of its band's draws")
     return out
 
 
 def verdicts(result: dict[str, Any], requirements: Sequence[Requirement],
-             counts: Sequence[Sequence[int]] | None = None) -> list[dict[str, Any]]:
+             counts: Sequence[Sequence[int]] | None = None,
+             norms: Sequence[Sequence[int] | None] | None = None) -> list[dict[str, Any]]:
     """The ``requirements`` part of a result: one verdict per requirement (module doc).
-    ``counts`` = [finite samples, violations] per requirement of a Monte Carlo run."""
+    ``counts`` = [finite samples, violations] per requirement of a Monte Carlo run; ``norms`` =
+    ``norm_counts`` (None: the FOSM of a norm falls back to its moments' Gaussian)."""
     method = result.get("method")
     out = []
     for i, r in enumerate(requirements):
@@ -200,7 +241,7 @@ def verdicts(result: dict[str, Any], requirements: Sequence[Requirement],
             out.append(v)
             continue
         fosm_rows = (result.get("fosm") or {}).get("statistics") if method == "montecarlo" else result.get("statistics")
-        f = _fosm(r, (fosm_rows or {}).get(r.output))
+        f = _fosm(r, (fosm_rows or {}).get(r.output), norms[i] if norms is not None else None)
         v["fosm"] = f
         notes = []
         if f.get("fosm_reliable") is False:

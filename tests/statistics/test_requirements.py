@@ -11,6 +11,7 @@ import pytest
 from pydantic import ValidationError
 from scipy.stats import binom, norm
 
+from sepengine import fosm as fosm_module
 from sepengine import requirements as R
 from sepengine import statistics as S
 from sepengine.analysis import AnalysisSpec, run_analysis
@@ -146,14 +147,37 @@ def test_verdicts_of_each_method(paper_case) -> None:
         assert vn["basis"] == "nominal" and "nothing about the probability" in vn["note"]
         assert vn["verdict"] == R.bounds_verdict(vn["nominal"], r.min, r.max)
         row = fosm["statistics"][r.output]
-        side = (r.max - row["mean"]) if r.max is not None else (row["mean"] - r.min)
         margins = [m for m in ((row["mean"] - r.min) if r.min is not None else None,
                                (r.max - row["mean"]) if r.max is not None else None) if m is not None]
-        assert vf["fosm"]["beta"] == pytest.approx(min(margins) / row["std"], rel=1e-12)
-        assert side / row["std"] >= vf["fosm"]["beta"] - 1e-12
+        if row["band_method"] == S.BAND_NORM:  # a norm: the generalised index of its band's draws
+            assert vf["fosm"]["beta_moments"] == pytest.approx(min(margins) / row["std"], rel=1e-12)
+            p = vf["fosm"]["violation_probability"]
+            assert vf["fosm"]["draws"] == fosm_module.NORM_DRAWS and vf["fosm"]["probability"] == 1 - p
+            assert vf["fosm"]["beta"] is None or vf["fosm"]["beta"] == pytest.approx(norm.isf(p), rel=1e-12)
+        else:
+            assert vf["fosm"]["beta"] == pytest.approx(min(margins) / row["std"], rel=1e-12)
         assert vf["fosm"]["fosm_reliable"] == row.get("fosm_reliable")
         assert vf["verdict"] == vf["fosm"]["verdict"]
     assert [v["verdict"] for v in fosm["requirements"]] == [R.NOT_MET, R.NOT_MET, R.MET]
+
+
+def test_norm_draws_give_the_closed_form_tail() -> None:
+    # a one-component "norm" |X|, X ~ N(1, 0.5^2): P(|X| > 1.9) = Phi(-1.8) + Phi(-5.8)
+    x = fosm_module.norm_draws(np.array([1.0]), np.array([[0.25]]))
+    p = float(norm.sf(1.8) + norm.cdf(-5.8))
+    k = np.count_nonzero(x > 1.9)
+    assert abs(k / x.size - p) < 4.0 * math.sqrt(p * (1 - p) / x.size)
+
+
+def test_a_skewed_norm_is_judged_on_its_draws_not_its_moments(paper_case) -> None:
+    # the spent |omega| of the paper's case: mean + 3 std = 1.70 deg/s, its 99.865 % point 2.16
+    req = [Requirement(output="body_rate_deg_s.spent", max=1.9)]
+    doc = run_analysis(paper_case, AnalysisSpec(method="fosm", requirements=req))
+    f = doc["requirements"][0]["fosm"]
+    assert f["beta_moments"] > 3.0  # the moments' Gaussian would call it met
+    assert f["verdict"] == R.NOT_MET and f["beta"] < 3.0
+    row = doc["statistics"]["body_rate_deg_s.spent"]
+    assert row["upper"] > 1.9  # consistent with the band: 1.9 lies below its 99.865 % point
 
 
 def test_disagreement_is_reported() -> None:
