@@ -81,7 +81,7 @@ def test_fosm_and_montecarlo_runs_return_the_verdicts(client: TestClient, databa
     # the comparison lines the runs up by requirement: the API's leaves and the page's verdict table
     pair = [("run_id", ids["fosm"]), ("run_id", ids["montecarlo"])]
     paths = {m["path"] for m in client.get("/v1/compare", params=pair).json()["metrics"]}
-    assert {"requirements.v_R band.fosm.beta", "requirements.v_R band.montecarlo.interval.1"} <= paths
+    assert {"requirements.v_R band.fosm.beta_moments", "requirements.v_R band.montecarlo.interval.1"} <= paths
     page = client.get("/ui/compare", params=pair).text
     assert 'id="compare-requirements"' in page and "v_R band" in page and "montecarlo:" in page
 
