@@ -21,6 +21,7 @@ from __future__ import annotations
 import fcntl
 import logging
 import os
+import select
 import sqlite3
 import threading
 import time
@@ -28,7 +29,7 @@ from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 from alembic import command
 from alembic.config import Config
@@ -36,8 +37,11 @@ from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import Connection, make_url
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DisconnectionError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
+
+if TYPE_CHECKING:
+    from .settings import Settings
 
 #: The Alembic scripts live at the repository root, next to alembic.ini; an installed package (the
 #: container image) has no repository around it and names their folder in SEP_MIGRATIONS_DIR.
@@ -72,18 +76,78 @@ def _configure_sqlite(engine: Engine, busy_timeout_ms: int) -> None:
             conn.exec_driver_sql("BEGIN IMMEDIATE")
 
 
-def make_engine(url: str, *, sqlite_busy_timeout_ms: int = 30_000) -> Engine:
+@dataclass(frozen=True)
+class PoolOptions:
+    """How a PostgreSQL engine keeps its connections (SQLite ignores these).
+
+    ``size`` connections stay open once made and ``overflow`` more may be opened beside them;
+    SQLAlchemy's default (5 + 10) closed every connection beyond the fifth when it came back, so
+    under 50 clients an API process opened and closed about a connection per request, each a
+    new PostgreSQL backend process (a fork and an authentication).  ``ping_idle_s``: a connection
+    that has lain in the pool longer than this is pinged before use (a round trip); one used more
+    recently is only checked for a closed socket (``_liveness``), which costs no round trip.  0
+    pings every checkout (SQLAlchemy's ``pool_pre_ping``).  ``read_autocommit``: read
+    transactions run without BEGIN/COMMIT (``Database.read``)."""
+
+    size: int = 20
+    overflow: int = 20
+    ping_idle_s: float = 10.0
+    read_autocommit: bool = True
+
+
+def _socket_closed(dbapi_connection: Any) -> bool:
+    """Whether an idle PostgreSQL connection's socket has something to read, i.e. the server has
+    closed it or sent its last words (a backend terminated by a restart, ``pg_terminate_backend``,
+    ``idle_session_timeout``): an idle connection of ours is sent nothing otherwise (no LISTEN)."""
+    try:
+        fd = dbapi_connection.fileno()
+    except Exception:  # noqa: BLE001 - a connection psycopg already knows to be closed
+        return True
+    readable, _, _ = select.select([fd], [], [], 0)
+    return bool(readable)
+
+
+def _liveness(engine: Engine, ping_idle_s: float) -> None:
+    """The pool's check of a connection at checkout, in place of a ping on every checkout: under
+    load the ping was a round trip (and, with the backend process to wake, a context switch on a
+    busy machine) added to every transaction.  A dead connection raises ``DisconnectionError``,
+    which makes the pool discard it and open a new one (SQLAlchemy's documented contract for the
+    checkout event).  A connection silently cut off (a network drop, with no FIN) is only caught
+    by the ping after ``ping_idle_s``; before that, the first statement fails, the request answers
+    503 and the pool's disconnect handling replaces the pool's older connections."""
+
+    @event.listens_for(engine, "checkin")
+    def _on_checkin(_dbapi_connection: Any, record: Any) -> None:
+        record.info["sep_idle_since"] = time.monotonic()
+
+    @event.listens_for(engine, "checkout")
+    def _on_checkout(dbapi_connection: Any, record: Any, _proxy: Any) -> None:
+        if _socket_closed(dbapi_connection):
+            raise DisconnectionError("the server closed this pooled connection")
+        since = record.info.get("sep_idle_since")
+        if since is not None and time.monotonic() - since > ping_idle_s:
+            try:
+                engine.dialect.do_ping(dbapi_connection)
+                dbapi_connection.rollback()  # the ping began a transaction (psycopg, not autocommit)
+            except Exception as e:  # any failure of the ping means a dead connection
+                raise DisconnectionError(f"ping failed: {e}") from e
+
+
+def make_engine(url: str, *, sqlite_busy_timeout_ms: int = 30_000, pool: PoolOptions | None = None) -> Engine:
     """Create the engine for ``url``; for a SQLite file, create its directory first."""
     u = make_url(url)
     is_sqlite = u.get_backend_name() == "sqlite"
     if is_sqlite and u.database and u.database != ":memory:":
         Path(u.database).parent.mkdir(parents=True, exist_ok=True)
     kwargs: dict[str, Any] = {}
+    pool = pool or PoolOptions()
     if not is_sqlite:
-        kwargs["pool_pre_ping"] = True
+        kwargs.update(pool_size=pool.size, max_overflow=pool.overflow, pool_pre_ping=pool.ping_idle_s <= 0)
     engine = create_engine(url, **kwargs)
     if is_sqlite:
         _configure_sqlite(engine, sqlite_busy_timeout_ms)
+    elif pool.ping_idle_s > 0:
+        _liveness(engine, pool.ping_idle_s)
     return engine
 
 
@@ -260,9 +324,17 @@ class Database:
     batcher: GroupCommit | None = field(default=None, compare=False)
 
     @classmethod
-    def connect(cls, url: str, *, sqlite_busy_timeout_ms: int = 30_000) -> Database:
-        engine = make_engine(url, sqlite_busy_timeout_ms=sqlite_busy_timeout_ms)
-        reader = engine.execution_options(**{_READ_ONLY: True})
+    def connect(cls, url: str, *, sqlite_busy_timeout_ms: int = 30_000, pool: PoolOptions | None = None) -> Database:
+        pool = pool or PoolOptions()
+        engine = make_engine(url, sqlite_busy_timeout_ms=sqlite_busy_timeout_ms, pool=pool)
+        read_options: dict[str, Any] = {_READ_ONLY: True}
+        if engine.dialect.name == "postgresql" and pool.read_autocommit:
+            # A read transaction at READ COMMITTED takes a new snapshot for every statement anyway,
+            # so running its statements in autocommit changes nothing they see, and saves the
+            # BEGIN and COMMIT round trips of every poll and every authentication.  (Nothing in a
+            # read transaction locks: FOR UPDATE is only ever in write transactions.)
+            read_options["isolation_level"] = "AUTOCOMMIT"
+        reader = engine.execution_options(**read_options)
         db = cls(
             engine=engine,
             reader=reader,
@@ -273,6 +345,14 @@ class Database:
         if db.gate is not None:  # SQLite's one write lock is what batching saves; PostgreSQL has none
             object.__setattr__(db, "batcher", GroupCommit(db.write))
         return db
+
+    @classmethod
+    def for_settings(cls, settings: Settings) -> Database:
+        """``connect`` with the database and pool settings of ``settings``."""
+        return cls.connect(settings.database_url, sqlite_busy_timeout_ms=settings.sqlite_busy_timeout_ms,
+                           pool=PoolOptions(size=settings.db_pool_size, overflow=settings.db_pool_overflow,
+                                            ping_idle_s=settings.db_ping_idle_s,
+                                            read_autocommit=settings.db_read_autocommit))
 
     def write_job(self, work: Callable[[Session], T]) -> T:
         """``work(session)`` in a write transaction, committed before this returns; on SQLite the

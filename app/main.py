@@ -35,7 +35,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     """Build the app.  The database is opened here (and disposed at shutdown when we opened it);
     migrations are *not* applied here - ``app.serve`` does that once before starting processes."""
     settings = settings or Settings()
-    db = database or Database.connect(settings.database_url, sqlite_busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+    db = database or Database.for_settings(settings)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:

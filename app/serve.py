@@ -156,7 +156,7 @@ class Supervisor:
 def exposed_without_keys(settings: Settings) -> bool:
     """Whether the API would listen beyond loopback while no API key exists: authentication would
     be required and nobody could pass it, or (worse, were the rule different) it would be open."""
-    db = Database.connect(settings.database_url, sqlite_busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+    db = Database.for_settings(settings)
     try:
         return not is_loopback(settings.host) and not KeyService(db).any_active()
     finally:

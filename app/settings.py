@@ -61,6 +61,18 @@ class Settings(BaseSettings):
         "niceness added to each worker process: a worker's computing yields the CPU to the API processes, "
         "so a machine busy with runs still answers requests at once (0: the same priority)"))
 
+    # -- PostgreSQL connection pool (pgload; app/db.py PoolOptions, docs/performance.md) -------
+    # Every process keeps up to db_pool_size connections open, and may open db_pool_overflow more
+    # for a burst: budget max_connections for (API processes + workers) x their sum at worst,
+    # though a process only opens what it uses at once (a worker: 1-3).
+    db_pool_size: int = Field(20, ge=1, le=1000, description="PostgreSQL connections each process keeps open")
+    db_pool_overflow: int = Field(20, ge=0, le=1000,
+                                  description="PostgreSQL connections each process may open beyond db_pool_size")
+    db_ping_idle_s: float = Field(10.0, ge=0.0, description=(
+        "a pooled PostgreSQL connection idle longer than this is pinged before use, s (0: ping every use)"))
+    db_read_autocommit: bool = Field(True, description=(
+        "PostgreSQL read transactions run in autocommit (no BEGIN/COMMIT round trips)"))
+
     @property
     def heartbeat_interval_s(self) -> float:
         """A lease is renewed three times per lease period, so one late beat never loses it."""

@@ -196,7 +196,7 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
                analyze: Analyze = run_analysis, parent_pid: int | None = None) -> None:
     """Claim and execute runs until ``stop_event`` is set (or the parent process is gone)."""
     stop = stop_event or threading.Event()
-    db = Database.connect(settings.database_url, sqlite_busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+    db = Database.for_settings(settings)
     kinds = job_kinds(db, settings, analyze)
     registry = WorkerRegistry(db, settings)
     hostname, pid = socket.gethostname(), os.getpid()

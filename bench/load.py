@@ -32,6 +32,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from collections import Counter
@@ -260,6 +261,73 @@ def summarise(stats: Stats, wall: float, args: argparse.Namespace, db_url: str, 
     }
 
 
+class PgSampler:
+    """What PostgreSQL's backends of the benchmark database are doing, sampled every ``period_s``
+    from ``pg_stat_activity`` on a connection of its own (state and wait event of each backend,
+    and how many lock requests wait in ``pg_locks``), plus the database's commits and the WAL's
+    flushes over the run (``pg_stat_database``, ``pg_stat_wal``): the evidence for where a
+    PostgreSQL submit waits."""
+
+    def __init__(self, url: str, period_s: float = 0.05) -> None:
+        import psycopg  # only for a PostgreSQL run
+        from sqlalchemy.engine import make_url
+
+        u = make_url(url).set(drivername="postgresql")
+        self.conn = psycopg.connect(u.render_as_string(hide_password=False), autocommit=True)
+        self.period_s = period_s
+        self.samples = 0
+        self.states: Counter[str] = Counter()
+        self.lock_waits: list[int] = []
+        self.busy: list[int] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _counters(self) -> dict[str, float]:
+        row = self.conn.execute(
+            "SELECT xact_commit, xact_rollback, tup_inserted, tup_updated, sessions, "
+            "(SELECT wal_records FROM pg_stat_wal), (SELECT wal_sync FROM pg_stat_wal), "
+            "(SELECT wal_write FROM pg_stat_wal) "
+            "FROM pg_stat_database WHERE datname = current_database()").fetchone()
+        assert row is not None
+        return dict(zip(("commits", "rollbacks", "inserted", "updated", "sessions", "wal_records", "wal_syncs",
+                         "wal_writes"), map(float, row), strict=True))
+
+    def start(self) -> None:
+        self.conn.execute("SELECT pg_stat_clear_snapshot()")
+        self.before = self._counters()
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            rows = self.conn.execute(
+                "SELECT state, wait_event_type, wait_event FROM pg_stat_activity "
+                "WHERE datname = current_database() AND pid <> pg_backend_pid()").fetchall()
+            waiting = self.conn.execute("SELECT count(*) FROM pg_locks WHERE NOT granted").fetchone()
+            self.samples += 1
+            busy = 0
+            for state, wtype, wevent in rows:
+                self.states[f"{state}:{wtype or '-'}:{wevent or '-'}"] += 1
+                busy += state not in ("idle", None)
+            self.busy.append(busy)
+            self.lock_waits.append(int(waiting[0]) if waiting else 0)
+
+    def stop(self, wall_s: float, submits: int) -> dict:
+        self._stop.set()
+        self._thread.join()
+        self.conn.execute("SELECT pg_stat_clear_snapshot()")
+        delta = {k: v - self.before[k] for k, v in self._counters().items()}
+        self.conn.close()
+        n = max(self.samples, 1)
+        return {
+            "samples": self.samples,
+            "per_s": {k: v / wall_s for k, v in delta.items()},
+            "commits_per_submit": delta["commits"] / max(submits, 1),
+            "backends_mean": {k: v / n for k, v in self.states.most_common(12)},
+            "busy_backends": {"mean": sum(self.busy) / n, "p99": percentile([float(b) for b in self.busy], 99)},
+            "lock_waits": {"mean": sum(self.lock_waits) / n, "max": max(self.lock_waits, default=0)},
+        }
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--duration", type=float, default=60.0, help="seconds of load (default 60)")
@@ -295,8 +363,12 @@ def main(argv: list[str] | None = None) -> int:
         api0 = {p: cpu_seconds(p) for p in kids["api"]}
         wk0, sup0, gen0 = sum(map(cpu_seconds, kids["workers"])), cpu_seconds(proc.pid), time.process_time()
         machine0 = machine_cpu()
+        sampler = PgSampler(db_url) if db_url.startswith("postgresql") else None
+        if sampler is not None:
+            sampler.start()
         try:
             stats, wall = asyncio.run(load(base, args.clients, args.duration, args.poll_interval, args.timeout))
+            pg = sampler.stop(wall, stats.submitted) if sampler is not None else None
             api = {p: cpu_seconds(p) - c for p, c in api0.items()}
             cpu = {"api": sum(api.values()), "workers": sum(map(cpu_seconds, kids["workers"])) - wk0,
                    "supervisor": cpu_seconds(proc.pid) - sup0, "load_generator": time.process_time() - gen0}
@@ -311,6 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     report = summarise(stats, wall, args, db_url, locked)
     report["cpu_reference_s"] = {"before": reference_before, "after": reference_after}
     report["cpu_s"] = cpu
+    report["postgresql"] = pg
     report["cpu_s_per_api_process"] = sorted(api.values(), reverse=True)
     report["machine_cpu_s"] = {"busy": busy, "idle": idle,
                                "others": max(0.0, busy - sum(cpu.values()))}
@@ -336,6 +409,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  errors: {report['errors'] or 'none'}; 'database is locked' in server log: {locked}")
     for e in report["error_samples"]:
         print("   ", e)
+    if pg is not None:
+        r = pg["per_s"]
+        print(f"  PostgreSQL: {r['commits']:.0f} commits/s ({pg['commits_per_submit']:.2f} per submit), "
+              f"{r['wal_syncs']:.0f} WAL flushes/s, {r['rollbacks']:.0f} rollbacks/s, {r['sessions']:.1f} new "
+              f"connections/s; backends busy mean "
+              f"{pg['busy_backends']['mean']:.1f} (p99 {pg['busy_backends']['p99']:.0f}); lock waits mean "
+              f"{pg['lock_waits']['mean']:.2f} max {pg['lock_waits']['max']}")
+        print("  backends (mean count per sample, state:wait type:event): " + ", ".join(
+            f"{k} {v:.2f}" for k, v in pg["backends_mean"].items()))
     if args.json:
         args.json.write_text(json.dumps(report, indent=2))
     ok = not report["errors"] and locked == 0 and s["p99"] < args.p99_submit_ms
