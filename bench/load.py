@@ -16,6 +16,10 @@ transport errors, timeouts), plus any "database is locked" lines in the server's
     python bench/load.py --clients 100 --duration 30 --workers 2 --api-processes 1
     python bench/load.py --database-url postgresql+psycopg://postgres@127.0.0.1:5432/sep_load
 
+On PostgreSQL it also samples, every 50 ms, what the benchmark database's backends are doing
+(``pg_stat_activity`` state and wait event, ``pg_locks`` not granted) and reports commits, WAL
+flushes and new connections per second over the run (``PgSampler``).
+
 ``--check`` exits 1 unless there were no errors and p99 submit latency < ``--p99-submit-ms``
 (default 100).  The load generator shares the machine with the server: on a 2-core machine its
 own CPU use is part of what is measured.

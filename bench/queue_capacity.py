@@ -23,6 +23,7 @@ the shard's partial), see docs/performance.md for what it means for worker hosts
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
 import multiprocessing as mp
 import os
@@ -31,6 +32,7 @@ import threading
 import time
 import uuid
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -80,6 +82,30 @@ def nominal_result() -> tuple[dict, dict, dict]:
     return case.model_dump(mode="json"), spec.model_dump(mode="json"), result
 
 
+def shard_cost(shard_samples: int) -> dict:
+    """One default-size shard of the paper's case, computed here as a worker would (``run_blocks``
+    over the shard's blocks, after a warm-up call): its wall time, the CPU time of this process
+    (all threads, i.e. core-seconds) and the size of the partial the publication stores."""
+    from app.settings import Settings
+    from app.shard_service import shard_blocks
+    from sepengine import statistics
+    from sepengine.case import AnalysisSpec
+    from sepengine.examples import jeyakumar2006
+
+    blocks = shard_blocks(Settings(shard_samples=shard_samples))
+    case = jeyakumar2006()
+    spec = AnalysisSpec.model_validate({"method": "montecarlo", "samples": 2 * shard_samples, "seed": 1})
+    plan = statistics.prepare_montecarlo(case, spec).plan
+    statistics.run_blocks(plan, 0, 1)  # compiled code loaded (or compiled) before the clock starts
+    w0, c0 = time.perf_counter(), time.process_time()
+    part = statistics.run_blocks(plan, 0, blocks)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    samples = blocks * plan.block_size
+    return {"samples": samples, "blocks": blocks, "wall_s": wall, "cpu_s": cpu, "cases_per_cpu_s": samples / cpu,
+            "partial_json_bytes": len(json.dumps(statistics.partial_to_json(part))),
+            "loadavg": os.getloadavg(), "threads": os.environ.get("NUMBA_NUM_THREADS", "default")}
+
+
 def queue_jobs(url: str, n: int, case: dict, analysis: dict) -> None:
     from sqlalchemy import insert
 
@@ -94,17 +120,21 @@ def queue_jobs(url: str, n: int, case: dict, analysis: dict) -> None:
             s.execute(insert(Case).values(id=case_id, name="capacity", parent_id=None, body=case,
                                           content_hash=sha256(canonical_json(case)), created_at=utcnow()))
             now = utcnow()
+            # Distinct submission times, as real submits have: the claim orders by (created_at, id)
+            # and its index gives created_at, so one shared timestamp would make every claim sort
+            # the whole queue (measured: 16.9 ms of PostgreSQL CPU per cycle at 30,000 queued).
             rows = [dict(id=new_id(), case_id=case_id, method="nominal", analysis=analysis, status="queued",
-                         progress=0.0, cancel_requested=False, attempts=0, created_at=now,
-                         idempotency_scope="") for _ in range(n)]
+                         progress=0.0, cancel_requested=False, attempts=0,
+                         created_at=now + dt.timedelta(microseconds=i), idempotency_scope="") for i in range(n)]
             for i in range(0, n, 5000):
                 s.execute(insert(Run), rows[i:i + 5000])
     finally:
         db.dispose()
 
 
-def worker_process(url: str, threads: int, deadline: float, result: dict, out: mp.Queue) -> None:
-    """``threads`` queue workers in this process until the deadline; puts their latencies."""
+def worker_process(url: str, threads: int, duration: float, result: dict, ready: Any, out: mp.Queue) -> None:
+    """``threads`` queue workers in this process for ``duration`` s from the moment every process
+    has opened its connections (``ready``, a barrier); puts their latencies."""
     from app.db import Database, PoolOptions
     from app.run_queue import RunQueue
     from app.settings import Settings
@@ -143,6 +173,11 @@ def worker_process(url: str, threads: int, deadline: float, result: dict, out: m
             cycles[0] += done
             empty[0] += idle
 
+    held = [db.engine.connect() for _ in range(threads)]  # every thread's connection, opened now
+    for c in held:
+        c.close()
+    ready.wait()
+    deadline = time.time() + duration
     pool = [threading.Thread(target=loop, args=(f"cap-{os.getpid()}-{i}",)) for i in range(threads)]
     for t in pool:
         t.start()
@@ -169,26 +204,24 @@ def one_level(url: str, database: str, connections: int, processes: int, duratio
     per = [connections // processes + (1 if i < connections % processes else 0) for i in range(processes)]
     ctx = mp.get_context("spawn")
     out: mp.Queue = ctx.Queue()
-    start_at = time.time() + 8.0  # the processes import the app and open their pools first
-    deadline = start_at + duration
-    procs = [ctx.Process(target=worker_process, args=(url, n, deadline, result, out)) for n in per if n]
-    for p in procs:
+    procs = [n for n in per if n]
+    ready = ctx.Barrier(len(procs) + 1)
+    workers = [ctx.Process(target=worker_process, args=(url, n, duration, result, ready, out)) for n in procs]
+    for p in workers:
         p.start()
-    time.sleep(max(0.0, start_at - time.time()) * 0.5)
+    ready.wait(timeout=300)  # every process has imported the app and opened its connections
+    t0 = time.time()
     load0 = os.getloadavg()
-    # CPU is counted from a moment every worker thread is looping: the processes' start-up
-    # (imports) before it is not the queue's.
-    time.sleep(max(0.0, start_at - time.time()) + 1.0)
     pg = backend_pids(url, database)
     pg0 = {p: cpu_seconds(p) for p in pg}
-    wk0 = {p.pid: cpu_seconds(p.pid) for p in procs if p.pid}
-    busy0, t0 = machine_busy_s(), time.time()
-    time.sleep(max(0.0, deadline - time.time() - 1.0))
+    wk0 = {p.pid: cpu_seconds(p.pid) for p in workers if p.pid}
+    busy0 = machine_busy_s()
+    time.sleep(max(0.0, t0 + duration - time.time() - 0.5))
     pg_cpu = sum(cpu_seconds(p) - c for p, c in pg0.items())
     wk_cpu = sum(cpu_seconds(p) - c for p, c in wk0.items())
     busy, window = machine_busy_s() - busy0, time.time() - t0
-    parts = [out.get(timeout=duration + 120) for _ in procs]
-    for p in procs:
+    parts = [out.get(timeout=duration + 120) for _ in workers]
+    for p in workers:
         p.join()
     lat: dict[str, list[float]] = {"claim": [], "heartbeat": [], "publish": []}
     for part in parts:
@@ -196,7 +229,7 @@ def one_level(url: str, database: str, connections: int, processes: int, duratio
             lat[k].extend(v)
     cycles = sum(part["cycles"] for part in parts)
     return {
-        "connections": connections, "processes": len(procs), "duration_s": duration, "cycles": cycles,
+        "connections": connections, "processes": len(workers), "backends_seen": len(pg), "duration_s": duration, "cycles": cycles,
         "cycles_per_s": cycles / duration, "write_transactions_per_s": 3 * cycles / duration,
         "transactions_per_s": 4 * cycles / duration,
         "empty_claims": sum(part["empty_claims"] for part in parts), "jobs_queued": jobs,
@@ -219,6 +252,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=20.0, help="seconds of load per level (at most 300)")
     p.add_argument("--jobs", type=int, default=30_000, help="runs queued before each level")
     p.add_argument("--keep", action="store_true", help="do not drop the database at the end")
+    p.add_argument("--shard", action="store_true",
+                   help="also compute one shard of SEP_SHARD_SAMPLES (default 65,536) samples: its CPU cost")
+    p.add_argument("--shard-samples", type=int, default=65_536)
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
     from sqlalchemy.engine import make_url
@@ -255,8 +291,14 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if not args.keep:
             admin(url, f'DROP DATABASE IF EXISTS "{args.database}" WITH (FORCE)')
+    shard = None
+    if args.shard:
+        shard = shard_cost(args.shard_samples)
+        print(f"one shard of {shard['samples']} samples ({shard['blocks']} blocks, paper case): {shard['wall_s']:.2f} s "
+              f"wall, {shard['cpu_s']:.2f} s CPU ({shard['cases_per_cpu_s']:.0f} cases per CPU-s), partial "
+              f"{shard['partial_json_bytes']} bytes of JSON; load average {shard['loadavg'][0]:.1f}")
     if args.json:
-        args.json.write_text(json.dumps(levels, indent=2))
+        args.json.write_text(json.dumps({"levels": levels, "shard": shard}, indent=2))
     return 0
 
 
