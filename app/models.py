@@ -93,6 +93,8 @@ class Case(Base):
     idempotency_key: Mapped[str | None] = mapped_column(String(200))
     request_hash: Mapped[str | None] = mapped_column(String(64))
     idempotency_scope: Mapped[str] = mapped_column(String(36), default="", server_default="")
+    #: The case's labels ({key: value}), returned as they were given; filtering reads ``labels``.
+    labels: Mapped[dict[str, Any] | None] = mapped_column(JSON)
 
     __table_args__ = (
         Index("ix_cases_created_at_id", "created_at", "id"),
@@ -133,6 +135,10 @@ class Run(Base):
     #: The owner id, or '' for keyless runs: the Idempotency-Key is unique per owner, and a NULL
     #: here would make every keyless row distinct in the UNIQUE constraint (on both backends).
     idempotency_scope: Mapped[str] = mapped_column(String(36), default="", server_default="")
+    #: The run's labels ({key: value}), returned as they were given; filtering reads ``labels``.
+    labels: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    #: Where the completion webhook is POSTed when the run ends (``webhook_outbox``); NULL: none.
+    callback_url: Mapped[str | None] = mapped_column(String(2000))
 
     __table_args__ = (
         Index("ix_runs_status_created_at", "status", "created_at"),
@@ -228,3 +234,59 @@ class McShard(Base):
         UniqueConstraint("run_id", "index", name="uq_mc_shards_run_id_index"),
         Index("ix_mc_shards_status_run_id", "status", "run_id"),
     )
+
+
+class Label(Base):
+    """One label of a case or a run (``subject``: case | run, and study when studies exist): the
+    indexed copy of the ``labels`` column that list filters read.  A JSON column alone would be
+    filtered with ``json_extract`` (SQLite) or ``->>`` (PostgreSQL) on every row of the list,
+    without an index on either (PostgreSQL's ``json``, unlike ``jsonb``, has no GIN index); a
+    row per label gives both backends one B-tree index, ``(subject, key, value, subject_id)``,
+    so ``label=k:v`` is an index lookup per label.  Labels never change after creation, so the
+    two copies are written once, in the creating transaction.  No foreign key: the subject is
+    one of several tables (cases and runs are never deleted)."""
+
+    __tablename__ = "labels"
+
+    subject: Mapped[str] = mapped_column(String(16), primary_key=True)
+    subject_id: Mapped[str] = mapped_column(String(36), primary_key=True)
+    key: Mapped[str] = mapped_column(String(63), primary_key=True)
+    value: Mapped[str] = mapped_column(String(200))
+
+    __table_args__ = (Index("ix_labels_subject_key_value", "subject", "key", "value", "subject_id"),)
+
+
+class WebhookOutbox(Base):
+    """The intent to deliver a run's completion webhook, written in the transaction that ends the
+    run (so a crash can neither lose it nor, with the unique run id, write it twice) and claimed
+    by a worker's sender thread under a lease, like a job (``app.webhooks``)."""
+
+    __tablename__ = "webhook_outbox"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    run_id: Mapped[str] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), unique=True)
+    # pending | delivered | failed (out of attempts)
+    state: Mapped[str] = mapped_column(String(16))
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    next_attempt_at: Mapped[dt.datetime]
+    lease_token: Mapped[str | None] = mapped_column(String(64))
+    lease_expires_at: Mapped[dt.datetime | None]
+    created_at: Mapped[dt.datetime]
+    finished_at: Mapped[dt.datetime | None]
+
+    __table_args__ = (Index("ix_webhook_outbox_state_next_attempt_at", "state", "next_attempt_at"),)
+
+
+class WebhookDelivery(Base):
+    """One delivery attempt of a completion webhook: what the receiver answered, or why not."""
+
+    __tablename__ = "webhook_deliveries"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    run_id: Mapped[str] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    attempt: Mapped[int] = mapped_column(Integer)
+    attempted_at: Mapped[dt.datetime]
+    #: The HTTP status the receiver answered; NULL when no answer came (``error`` says why).
+    status_code: Mapped[int | None] = mapped_column(Integer)
+    error: Mapped[str | None] = mapped_column(Text)
+    duration_ms: Mapped[float] = mapped_column(Float)

@@ -11,9 +11,9 @@ import datetime as dt
 from dataclasses import dataclass
 from typing import Annotated
 
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints
 
-from .schemas import Method, RunStatus
+from .schemas import MAX_LABEL_VALUE, MAX_LABELS, Method, RunStatus
 
 MAX_PAGE = 100
 MAX_COMPARE = 20
@@ -22,6 +22,18 @@ MAX_COMPARE = 20
 RUN_SORT_KEYS = ("created_at", "max_body_rate_deg_s", "relative_velocity_m_s", "relative_distance_m", "gap_m")
 #: The result columns a run list may be filtered on, ``<name>_gt`` / ``<name>_lt``.
 RUN_THRESHOLDS = RUN_SORT_KEYS[1:]
+
+
+#: One ``label`` filter, ``key:value`` (the key as ``schemas.LABEL_KEY_PATTERN``, the value as stored).
+LABEL_FILTER = r"^[a-z][a-z0-9_.-]{0,62}:.{0,MAX}$".replace("MAX", str(MAX_LABEL_VALUE))
+LabelFilter = Annotated[str, StringConstraints(pattern=LABEL_FILTER)]
+LABEL_FILTER_DOC = "only items with this label, key:value (repeat for several: every one must match)"
+
+
+def label_pairs(filters: list[str] | None) -> tuple[tuple[str, str], ...]:
+    """``["mission:x", ...]`` -> ``(("mission", "x"), ...)``: the key ends at the first colon (keys
+    have none), so a value may hold colons."""
+    return tuple((k, v) for k, _, v in (f.partition(":") for f in filters or ()))
 
 
 @dataclass(frozen=True)
@@ -35,6 +47,8 @@ class RunFilter:
     thresholds: tuple[tuple[str, str, float], ...] = ()
     #: Only runs of this owner (a non-admin key); None: every owner's.
     only_owner: str | None = None
+    #: (key, value) labels every listed run must carry.
+    labels: tuple[tuple[str, str], ...] = ()
 
 
 def _iso_instant(value: object) -> object:
@@ -80,6 +94,7 @@ class RunListQuery(BaseModel):
     relative_distance_m_lt: float | None = Field(None, description="final relative distance below this, m")
     gap_m_gt: float | None = Field(None, description="gap at spring release above this, m")
     gap_m_lt: float | None = Field(None, description="gap at spring release below this, m")
+    label: list[LabelFilter] = Field(default_factory=list, max_length=MAX_LABELS, description=LABEL_FILTER_DOC)
     sort: str = Field("-created_at", description=(
         "created_at, max_body_rate_deg_s, relative_velocity_m_s, relative_distance_m or gap_m; prefix - "
         "for descending.  Sorting by a result column lists only runs that have that value"))
@@ -95,4 +110,4 @@ class RunListQuery(BaseModel):
                     thresholds.append((col, op, v))
         return RunFilter(case_id=self.case_id, status=self.status, method=self.method,
                          created_after=self.created_after, created_before=self.created_before,
-                         thresholds=tuple(thresholds))
+                         thresholds=tuple(thresholds), labels=label_pairs(self.label))

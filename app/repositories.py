@@ -22,6 +22,7 @@ from sqlalchemy import (
     and_,
     bindparam,
     column,
+    exists,
     func,
     insert,
     or_,
@@ -32,13 +33,15 @@ from sqlalchemy import (
 from sqlalchemy.engine import Connection
 from sqlalchemy.orm import InstrumentedAttribute, Session
 
-from .models import ApiKey, Case, Run, RunExecution, RunTimeseries, Worker
+from .models import TERMINAL_STATUSES, ApiKey, Case, Label, Run, RunExecution, RunTimeseries, Worker
 from .queries import RunFilter
+from .webhook_repository import enqueue_callback
 
 #: The tables behind the models, for the Core statements of the hot paths (see RunRepository's queue).
 _RUNS = cast(Table, Run.__table__)
 _CASES = cast(Table, Case.__table__)
 _EXECUTIONS = cast(Table, RunExecution.__table__)
+_LABELS = cast(Table, Label.__table__)
 
 
 def _rowcount(result: Result[Any]) -> int:
@@ -49,6 +52,22 @@ def _rowcount(result: Result[Any]) -> int:
 def _owned(col: InstrumentedAttribute[str | None], only_owner: str | None) -> list[ColumnElement[bool]]:
     """The visibility condition: rows of ``only_owner``, or no condition when it is None (admin)."""
     return [] if only_owner is None else [col == only_owner]
+
+
+def add_labels(s: Session, subject: str, subject_id: str, labels: dict[str, str]) -> None:
+    """The filterable copy of a new subject's labels (``models.Label``), in its creating transaction."""
+    if labels:
+        s.connection().execute(insert(_LABELS), [{"subject": subject, "subject_id": subject_id, "key": k, "value": v}
+                                                 for k, v in labels.items()])
+
+
+def labelled(subject: str, id_col: InstrumentedAttribute[str],
+             labels: tuple[tuple[str, str], ...]) -> list[ColumnElement[bool]]:
+    """One EXISTS per wanted label (their AND), each an index lookup on ``ix_labels_subject_key_value``;
+    plain conditions, so the keyset order and cursors of a list are those of the unfiltered list."""
+    lb = _LABELS.c
+    return [exists().where(lb.subject == subject, lb.key == k, lb.value == v, lb.subject_id == id_col)
+            for k, v in labels]
 
 
 @dataclass(frozen=True)
@@ -111,8 +130,9 @@ class CaseRepository:
         return self.s.scalars(select(Case).where(Case.idempotency_scope == scope,
                                                  Case.idempotency_key == key)).first()
 
-    def page(self, limit: int, after: tuple[dt.datetime, str] | None, only_owner: str | None = None) -> list[Case]:
-        q = select(Case).where(*_owned(Case.owner_id, only_owner))
+    def page(self, limit: int, after: tuple[dt.datetime, str] | None, only_owner: str | None = None,
+             labels: tuple[tuple[str, str], ...] = ()) -> list[Case]:
+        q = select(Case).where(*_owned(Case.owner_id, only_owner), *labelled("case", Case.id, labels))
         if after is not None:
             q = q.where(or_(Case.created_at > after[0], and_(Case.created_at == after[0], Case.id > after[1])))
         return list(self.s.scalars(q.order_by(Case.created_at, Case.id).limit(limit)))
@@ -181,6 +201,7 @@ class RunRepository:
         for name, op, value in f.thresholds:
             c = RUN_SORT_COLUMNS[name]
             conds.append(c > value if op == ">" else c < value)
+        conds.extend(labelled("run", Run.id, f.labels))
         if sort != "created_at":
             conds.append(col.is_not(None))  # keyset order needs a total order; NULL rows are left out
         if after is not None:
@@ -198,7 +219,10 @@ class RunRepository:
             update(Run).where(Run.id == run_id, Run.status == "queued")
             .values(status="cancelled", cancel_requested=True, finished_at=now)
         )
-        return _rowcount(res) == 1
+        if _rowcount(res) != 1:
+            return False
+        enqueue_callback(self.s, run_id, now)
+        return True
 
     def request_cancel_running(self, run_id: str) -> bool:
         res = self.s.execute(
@@ -263,7 +287,10 @@ class RunRepository:
             update(_RUNS).where(runs.id == run_id, runs.lease_token == token, runs.status == "running").values(
                 status=status, finished_at=now, lease_token=None, lease_expires_at=None, **values)
         )
-        return _rowcount(res) == 1
+        if _rowcount(res) != 1:
+            return False
+        enqueue_callback(self.s, run_id, now)  # the webhook's intent, in the transaction that ends the run
+        return True
 
     def release(self, run_id: str, token: str) -> bool:
         """Give a claimed run back to the queue (worker shutting down); the claim does not count."""
@@ -300,7 +327,11 @@ class RunRepository:
         res = self.s.execute(update(Run).where(Run.id == run.run_id, Run.lease_token == run.token,
                                                Run.status == "running")
                              .values(lease_token=None, lease_expires_at=None, **values))
-        return _rowcount(res) == 1
+        if _rowcount(res) != 1:
+            return False
+        if values.get("status") in TERMINAL_STATUSES:
+            enqueue_callback(self.s, run.run_id, values["finished_at"])
+        return True
 
 
 class WorkerRepository:

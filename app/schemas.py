@@ -4,9 +4,9 @@ engine's own (``SeparationCase``, ``AnalysisSpec``), reused so the API cannot dr
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints, model_validator
 
 from sepengine.analysis import MAX_SAMPLES, AnalysisSpec
 from sepengine.case import SeparationCase
@@ -34,6 +34,39 @@ class RunAnalysis(AnalysisSpec):
         # an engine AnalysisSpec (what the CLI and tests build) is accepted as it is
         return data.model_dump() if isinstance(data, AnalysisSpec) and not isinstance(data, cls) else data
 
+# -- labels (pipelines) ------------------------------------------------------------------------------
+#: Limits of a subject's labels; ``queries.LABEL_FILTER`` uses the same key pattern.
+MAX_LABELS = 20
+LABEL_KEY_PATTERN = r"^[a-z][a-z0-9_.-]{0,62}$"
+MAX_LABEL_VALUE = 200
+LabelKey = Annotated[str, StringConstraints(pattern=LABEL_KEY_PATTERN)]
+LabelValue = Annotated[str, StringConstraints(max_length=MAX_LABEL_VALUE)]
+#: A subject's labels, as a request gives them (a bad one is a 422 naming ``labels.<key>``).
+Labels = Annotated[dict[LabelKey, LabelValue], Field(
+    max_length=MAX_LABELS, description=(
+        f"free-form labels for pipelines, at most {MAX_LABELS}: keys match {LABEL_KEY_PATTERN}, values are strings "
+        f"of up to {MAX_LABEL_VALUE} characters; lists filter on them with label=key:value"),
+    examples=[{"mission": "x", "iteration": "7"}])]
+
+
+def _no_labels(value: Any) -> Any:
+    return {} if value is None else value
+
+
+#: Labels as stored (NULL for a row made before labels existed: none).
+StoredLabels = Annotated[dict[str, str], BeforeValidator(_no_labels)]
+
+
+class CaseCreate(SeparationCase):
+    """The body of ``POST /v1/cases``: a separation case, and optionally its labels (which are the
+    stored case's, not part of the case: they do not change its content hash)."""
+
+    labels: Labels = Field(default_factory=dict, exclude_if=lambda v: not v)
+
+    def case_only(self) -> SeparationCase:
+        return SeparationCase.model_validate(self.model_dump(exclude={"labels"}))
+
+
 RunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 Method = Literal["nominal", "fosm", "montecarlo"]
 
@@ -48,6 +81,7 @@ class CaseSummary(_Out):
     parent_id: str | None = Field(description="the case this one is a new version of")
     content_hash: str = Field(description="SHA-256 of the case's canonical JSON")
     created_at: dt.datetime
+    labels: StoredLabels = Field(default_factory=dict, description="the case's labels")
 
 
 class CaseOut(CaseSummary):
@@ -67,6 +101,14 @@ class RunCreate(BaseModel):
     case_id: str | None = Field(None, description="id of a stored case")
     case: SeparationCase | None = Field(None, description="an inline case (stored, then run)")
     analysis: RunAnalysis = Field(default_factory=RunAnalysis, description="what to compute")
+    # Left out of model_dump when not given, so the request hash of a request without them is
+    # what earlier versions stored (a retried Idempotency-Key still matches after an upgrade).
+    labels: Labels = Field(default_factory=dict, exclude_if=lambda v: not v)
+    callback_url: str | None = Field(
+        None, max_length=2000, exclude_if=lambda v: v is None, examples=["http://127.0.0.1:9000/hooks/sepengine"],
+        description="POSTed once when the run ends (succeeded, failed or cancelled), signed with HMAC-SHA256 in "
+        "X-Sepengine-Signature; http(s) to a host of the server's SEP_CALLBACK_ALLOWED_HOSTS (default loopback "
+        "only), and only when the server has a SEP_WEBHOOK_SECRET (422 naming callback_url otherwise)")
 
     @model_validator(mode="after")
     def _one_case(self) -> RunCreate:
@@ -96,15 +138,36 @@ class RunSummary(_Out):
     relative_velocity_m_s: float | None = Field(description="final relative velocity of the CGs, m/s")
     relative_distance_m: float | None = Field(description="final relative distance of the CGs, m")
     gap_m: float | None = Field(description="increase of the CG distance at spring release, m")
+    labels: StoredLabels = Field(default_factory=dict, description="the run's labels")
 
 
 class RunOut(RunSummary):
     analysis: RunAnalysis = Field(description="the analysis as run (a Monte Carlo seed is chosen when omitted)")
     error: RunError | None = Field(description="why the run failed (status failed)")
+    callback_url: str | None = Field(None, description="the completion webhook's target (GET "
+                                     "/v1/runs/{id}/webhook shows its deliveries); null: none")
     result: ReportDocument | None = Field(
         description="the engine's result (``sepengine.report``; by ``method``: metrics, final_state, release_state, "
         "statistics with their bands and flags, sensitivity, rejected samples, engine) without the time history, "
         "which is at /v1/runs/{id}/timeseries; units are in the key names")
+
+
+class WebhookAttempt(_Out):
+    attempt: int = Field(description="1 for the first delivery, then one more per retry")
+    attempted_at: dt.datetime
+    status_code: int | None = Field(description="what the receiver answered (2xx: delivered); null: no answer")
+    error: str | None = Field(description="why the delivery failed, when it did")
+    duration_ms: float = Field(description="how long the attempt took, ms")
+
+
+class WebhookStatus(BaseModel):
+    """The completion webhook of one run: whether it is still to be delivered, and every attempt."""
+
+    callback_url: str | None = Field(description="where it is POSTed; null: the run has no webhook")
+    state: Literal["none", "waiting", "pending", "delivered", "failed"] = Field(description=(
+        "none: no callback_url; waiting: the run has not ended; pending: being delivered or retried; "
+        "delivered: a 2xx answer; failed: SEP_WEBHOOK_MAX_ATTEMPTS attempts failed"))
+    attempts: list[WebhookAttempt]
 
 
 class RunPage(BaseModel):

@@ -36,7 +36,7 @@ from .problems import (
     from_validation_error,
 )
 from .queries import MAX_COMPARE, RUN_SORT_KEYS, RunFilter
-from .repositories import CaseRepository, RunRepository
+from .repositories import CaseRepository, RunRepository, add_labels
 from .schemas import (
     CaseOut,
     CasePage,
@@ -47,9 +47,11 @@ from .schemas import (
     RunOut,
     RunPage,
     RunSummary,
+    WebhookStatus,
 )
 from .settings import Settings
 from .shard_service import cancel_split
+from .webhooks import check_callback_url, webhook_status
 
 
 def _request_json(req: RunCreate, case_json: str) -> str:
@@ -75,21 +77,24 @@ class CaseService:
         return bound
 
     def create(self, case: SeparationCase, parent_id: str | None = None,
-               idempotency_key: str | None = None) -> tuple[CaseOut, bool]:
+               idempotency_key: str | None = None, labels: dict[str, str] | None = None) -> tuple[CaseOut, bool]:
         """Store a case; returns it and whether it was created (False: an idempotent replay of
         the request that made it, answered as ``RunService.submit`` answers one)."""
         body = case.model_dump(mode="json")
-        request_hash = sha256(canonical_json({"case": body, "parent_id": parent_id}))
+        labels = labels or {}
+        # labels join the request hash only when given, so earlier requests' hashes stay as stored
+        request_hash = sha256(canonical_json({"case": body, "parent_id": parent_id, **({"labels": labels}
+                                                                                       if labels else {})}))
         try:
-            return self._create(case, body, parent_id, idempotency_key, request_hash)
+            return self._create(case, body, parent_id, idempotency_key, request_hash, labels)
         except IntegrityError:
             # Lost a race with a concurrent request carrying the same key: that one made the case.
             if idempotency_key is None:
                 raise
-            return self._create(case, body, parent_id, idempotency_key, request_hash)
+            return self._create(case, body, parent_id, idempotency_key, request_hash, labels)
 
     def _create(self, case: SeparationCase, body: dict[str, Any], parent_id: str | None, key: str | None,
-                request_hash: str) -> tuple[CaseOut, bool]:
+                request_hash: str, labels: dict[str, str]) -> tuple[CaseOut, bool]:
         with self.db.write() as s:
             repo = CaseRepository(s)
             if key is not None:
@@ -105,7 +110,9 @@ class CaseService:
             row = _new_case(case, body, parent_id, self.viewer.key_id)
             if key is not None:
                 row.idempotency_key, row.request_hash = key, request_hash
+            row.labels = labels or None
             repo.add(row)
+            add_labels(s, "case", row.id, labels)
             return _case_out(row), True
 
     def get(self, case_id: str) -> CaseOut:
@@ -115,10 +122,10 @@ class CaseService:
                 raise NotFound(f"no case {case_id}")
             return _case_out(row)
 
-    def list(self, limit: int, cursor: str | None) -> CasePage:
+    def list(self, limit: int, cursor: str | None, labels: tuple[tuple[str, str], ...] = ()) -> CasePage:
         after = decode_cursor(cursor, "created_at") if cursor else None
         with self.db.read() as s:
-            rows = CaseRepository(s).page(limit + 1, after, self.viewer.only_owner)
+            rows = CaseRepository(s).page(limit + 1, after, self.viewer.only_owner, labels)
             more = len(rows) > limit
             rows = rows[:limit]
             nxt = encode_cursor("created_at", rows[-1].created_at, rows[-1].id) if more and rows else None
@@ -132,7 +139,7 @@ def _new_case(case: SeparationCase, body: dict[str, Any], parent_id: str | None,
 
 def _case_out(row: Case) -> CaseOut:
     return CaseOut(id=row.id, name=row.name, parent_id=row.parent_id, content_hash=row.content_hash,
-                   created_at=row.created_at, case=SeparationCase.model_validate(row.body))
+                   created_at=row.created_at, labels=row.labels or {}, case=SeparationCase.model_validate(row.body))
 
 
 # -- runs ------------------------------------------------------------------------------------------
@@ -152,6 +159,8 @@ class RunService:
 
     def submit(self, req: RunCreate, idempotency_key: str | None = None) -> tuple[RunOut, bool]:
         """Queue a run; returns it and whether it was created (False: an idempotent replay)."""
+        if req.callback_url is not None:
+            check_callback_url(req.callback_url, self.settings)
         if req.case_id is not None:
             request_hash = sha256(canonical_json(req.model_dump(mode="json")))
             try:
@@ -198,7 +207,8 @@ class RunService:
         return dict(id=new_id(), case_id=case_id, method=spec.method, analysis=spec.model_dump(mode="json"),
                     status="queued", progress=0.0, cancel_requested=False, attempts=0, created_at=utcnow(),
                     idempotency_key=key, request_hash=request_hash if key else None,
-                    owner_id=self.viewer.key_id, idempotency_scope=self.viewer.key_id or "")
+                    owner_id=self.viewer.key_id, idempotency_scope=self.viewer.key_id or "",
+                    labels=req.labels or None, callback_url=req.callback_url)
 
     def _submit_inline(self, req: RunCreate, key: str | None, request_hash: str, body: dict[str, Any],
                        content_hash: str) -> RunOut:
@@ -217,6 +227,7 @@ class RunService:
                 case_id = str(case_row["id"])
             values = self._new_run(req, case_id, key, request_hash)
             RunRepository(s).insert(values)
+            add_labels(s, "run", str(values["id"]), req.labels)
             return values
 
         # Concurrent submits share a transaction on SQLite (Database.write_job): a burst takes the
@@ -239,6 +250,7 @@ class RunService:
             limits.check_run(_revalidated(case), req.analysis, self.settings, "case_id")
             values = self._new_run(req, case.id, key, request_hash)
             runs.insert(values)
+            add_labels(s, "run", str(values["id"]), req.labels)
             return _run_out(Run(**values)), True
 
     def get(self, run_id: str) -> RunOut:
@@ -247,6 +259,9 @@ class RunService:
             if run is None:
                 raise NotFound(f"no run {run_id}")
             return _run_out(run)
+
+    def webhook(self, run_id: str) -> WebhookStatus:
+        return webhook_status(self.db, run_id, self.viewer.only_owner)
 
     def timeseries(self, run_id: str) -> dict[str, list[float]]:
         with self.db.read() as s:

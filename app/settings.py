@@ -94,3 +94,20 @@ class Settings(BaseSettings):
     def heartbeat_interval_s(self) -> float:
         """A lease is renewed three times per lease period, so one late beat never loses it."""
         return self.lease_seconds / 3.0
+
+    # -- pipelines: completion webhooks (app/webhooks.py) --
+    webhook_secret: str | None = Field(None, description=(
+        "HMAC-SHA256 key of the completion webhooks' X-Sepengine-Signature; unset: a run's callback_url "
+        "is refused (422), since an unsigned callback could be forged by anyone who can reach the receiver"))
+    callback_allowed_hosts: str = Field("127.0.0.1,::1,localhost", description=(
+        "comma-separated host names or addresses a callback_url may name (exact match, no wildcards); "
+        "the default allows loopback only"))
+    webhook_max_attempts: int = Field(6, ge=1, le=50, description="deliveries tried per finished run before giving up")
+    webhook_backoff_s: float = Field(2.0, gt=0.0, description=(
+        "pause before the first retry of a failed delivery, doubling on each further retry (capped at 1 h), s"))
+    webhook_timeout_s: float = Field(5.0, gt=0.0, le=60.0, description="one delivery's HTTP timeout, s")
+
+    @property
+    def callback_hosts(self) -> frozenset[str]:
+        """SEP_CALLBACK_ALLOWED_HOSTS as a set of lower-case names (IPv6 without brackets)."""
+        return frozenset(h.strip().strip("[]").lower() for h in self.callback_allowed_hosts.split(",") if h.strip())

@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session
 
 from .models import Case, McPlan, McShard, Run, RunExecution
 from .repositories import _rowcount
+from .webhook_repository import enqueue_callback
 
 
 @dataclass(frozen=True)
@@ -200,7 +201,10 @@ class ShardRepository:
             update(Run).where(Run.id == run_id, Run.status == "running", Run.lease_token.is_(None))
             .values(status=status, finished_at=now, **values)
         )
-        return _rowcount(res) == 1
+        if _rowcount(res) != 1:
+            return False
+        enqueue_callback(self.s, run_id, now)  # the webhook's intent, in the transaction that ends the run
+        return True
 
     def set_progress(self, run_id: str, progress: float) -> None:
         self.s.execute(update(Run).where(Run.id == run_id, Run.status == "running").values(progress=progress))

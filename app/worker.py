@@ -41,6 +41,7 @@ from .shard_service import ShardClaim, ShardQueue, shard_kind
 from .warmup import Interrupted as _Interrupted
 from .warmup import warm_up
 from .warmup import warming as _warming
+from .webhooks import WebhookSender
 from .worker_registry import WorkerRegistry
 
 log = logging.getLogger("app.worker")
@@ -192,6 +193,10 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
     registry.worker_beat(worker_id, hostname, pid)
     beat = _WorkerBeat(registry, worker_id, hostname, pid, settings.heartbeat_interval_s)
     beat.start()
+    # Completion webhooks go out from a thread of their own, so a delivery never waits for the job
+    # this worker computes, nor a job for a slow receiver (app.webhooks).
+    sender = WebhookSender(db, settings)
+    sender.start(settings.poll_interval_s)
     log.info("worker %s started on %s", worker_id,  # never the database password in a log line
              make_url(settings.database_url).render_as_string(hide_password=True))
     last_reap = time.monotonic()
@@ -218,6 +223,7 @@ def run_worker(settings: Settings, stop_event: threading.Event | None = None, *,
             if idle:
                 stop.wait(settings.poll_interval_s)
     finally:
+        sender.stop()
         beat.stop()
         try:
             registry.worker_stopped(worker_id)

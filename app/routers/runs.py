@@ -12,7 +12,7 @@ from fastapi.responses import JSONResponse
 from ..dependencies import Services, services
 from ..problems import responses
 from ..queries import RunListQuery
-from ..schemas import Comparison, RunCreate, RunOut, RunPage
+from ..schemas import Comparison, RunCreate, RunOut, RunPage, WebhookStatus
 from ..services import MAX_COMPARE
 
 router = APIRouter(tags=["runs"])
@@ -47,6 +47,12 @@ def list_runs(q: Annotated[RunListQuery, Query()], svc: Annotated[Services, Depe
 def get_run(run_id: str, svc: Annotated[Services, Depends(services)]) -> RunOut:
     """The run's state; ``result`` once it succeeded (the time history is served separately)."""
     return svc.runs.get(run_id)
+
+
+@router.get("/v1/runs/{run_id}/webhook", response_model=WebhookStatus, responses=responses(404))
+def get_webhook(run_id: str, svc: Annotated[Services, Depends(services)]) -> WebhookStatus:
+    """The run's completion webhook (``callback_url``): its state and every delivery attempt."""
+    return svc.runs.webhook(run_id)
 
 
 @router.get("/v1/runs/{run_id}/timeseries", responses={
