@@ -345,7 +345,7 @@ def _cmd_submit(args: argparse.Namespace) -> int:
         analysis["invalid_samples"] = args.invalid_samples
     with _client(args) as c:
         run = c.submit(case=case, analysis=analysis, idempotency_key=args.idempotency_key, wait=args.wait,
-                       progress=args.wait)
+                       progress=args.wait, labels=dict(args.label or ()), callback_url=args.callback_url)
     if args.json:
         print(_json(run))
     elif args.wait:
@@ -358,7 +358,8 @@ def _cmd_submit(args: argparse.Namespace) -> int:
 @_remote
 def _cmd_runs_list(args: argparse.Namespace) -> int:
     with _client(args) as c:
-        page = c.list_runs(status=args.status, method=args.method, case_id=args.case_id, limit=args.limit)
+        page = c.list_runs(status=args.status, method=args.method, case_id=args.case_id, limit=args.limit,
+                           labels=dict(args.label or ()))
     if args.json:
         print(_json(page))
         return EXIT_OK
@@ -399,9 +400,21 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _cmd_cases_push(args: argparse.Namespace) -> int:
     case = load_case(args.case)
     with _client(args) as c:
-        out = c.push_case(case, parent_id=args.parent)
+        out = c.push_case(case, parent_id=args.parent, labels=dict(args.label or ()))
     print(out["id"])
     return EXIT_OK
+
+
+def _label(text: str) -> tuple[str, str]:
+    """``--label key=value``: the key ends at the first ``=`` (the server checks the rest)."""
+    key, eq, value = text.partition("=")
+    if not eq or not key:
+        raise argparse.ArgumentTypeError(f"{text!r} is not key=value")
+    return key, value
+
+
+def _add_label(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--label", action="append", type=_label, metavar="KEY=VALUE", help=what + " (repeatable)")
 
 
 def _add_remote(p: argparse.ArgumentParser) -> None:
@@ -488,6 +501,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int)
     s.add_argument("--idempotency-key", help="retry-safe key (default: a fresh one)")
     s.add_argument("--invalid-samples", choices=("reject", "resample"))
+    _add_label(s, "a label of the run")
+    s.add_argument("--callback-url", help="completion webhook: POSTed (signed) once the run ends")
     s.add_argument("--wait", action="store_true", help="wait for the run and print a summary")
     s.add_argument("--json", action="store_true", help="print the whole run document as JSON")
     _add_remote(s)
@@ -499,6 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--status")
     s.add_argument("--method")
     s.add_argument("--case-id")
+    _add_label(s, "only runs with this label; every given one must match")
     s.add_argument("--limit", type=int, default=50)
     s.add_argument("--json", action="store_true")
     _add_remote(s)
@@ -520,6 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = cs.add_parser("push")
     s.add_argument("case")
     s.add_argument("--parent", help="id of the case this one is a new version of")
+    _add_label(s, "a label of the case")
     _add_remote(s)
     s.set_defaults(func=_cmd_cases_push)
 

@@ -131,16 +131,27 @@ class Client:
         return self._request("GET", "/readyz").json()
 
     # --- cases
-    def push_case(self, case: SeparationCase | dict[str, Any], parent_id: str | None = None) -> dict[str, Any]:
-        """Store a case; returns the stored case resource (with its id)."""
+    def push_case(self, case: SeparationCase | dict[str, Any], parent_id: str | None = None,
+                  labels: dict[str, str] | None = None) -> dict[str, Any]:
+        """Store a case (with ``labels``, if given); returns the stored case resource (with its id)."""
         params = {"parent_id": parent_id} if parent_id else None
-        return self._request("POST", "/v1/cases", json=_case_json(case), params=params).json()
+        body = _case_json(case)
+        if labels:
+            body = {**body, "labels": dict(labels)}
+        return self._request("POST", "/v1/cases", json=body, params=params).json()
+
+    def create_case(self, case: SeparationCase | dict[str, Any], parent_id: str | None = None,
+                    labels: dict[str, str] | None = None) -> dict[str, Any]:
+        """``push_case`` by its resource's name."""
+        return self.push_case(case, parent_id, labels)
 
     def get_case(self, case_id: str) -> dict[str, Any]:
         return self._request("GET", f"/v1/cases/{case_id}").json()
 
-    def list_cases(self, limit: int = 50, cursor: str | None = None) -> dict[str, Any]:
-        params: dict[str, Any] = {"limit": limit}
+    def list_cases(self, limit: int = 50, cursor: str | None = None,
+                   labels: dict[str, str] | None = None) -> dict[str, Any]:
+        """One page of cases; ``labels``: only cases carrying every one of them."""
+        params: dict[str, Any] = {"limit": limit, **_label_params(labels)}
         if cursor:
             params["cursor"] = cursor
         return self._request("GET", "/v1/cases", params=params).json()
@@ -148,12 +159,18 @@ class Client:
     # --- runs
     def submit(self, *, case: SeparationCase | dict[str, Any] | None = None, case_id: str | None = None,
                analysis: dict[str, Any] | None = None, idempotency_key: str | None = None, wait: bool = False,
-               timeout_s: float = 3600.0, progress: bool | Callable[[dict[str, Any]], None] = False) -> RunResource:
-        """Submit a run of a stored (``case_id``) or inline (``case``) case.
+               timeout_s: float = 3600.0, progress: bool | Callable[[dict[str, Any]], None] = False,
+               labels: dict[str, str] | None = None, callback_url: str | None = None) -> RunResource:
+        """Submit a run of a stored (``case_id``) or inline (``case``) case, with ``labels`` and a
+        completion webhook (``callback_url``) if given.
 
         An idempotency key is always sent (a fresh one unless given), so a retried submission
         never creates a second run.  With ``wait`` the call returns the terminal run."""
         body: dict[str, Any] = {"analysis": analysis or {}}
+        if labels:
+            body["labels"] = dict(labels)
+        if callback_url is not None:
+            body["callback_url"] = callback_url
         if case is not None:
             body["case"] = _case_json(case)
         if case_id is not None:
@@ -188,10 +205,15 @@ class Client:
             time.sleep(delay)
             delay = min(2.0, delay * 2.0)
 
-    def list_runs(self, **filters: Any) -> dict[str, Any]:
+    def list_runs(self, *, labels: dict[str, str] | None = None, **filters: Any) -> dict[str, Any]:
         """One page of runs; filters as in ``GET /v1/runs`` (status, method, case_id, limit, cursor,
-        max_body_rate_deg_s_gt, ...)."""
-        return self._request("GET", "/v1/runs", params={k: v for k, v in filters.items() if v is not None}).json()
+        max_body_rate_deg_s_gt, ...); ``labels``: only runs carrying every one of them."""
+        params = {k: v for k, v in filters.items() if v is not None}
+        return self._request("GET", "/v1/runs", params={**params, **_label_params(labels)}).json()
+
+    def webhook(self, run_id: str) -> dict[str, Any]:
+        """The run's completion webhook: its state and every delivery attempt."""
+        return self._request("GET", f"/v1/runs/{run_id}/webhook").json()
 
     def iter_runs(self, **filters: Any) -> Iterator[dict[str, Any]]:
         """Every run matching the filters, following the cursor."""
@@ -212,6 +234,11 @@ class Client:
 
     def compare(self, run_ids: list[str]) -> dict[str, Any]:
         return self._request("GET", "/v1/compare", params=[("run_id", i) for i in run_ids]).json()
+
+
+def _label_params(labels: dict[str, str] | None) -> dict[str, list[str]]:
+    """``{"mission": "x"}`` -> the ``label=mission:x`` query parameters of a list."""
+    return {"label": [f"{k}:{v}" for k, v in labels.items()]} if labels else {}
 
 
 def _terminal_bar(run: dict[str, Any] | None) -> None:

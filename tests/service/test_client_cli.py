@@ -17,12 +17,14 @@ from sepengine.examples import jeyakumar2006
 from .procs import free_port, running_server
 
 pytestmark = pytest.mark.slow
+WEBHOOK_SECRET = "client-test-secret"
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     tmp = tmp_path_factory.mktemp("client")
-    with running_server(f"sqlite:///{tmp / 'sep.db'}", tmp, workers=2) as srv:
+    with running_server(f"sqlite:///{tmp / 'sep.db'}", tmp, workers=2,
+                        extra_env={"SEP_WEBHOOK_SECRET": WEBHOOK_SECRET}) as srv:
         yield srv.base_url
 
 
@@ -120,3 +122,58 @@ def test_submit_wait_prints_a_short_summary_with_bands_flags_and_rejected(server
         doc = c.get_run(run_id)
     full = _cli("runs", "show", run_id, "--json", server=server)
     assert json.loads(full.stdout) == doc
+
+
+def test_labels_and_a_webhook_from_worker_processes(server: str, tmp_path: Path) -> None:
+    """Labels through the client and the CLI; a completion webhook sent by a real worker process's
+    sender thread to a loopback receiver, once, signed."""
+    import hashlib
+    import hmac
+    import http.server
+    import threading
+    import time
+
+    got: list[tuple[str, bytes]] = []
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_POST(self) -> None:  # noqa: N802
+            got.append((self.headers["X-Sepengine-Signature"], self.rfile.read(int(self.headers["Content-Length"]))))
+            self.send_response(204)
+            self.end_headers()
+
+        def log_message(self, *args: object) -> None:
+            pass
+
+    rx = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=rx.serve_forever, daemon=True).start()
+    try:
+        with Client(server) as c:
+            case = c.create_case(_fast_case("labelled"), labels={"mission": "m1"})
+            assert case["labels"] == {"mission": "m1"}
+            assert [x["id"] for x in c.list_cases(labels={"mission": "m1"})["items"]] == [case["id"]]
+            run = c.submit(case_id=case["id"], labels={"mission": "m1", "iteration": "1"}, wait=True,
+                           callback_url=f"http://127.0.0.1:{rx.server_address[1]}/hook")
+            assert run["status"] == "succeeded" and run["labels"] == {"mission": "m1", "iteration": "1"}
+            deadline = time.monotonic() + 30
+            while c.webhook(run["id"])["state"] != "delivered" and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert [a["status_code"] for a in c.webhook(run["id"])["attempts"]] == [204]
+            assert [r["id"] for r in c.list_runs(labels={"mission": "m1", "iteration": "1"})["items"]] == [run["id"]]
+        ((sig, body),) = got
+        assert sig == "sha256=" + hmac.new(WEBHOOK_SECRET.encode(), body, hashlib.sha256).hexdigest()
+        assert json.loads(body)["run_id"] == run["id"]
+    finally:
+        rx.shutdown()
+        rx.server_close()
+    f = tmp_path / "c.json"
+    f.write_text(json.dumps(_fast_case("cli-labelled")))
+    out = _cli("submit", str(f), "--label", "mission=cli", "--label", "iteration=2", "--json", server=server)
+    assert out.returncode == 0, out.stderr
+    rid = json.loads(out.stdout)["id"]
+    listed = _cli("runs", "list", "--label", "mission=cli", "--json", server=server)
+    assert listed.returncode == 0 and [r["id"] for r in json.loads(listed.stdout)["items"]] == [rid]
+    assert _cli("runs", "list", "--label", "no-equals", server=server).returncode == 2
+    assert _cli("submit", str(f), "--label", "Bad=x", server=server).returncode == 2  # the server's 422
+    assert _cli("submit", str(f), "--callback-url", "http://example.com/", server=server).returncode == 2
+    pushed = _cli("cases", "push", str(f), "--label", "mission=cli", server=server)
+    assert pushed.returncode == 0, pushed.stderr
