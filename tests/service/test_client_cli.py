@@ -136,7 +136,7 @@ def test_labels_and_a_webhook_from_worker_processes(server: str, tmp_path: Path)
     got: list[tuple[str, bytes]] = []
 
     class Handler(http.server.BaseHTTPRequestHandler):
-        def do_POST(self) -> None:  # noqa: N802
+        def do_POST(self) -> None:
             got.append((self.headers["X-Sepengine-Signature"], self.rfile.read(int(self.headers["Content-Length"]))))
             self.send_response(204)
             self.end_headers()

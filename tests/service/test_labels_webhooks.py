@@ -54,7 +54,7 @@ def receiver() -> Iterator[Receiver]:
     answers: list[int] = []
 
     class Handler(http.server.BaseHTTPRequestHandler):
-        def do_POST(self) -> None:  # noqa: N802 - http.server's name
+        def do_POST(self) -> None:
             body = self.rfile.read(int(self.headers["Content-Length"]))
             got.append(({k.lower(): v for k, v in self.headers.items()}, body))
             self.send_response(answers.pop(0) if answers else 200)
