@@ -344,3 +344,56 @@ def test_two_senders_never_deliver_one_webhook_twice(client: TestClient, databas
         t.join()
     ids = [_verify(h, b)["run_id"] for h, b in receiver.got]
     assert len(ids) == 6 == len(set(ids))
+
+
+def test_a_sender_that_dies_mid_delivery_leaves_it_to_another(client: TestClient, database: Database,
+                                                              settings: Settings, cheap_case: dict,
+                                                              receiver: Receiver) -> None:
+    """A claim is a lease: a sender killed after claiming (before recording) holds the row only
+    until the lease runs out; then another sender delivers it, as attempt 2."""
+    import secrets
+
+    from app.ids import utcnow
+    from app.webhook_repository import WebhookRepository
+
+    rid = client.post("/v1/runs", json={"case": cheap_case, "analysis": {"method": "nominal", "history": False},
+                                        "callback_url": receiver.url}).json()["id"]
+    work_all(database, settings)
+    now = utcnow()
+    with database.write() as s:  # the dying sender's claim
+        assert WebhookRepository(s).claim(secrets.token_hex(8), now, now + dt.timedelta(seconds=60)) is not None
+    sender = WebhookSender(database, settings)
+    assert sender.step() is False  # leased to the dead sender
+    with database.write() as s:
+        s.execute(update(WebhookOutbox).values(lease_expires_at=utcnow() - dt.timedelta(seconds=1)))
+    assert sender.step() is True
+    (doc,) = [_verify(h, b) for h, b in receiver.got]
+    assert doc["run_id"] == rid and doc["attempt"] == 2
+    assert client.get(f"/v1/runs/{rid}/webhook").json()["state"] == "delivered"
+
+
+def test_the_intent_is_written_with_the_run_end_or_not_at_all(client: TestClient, database: Database,
+                                                              settings: Settings, cheap_case: dict) -> None:
+    """The outbox row belongs to the transaction that ends the run: rolled back with it, nothing
+    is left to deliver and the run is still running; committed, both are there."""
+    from app.ids import utcnow
+    from app.repositories import RunRepository
+
+    client.post("/v1/runs", json={"case": cheap_case, "callback_url": "http://127.0.0.1:9/hook"})
+    claim = RunQueue(database, settings).claim("w")
+    assert claim is not None
+
+    class Crash(Exception):
+        pass
+
+    with pytest.raises(Crash), database.write() as s:
+        assert RunRepository(s).finish(claim.run_id, claim.token, utcnow(), status="failed", values={})
+        assert s.scalar(select(func.count()).select_from(WebhookOutbox)) == 1
+        raise Crash
+    with database.read() as s:
+        assert s.scalar(select(func.count()).select_from(WebhookOutbox)) == 0
+        assert s.scalar(select(Run.status).where(Run.id == claim.run_id)) == "running"
+    with database.write() as s:
+        assert RunRepository(s).finish(claim.run_id, claim.token, utcnow(), status="failed", values={})
+    with database.read() as s:
+        assert s.scalar(select(WebhookOutbox.state).where(WebhookOutbox.run_id == claim.run_id)) == "pending"
