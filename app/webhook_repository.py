@@ -11,7 +11,7 @@ import datetime as dt
 from dataclasses import dataclass
 from typing import Any, cast
 
-from sqlalchemy import CursorResult, Table, and_, exists, insert, literal, or_, select, update
+from sqlalchemy import CursorResult, Executable, Table, and_, bindparam, exists, insert, literal, or_, select, update
 from sqlalchemy.orm import Session
 
 from .models import Run, UTCDateTime, WebhookDelivery, WebhookOutbox
@@ -21,15 +21,24 @@ _OUTBOX = cast(Table, WebhookOutbox.__table__)
 _DELIVERIES = cast(Table, WebhookDelivery.__table__)
 
 
+def _enqueue_statement() -> Executable:
+    runs, out = _RUNS.c, _OUTBOX.c
+    when = bindparam("now", type_=UTCDateTime())
+    src = select(runs.id, literal("pending"), literal(0), when, when).where(
+        runs.id == bindparam("run_id"), runs.callback_url.is_not(None),
+        ~exists().where(out.run_id == bindparam("run_id")))
+    return insert(_OUTBOX).from_select(["run_id", "state", "attempts", "next_attempt_at", "created_at"], src)
+
+
+#: Built once: it runs in every transaction that ends a run, most of them without a callback.
+_ENQUEUE = _enqueue_statement()
+
+
 def enqueue_callback(s: Session, run_id: str, now: dt.datetime) -> None:
     """Record, in the caller's transaction (the one that ends the run), that the run's webhook is
     to be delivered - if it has a ``callback_url``.  One INSERT ... SELECT, a no-op for a run
     without one; the outbox's unique run id and the NOT EXISTS make a second call harmless."""
-    runs, out = _RUNS.c, _OUTBOX.c
-    when = literal(now, UTCDateTime())
-    src = select(runs.id, literal("pending"), literal(0), when, when).where(
-        runs.id == run_id, runs.callback_url.is_not(None), ~exists().where(out.run_id == run_id))
-    s.execute(insert(_OUTBOX).from_select(["run_id", "state", "attempts", "next_attempt_at", "created_at"], src))
+    s.execute(_ENQUEUE, {"run_id": run_id, "now": now})
 
 
 @dataclass(frozen=True)
