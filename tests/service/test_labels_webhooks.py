@@ -232,18 +232,22 @@ def test_a_failed_delivery_is_retried_with_backoff(client: TestClient, database:
     rid = client.post("/v1/runs", json={"case": cheap_case, "analysis": {"method": "nominal", "history": False},
                                         "callback_url": receiver.url}).json()["id"]
     work_all(database, settings)
+    settings = settings.model_copy(update={"webhook_backoff_s": 1.5})  # long enough to see "not yet due"
     sender = WebhookSender(database, settings)
     assert sender.step() is True  # answered 500
     w = client.get(f"/v1/runs/{rid}/webhook").json()
     assert w["state"] == "pending" and w["attempts"][0]["status_code"] == 500
     assert "500" in w["attempts"][0]["error"]
     assert sender.step() is False  # not due before its backoff
-    time.sleep(settings.webhook_backoff_s + 0.05)
+    (at,) = w["attempts"]
+    time.sleep(settings.webhook_backoff_s + 0.1)
     assert sender.step() is True
     assert _drain(sender) == 0
     w = client.get(f"/v1/runs/{rid}/webhook").json()
     assert w["state"] == "delivered"
     assert [(a["attempt"], a["status_code"]) for a in w["attempts"]] == [(1, 500), (2, 200)]
+    gap = dt.datetime.fromisoformat(w["attempts"][1]["attempted_at"]) - dt.datetime.fromisoformat(at["attempted_at"])
+    assert gap.total_seconds() >= settings.webhook_backoff_s  # the backoff was waited
     bodies = [_verify(h, b) for h, b in receiver.got]
     assert [b["attempt"] for b in bodies] == [1, 2]
     assert len({h["x-sepengine-delivery"] for h, _ in receiver.got}) == 1  # one id to dedupe on
