@@ -17,6 +17,7 @@ from fastapi import Depends, Request
 
 from .auth import Caller, KeyService
 from .db import Database
+from .exports import export_pool
 from .health_service import HealthService
 from .services import CaseService, RunService
 from .settings import Settings
@@ -48,9 +49,12 @@ async def services(svc: Annotated[Services, Depends(app_services)], viewer: Call
 
 async def caller_ui(request: Request, viewer: Caller) -> UiService:
     """The UI service acting for the caller.  It shares the app's plot cache, which is safe because
-    every plot is looked up only after its run was read (and so its visibility checked).  Calls
-    ``ui_service`` directly, not as a dependency: no route may depend on it (``app.main``)."""
+    every plot is looked up only after its run was read (and so its visibility checked).  A plot
+    not in the cache is drawn by the app's export pool (``app.exports``, issue 17.4), so no route
+    runs matplotlib in the API process.  Calls ``ui_service`` directly, not as a dependency: no
+    route may depend on it (``app.main``)."""
     ui = ui_service(request)
     bound = copy.copy(ui)  # a copy, not UiService(..., cache=): an empty cache is falsy there
     bound.runs, bound.cases = ui.runs.as_viewer(viewer), ui.cases.as_viewer(viewer)
+    bound.renderer = export_pool(request.app.state, request.app.state.services.settings)
     return bound

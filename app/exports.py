@@ -17,6 +17,12 @@ one chunk computed ahead of the one being sent, so a 100,000-sample export holds
 chunks (~1 MB) in the API process whatever its size; a slow reader simply pauses the chunks.
 The time-history CSV (at most ``SEP_MAX_HISTORY_ROWS`` rows) is written by the pool into a
 temporary file that the API process streams and deletes.
+
+Plots: a plot not yet in the API process's cache (``app.ui_service.PlotCache``) is drawn here
+too - matplotlib and the PNG/SVG encoding, plus reading a nominal run's time history - by
+:func:`plot_bytes` / :func:`compare_plot_bytes`, which rebuild a ``UiService`` on this process's
+database and draw in it; the API process keeps the checks (visibility, plot name) and the cache.
+Plots take no export slot: each is one short task, queued in the pool behind the others.
 """
 
 from __future__ import annotations
@@ -31,9 +37,9 @@ import os
 import tempfile
 import threading
 from collections import OrderedDict
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from starlette.responses import StreamingResponse
 from starlette.types import Receive, Scope, Send
@@ -44,6 +50,9 @@ from .db import Database
 from .problems import FieldError, InvalidRequest, NotFound, Problem
 from .services import CaseService, RunService
 from .settings import Settings
+
+if TYPE_CHECKING:
+    from .ui_service import Format, UiService
 
 #: Samples per pool task: small enough to keep ~0.5 MB per chunk in flight and to interleave
 #: concurrent exports fairly, large enough that a task's overhead (~1 ms) is noise.
@@ -149,6 +158,28 @@ def timeseries_file(settings: Settings, run_id: str, directory: str | None) -> s
         os.unlink(path)
         raise
     return path
+
+
+def _plot_service(settings: Settings) -> UiService:
+    """A UiService on this process's database, read as the local operator (the API process
+    checked the caller's right); it draws in-process and keeps no cache (the API process does).
+    Imported here so a pool that only streams CSV does not load matplotlib."""
+    from .ui_service import UiService
+
+    db = _database(settings)
+    return UiService(RunService(db, settings), CaseService(db), cache=None)
+
+
+def plot_bytes(settings: Settings, run_id: str, name: str, fmt: Format) -> bytes:
+    """PNG/SVG bytes of one plot of a run, as ``UiService.run_plot`` draws it in-process."""
+    ui = _plot_service(settings)
+    return ui.draw_run_plot(ui.runs.get(run_id), name, fmt)
+
+
+def compare_plot_bytes(settings: Settings, run_ids: list[str], name: str, fmt: Format) -> bytes:
+    """PNG/SVG bytes of a comparison plot of nominal runs (``UiService.compare_plot``)."""
+    ui = _plot_service(settings)
+    return ui.draw_compare_plot([ui.runs.get(i) for i in run_ids], name, fmt)
 
 
 def _take(it: Iterator[T], n: int) -> Iterator[T]:
@@ -259,6 +290,13 @@ class ExportPool:
         self.take_slot()
         return ExportResponse(self.stream_samples(export), on_close=[self.release_slot],
                               media_type="text/csv", headers=headers)
+
+    # plots (``app.ui_service.PlotRenderer``) ----------------------------------------------------
+    def run_plot(self, run_id: str, name: str, fmt: Format) -> bytes:
+        return self.call(plot_bytes, self.settings, run_id, name, fmt)
+
+    def compare_plot(self, run_ids: Sequence[str], name: str, fmt: Format) -> bytes:
+        return self.call(compare_plot_bytes, self.settings, list(run_ids), name, fmt)
 
     # time history --------------------------------------------------------------------------------
     def timeseries_response(self, runs: RunService, run_id: str, headers: dict[str, str]) -> StreamingResponse:

@@ -19,7 +19,7 @@ import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 from fastapi import Request
 from matplotlib.figure import Figure
@@ -38,6 +38,16 @@ Format = Literal["png", "svg"]
 #: Plot-name prefixes of statistical runs: ``sensitivity.<output>`` (FOSM and Monte Carlo, whose
 #: result carries the FOSM sensitivity too) and ``histogram.<output>`` (Monte Carlo only).
 SENSITIVITY, HISTOGRAM = "sensitivity.", "histogram."
+
+
+class PlotRenderer(Protocol):
+    """Who draws a plot that is not cached: ``app.exports.ExportPool`` (off the API process) for
+    the routes.  It gets ids only and reads the run itself; the caller's right to see the runs
+    and the plot's name were checked before it is asked."""
+
+    def run_plot(self, run_id: str, name: str, fmt: Format) -> bytes: ...
+
+    def compare_plot(self, run_ids: Sequence[str], name: str, fmt: Format) -> bytes: ...
 
 
 class PlotCache:
@@ -194,9 +204,14 @@ def case_parameters(case: SeparationCase, dispersed_only: bool) -> list[dict[str
 
 # -- the service -----------------------------------------------------------------------------------
 class UiService:
-    def __init__(self, runs: RunService, cases: CaseService, cache: PlotCache | None = None) -> None:
+    """``renderer`` None draws plots in this process (tests, scripts, the pool's own processes);
+    the routes get one that draws them in the export pool (``app.dependencies.caller_ui``)."""
+
+    def __init__(self, runs: RunService, cases: CaseService, cache: PlotCache | None = None,
+                 renderer: PlotRenderer | None = None) -> None:
         self.runs, self.cases = runs, cases
         self.cache = cache or PlotCache()
+        self.renderer = renderer
 
     # plots ---------------------------------------------------------------------------------------
     @staticmethod
@@ -219,10 +234,13 @@ class UiService:
             raise NotFound(f"run {run_id} is {run.status}; plots exist only for a succeeded run")
         return run
 
-    def _figure(self, run: RunOut, name: str) -> Figure:
+    def _check_plot(self, run: RunOut, name: str) -> None:
         if name not in self.plot_names(run):
             avail = ", ".join(self.plot_names(run)) or "none"
             raise NotFound(f"run {run.id} ({run.method}) has no plot {name!r}; it has: {avail}")
+
+    def _figure(self, run: RunOut, name: str) -> Figure:
+        self._check_plot(run, name)
         assert run.result is not None
         label = run_label(run)
         if run.method == "nominal":
@@ -234,11 +252,20 @@ class UiService:
 
     def run_plot(self, run_id: str, name: str, fmt: Format) -> bytes:
         """PNG/SVG bytes of one plot of a run; NotFound for an unknown run, a run that has not
-        succeeded, or a name the run does not have."""
+        succeeded, or a name the run does not have.  Checked here, before the cache and the
+        renderer: a cached or pool-drawn plot is only handed out for a run the caller may see."""
         run = self._succeeded(run_id)
         if fmt not in ("png", "svg"):
             raise NotFound(f"no plot format {fmt!r}: png or svg")
-        return self.cache.get_or_render(("run", run_id, name, fmt), lambda: _render(self._figure(run, name), fmt))
+        self._check_plot(run, name)
+        renderer = self.renderer
+        if renderer is None:
+            return self.cache.get_or_render(("run", run_id, name, fmt), lambda: self.draw_run_plot(run, name, fmt))
+        return self.cache.get_or_render(("run", run_id, name, fmt), lambda: renderer.run_plot(run_id, name, fmt))
+
+    def draw_run_plot(self, run: RunOut, name: str, fmt: Format) -> bytes:
+        """The drawing itself (matplotlib and the PNG/SVG bytes), here, without the cache."""
+        return _render(self._figure(run, name), fmt)
 
     def compare_plot(self, run_ids: Sequence[str], name: str, fmt: Format) -> bytes:
         """The time histories of several nominal runs overlaid (legend: case and run)."""
@@ -250,17 +277,20 @@ class UiService:
         if fmt not in ("png", "svg"):
             raise NotFound(f"no plot format {fmt!r}: png or svg")
         runs = [self._succeeded(i) for i in run_ids]
+        for run in runs:
+            if run.method != "nominal":
+                raise NotFound(f"run {run.id} is a {run.method} run; only nominal runs have time histories")
+        renderer = self.renderer
+        key = ("compare", tuple(run_ids), name, fmt)
+        if renderer is None:
+            return self.cache.get_or_render(key, lambda: self.draw_compare_plot(runs, name, fmt))
+        return self.cache.get_or_render(key, lambda: renderer.compare_plot(list(run_ids), name, fmt))
 
-        def draw() -> bytes:
-            series = []
-            for run in runs:
-                if run.method != "nominal":
-                    raise NotFound(f"run {run.id} is a {run.method} run; only nominal runs have time histories")
-                series.append((f"{run.result.get('case', 'case') if run.result else 'case'} / {run_label(run)}",
-                               self.runs.timeseries(run.id)))
-            return _render(plots.COMPARE_PLOTS[name](series), fmt)
-
-        return self.cache.get_or_render(("compare", tuple(run_ids), name, fmt), draw)
+    def draw_compare_plot(self, runs: Sequence[RunOut], name: str, fmt: Format) -> bytes:
+        """The drawing of a comparison plot of checked, succeeded nominal runs, here."""
+        series = [(f"{run.result.get('case', 'case') if run.result else 'case'} / {run_label(run)}",
+                   self.runs.timeseries(run.id)) for run in runs]
+        return _render(plots.COMPARE_PLOTS[name](series), fmt)
 
     # Monte Carlo samples ----------------------------------------------------------------------
     def samples_csv(self, run_id: str, offset: int, limit: int) -> str:
