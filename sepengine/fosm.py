@@ -16,6 +16,7 @@ Gaussian with a fixed seed).  It is never negative and keeps the correlations of
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -33,9 +34,11 @@ from .separation import simulate
 #: Lower and upper tail probability of a band (the normal mass outside +-3 sigma).
 TAIL_P = 0.0013498980316301035
 #: Draws of the Gaussian component vector behind a norm band, and their fixed seed (the band is
-#: a deterministic function of the FOSM).  The 0.135 % point of 2^20 draws has a standard error
-#: of about 0.008 sigma of the norm (order statistics), the mean about 0.001 sigma.
-NORM_DRAWS = 1 << 20
+#: a deterministic function of the FOSM).  The 0.135 % point of 2^18 draws has a standard error
+#: of about 0.016 sigma of the norm (order statistics), the mean about 0.002 sigma.  2^20 draws
+#: (0.008 sigma) made the four norm bands 90 % of a small Monte Carlo run's time (0.36 of 0.40 s
+#: for 2,000 samples of the paper's case) and slowed the service's queue tests past their limits.
+NORM_DRAWS = 1 << 18
 NORM_SEED = 2006
 #: A FOSM band is flagged when the second-order terms of the output (or of a norm's components)
 #: have a spread of more than this fraction of the first-order spread: a quadratic output with
@@ -240,13 +243,23 @@ def _cholesky(cov: np.ndarray) -> list[list[float]]:
     return lo
 
 
+@functools.lru_cache(maxsize=4)
+def _standard_normals(components: int, draws: int, seed: int) -> np.ndarray:
+    """The (components, draws) standard normals of a seed, drawn once per process: every norm band
+    of every analysis uses the same ones (the band is a function of the FOSM only), and drawing
+    them was a third of a band's cost.  Read-only, so no caller can change the cached draws."""
+    z = np.random.default_rng(np.random.SeedSequence(seed)).standard_normal((components, draws))
+    z.flags.writeable = False
+    return z
+
+
 def norm_draws(mu: np.ndarray, cov: np.ndarray, draws: int = NORM_DRAWS, seed: int = NORM_SEED) -> np.ndarray:
     """``draws`` samples of |X| for X ~ N(mu, cov) (X = mu + L z, fixed seed): the sample behind
     ``norm_of_gaussian``'s band, and behind a norm requirement's FOSM verdict (``requirements``)."""
     mu = np.asarray(mu, dtype=float)
     cov = np.asarray(cov, dtype=float)
     lo = _cholesky(0.5 * (cov + cov.T))
-    z = np.random.default_rng(np.random.SeedSequence(seed)).standard_normal((mu.shape[0], draws))
+    z = _standard_normals(mu.shape[0], draws, seed)
     r2 = np.zeros(draws)
     for i in range(mu.shape[0]):
         x = np.full(draws, float(mu[i]))
