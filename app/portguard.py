@@ -18,7 +18,8 @@ inode, then the process whose descriptors include it): best effort, only for the
 processes.
 
 The API processes of a supervisor that was SIGKILLed stop by themselves within a second or two
-(``PR_SET_PDEATHSIG``); a new ``serve`` waits for their sockets to close rather than refusing.
+(``PR_SET_PDEATHSIG``); a new ``serve`` waits for their sockets to close rather than refusing,
+and SIGKILLs them if they have not gone after ``ORPHAN_GRACE_S``.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from __future__ import annotations
 import ipaddress
 import logging
 import os
+import signal
 import socket
 import sys
 import tempfile
@@ -36,6 +38,11 @@ from typing import IO
 
 #: How long a new supervisor waits for the API processes of a dead one to close their sockets, s.
 ORPHAN_WAIT_S = 15.0
+#: After this long it stops waiting politely and SIGKILLs them: they got SIGTERM when their
+#: supervisor died, but a graceful uvicorn shutdown waits for its open connections, and on a
+#: loaded machine it outlasted the 15 s (the next serve then exited 2 after having seen /readyz
+#: answered by the orphans; tests/service/test_serve_port.py, CI at load average 10).
+ORPHAN_GRACE_S = 3.0
 
 
 class PortBusy(Exception):
@@ -194,8 +201,9 @@ def check_free(host: str, port: int, wait_s: float = ORPHAN_WAIT_S, log: logging
     """Raise ``PortBusy`` if some process listens on ``host:port`` already.  The API processes of a
     sepengine supervisor that died (the claim is ours, so theirs is dead) are waited for, up to
     ``wait_s``: they are shutting down."""
-    deadline = time.monotonic() + wait_s
-    announced = False
+    start = time.monotonic()
+    deadline = start + wait_s
+    announced = killed = False
     while True:
         taken = [li for li in listeners(port) if overlaps(host, li.address)]
         if not taken:
@@ -211,6 +219,18 @@ def check_free(host: str, port: int, wait_s: float = ORPHAN_WAIT_S, log: logging
             log.info("port %d: waiting for the API processes %s of a stopped supervisor to exit",
                                  port, pids)
             announced = True
+        if not killed and time.monotonic() - start >= min(ORPHAN_GRACE_S, wait_s / 2):
+            # Only API processes of a supervisor whose claim is dead reach this (``orphans``):
+            # nothing else of anybody's is killed.
+            for pid in pids:
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+            if log is not None:
+                log.warning("port %d: killed the API processes %s of a stopped supervisor, which had "
+                            "not exited after %.0f s", port, pids, time.monotonic() - start)
+            killed = True
         time.sleep(0.1)
 
 

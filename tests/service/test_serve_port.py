@@ -139,7 +139,11 @@ def test_a_sigkilled_supervisor_does_not_block_the_next_start(tmp_path: Path) ->
 
             wait_until(answers, 120, interval=0.05, what="the new serve to answer")
             took = time.monotonic() - t0
-            # The old API processes no longer take connections (they may still be finishing).
+            # The old API processes no longer take connections (they may still be finishing), and
+            # the new serve did not give up waiting for them (an orphan answering /readyz above
+            # would otherwise pass for the new serve).
+            wait_until(lambda: not any(alive(p) for p in survivors), 30, what="the old API processes to exit")
+            assert proc.poll() is None, log.read_text()
             answered = {int(httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=10).headers[PROCESS_HEADER])
                         for _ in range(20)}
             assert not answered & set(survivors) and answered <= set(children(proc.pid, "--api-fd"))
