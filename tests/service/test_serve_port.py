@@ -131,17 +131,22 @@ def test_a_sigkilled_supervisor_does_not_block_the_next_start(tmp_path: Path) ->
                                     stderr=subprocess.STDOUT)
         try:
             def answers() -> bool:
+                """Ready, and answered by the new serve: the orphaned API processes of the killed
+                one also answer /readyz (same database) until they have exited, so the answering
+                process is checked too (in CI the new serve was still importing when an orphan
+                answered, and the orphan then exited: connection refused)."""
                 assert proc.poll() is None, log.read_text()
                 try:
-                    return httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=2).status_code == 200
+                    ready = httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=2).status_code == 200
+                    who = httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=2).headers[PROCESS_HEADER]
                 except httpx.HTTPError:
                     return False
+                return ready and int(who) in children(proc.pid, "--api-fd")
 
             wait_until(answers, 120, interval=0.05, what="the new serve to answer")
             took = time.monotonic() - t0
-            # The old API processes no longer take connections (they may still be finishing), and
-            # the new serve did not give up waiting for them (an orphan answering /readyz above
-            # would otherwise pass for the new serve).
+            # The old API processes exit (SIGTERM from their dead parent, SIGKILL from the new serve
+            # after portguard.ORPHAN_GRACE_S) and take no connections, and the new serve runs on.
             wait_until(lambda: not any(alive(p) for p in survivors), 30, what="the old API processes to exit")
             assert proc.poll() is None, log.read_text()
             answered = {int(httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=10).headers[PROCESS_HEADER])
