@@ -36,6 +36,7 @@ import multiprocessing
 import os
 import tempfile
 import threading
+import time
 from collections import OrderedDict
 from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -77,12 +78,29 @@ class ExportsBusy(Problem):
 _child: dict[str, Any] = {}
 
 
+def _exit_with_parent(parent_pid: int, interval_s: float = 1.0) -> None:
+    """A pool process whose API process died (SIGKILL, OOM) would live on idle with the engine
+    loaded (about 340 MB each: seen after a CI run, left by the tests that kill API processes), so
+    it leaves within ``interval_s`` of being orphaned.  A polling thread rather than
+    ``PR_SET_PDEATHSIG``: that signal follows the parent *thread*, and the pool's processes are
+    started from a request thread that may end long before the API process does."""
+
+    def watch() -> None:
+        while True:
+            time.sleep(interval_s)
+            if os.getppid() != parent_pid:
+                os._exit(0)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _init_child(nice: int, threads: int) -> None:
     """Pool process start-up: lower its priority below the API process's and give the kernel
     ``threads`` threads (1 by default: an export then leaves the other cores to the API
     processes; samples are integrated independently, so the values do not depend on it)."""
     if nice:
         os.nice(nice)
+    _exit_with_parent(os.getppid())
     import numba
 
     numba.set_num_threads(min(threads, numba.get_num_threads()))  # at most the configured count

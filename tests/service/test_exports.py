@@ -236,3 +236,40 @@ def test_a_killed_pool_process_is_replaced(client: TestClient, runs: dict[str, A
         pass
     r = client.get(url, params={"limit": 5})
     assert r.status_code == 200 and r.content.count(b"\n") == 6
+
+
+def test_a_pool_process_leaves_when_its_api_process_dies(tmp_path) -> None:
+    """The export process watches its parent: killed with its API process (SIGKILL), it exits
+    within about a second instead of living on idle with the engine loaded."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = (
+        "import concurrent.futures as cf, multiprocessing as mp, os, sys, time\n"
+        "from app import exports\n"
+        "pool = cf.ProcessPoolExecutor(1, mp_context=mp.get_context('spawn'), initializer=exports._init_child,\n"
+        "                              initargs=(0, 1))\n"
+        "print(pool.submit(os.getpid).result(), flush=True)\n"
+        "time.sleep(120)\n")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(parent.stdout.readline())
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(10)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                os.kill(child, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.2)
+        else:
+            os.kill(child, signal.SIGKILL)
+            raise AssertionError("the export process outlived its parent by 30 s")
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+
