@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from . import labels
+
 
 def _fmt(x: Any, digits: int = 6) -> str:
     if x is None:
@@ -20,14 +22,11 @@ def _fmt(x: Any, digits: int = 6) -> str:
 
 HEADLINE = ("relative_velocity_m_s", "relative_distance_m", "gap_m", "body_rate_deg_s.ongoing",
             "body_rate_deg_s.spent")
-_UNITS = (("_deg_s", "deg/s"), ("_m_s", "m/s"), ("_deg", "deg"), ("_m", "m"), ("_s", "s"))
 
 
 def _unit(name: str) -> str:
-    for suffix, unit in _UNITS:
-        if name.split(".")[0].endswith(suffix) or name.endswith(suffix):
-            return unit
-    return ""
+    """The unit of an output key, from the one label table (``labels``)."""
+    return labels.label(name).unit
 
 
 def _headline(names: Any) -> list[str]:
