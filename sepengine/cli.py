@@ -229,6 +229,82 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return EXIT_OK if result.get("status") == "ok" else EXIT_RUN_FAILED
 
 
+def load_study(source: str):  # -> study.StudySpec
+    """``STUDY.yaml``: a JSON/YAML study object (``study.StudySpec``)."""
+    from .study import StudySpec
+
+    doc = load_document(source)
+    if not isinstance(doc, dict):
+        raise BadInput(f"{source}: a study must be a JSON/YAML object")
+    try:
+        return StudySpec.model_validate(doc)
+    except ValidationError as exc:
+        raise BadInput(f"{source}: " + format_validation_error(exc)) from exc
+
+
+def _print_study(result: Any, case: Any) -> None:
+    from .study import objective_key, study_table
+
+    spec, summary = result.spec, result.summary
+    a = spec.analysis
+    print(f"case {case.name}   study {spec.name}   {spec.design} design, {spec.size} points, seed {spec.seed}   "
+          f"{a.method} at each point" + (f" ({a.samples} samples, seed {a.seed})" if a.method == "montecarlo" else ""))
+    print("points: " + ", ".join(f"{n} {s}" for s, n in summary["status"].items())
+          + ("   verdicts: " + ", ".join(f"{n} {v}" for v, n in summary["verdicts"].items()) if summary["verdicts"] else ""))
+    key, sense = objective_key(spec)
+    headers = {c.key: c.header for c in study_table(spec, result.rows, case)}
+    head = ["point", *(headers.get(p, p) for p in spec.paths), headers.get(key, key), "verdict", "status"]
+    widths = [max(len(h), 12) for h in head]
+    print("  ".join(f"{h:>{w}s}" for h, w in zip(head, widths)))
+    for r in result.rows:
+        cells = [str(r["point"]), *(_fmt(r[p]) for p in spec.paths), _fmt(r.get(key)), str(r.get("verdict") or "-"),
+                 r["status"] + (f" ({r['reason']})" if r["status"] != "ok" and r.get("reason") else "")]
+        print("  ".join(f"{c:>{w}s}" for c, w in zip(cells, widths)))
+    best = summary["best"]
+    if best is None:
+        print("best point: none (no point ran)")
+    else:
+        vals = ", ".join(f"{p} = {_fmt(v)}" for p, v in best["values"].items())
+        print(f"best point ({sense} of {headers.get(key, key)}): {best['point']}: {vals}; {_fmt(best['value'])}, "
+              f"verdict {best['verdict']}")
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    """A design study run point by point in this process.  Exit 0 when it ran (points that do
+    not meet a requirement, or that fail, are rows of the table), 3 when no point ran (every
+    point failed, or the study was cancelled), 2 on bad input."""
+    # --server URL (the service's study queue) is added here by the client side: a remote study
+    # submits the same StudySpec and reads the same rows back, so the printing below is shared.
+    from . import study as S
+
+    case = load_case(args.case)
+    spec = load_study(args.study)
+    try:
+        S.check_study(case, spec)
+    except S.StudyError as exc:
+        raise BadInput(f"{args.study}: {exc}") from exc
+    bar = _Progress()
+    try:
+        result = S.run_study(case, spec, progress=bar)
+    finally:
+        bar.close()
+    if args.csv:
+        Path(args.csv).write_text(S.table_csv(spec, result.rows, case), encoding="utf-8")
+    if args.plots:
+        from .plots import render, study_figures
+
+        out_dir = Path(args.plots)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for name, fig in study_figures(spec, result.rows, case.name).items():
+            (out_dir / f"{name}.png").write_bytes(render(fig, "png"))
+    if args.json:
+        print(_json(result.to_json()))
+    else:
+        _print_study(result, case)
+    ran = result.summary["status"].get("ok", 0)
+    return EXIT_OK if ran and not result.cancelled else EXIT_RUN_FAILED
+
+
 def _client(args: argparse.Namespace):
     from .client import Client
 
@@ -428,6 +504,15 @@ def build_parser() -> argparse.ArgumentParser:
                    "probability, confidence, name} to judge (docs/statistics.md, Requirements)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_analyze)
+
+    s = sub.add_parser("study", help="design study: the case analysed at the points of a grid, Latin hypercube or "
+                       "Sobol design (docs/statistics.md, Design studies)")
+    s.add_argument("case", help="case file (JSON or YAML)")
+    s.add_argument("study", help="study file (JSON or YAML): variables, design, points/levels, seed, analysis")
+    s.add_argument("--json", action="store_true", help="print the study, its points, rows and summary as JSON")
+    s.add_argument("--csv", metavar="CSV", help="write the table (a row per point) to this CSV file")
+    s.add_argument("--plots", metavar="DIR", help="write PNG response plots and the feasibility map into DIR")
+    s.set_defaults(func=_cmd_study)
 
     s = sub.add_parser("submit", help="submit a run to a server")
     s.add_argument("case")

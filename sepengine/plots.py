@@ -362,3 +362,152 @@ COMPARE_PLOTS: dict[str, Callable[[list[tuple[str, Report]]], Figure]] = {
     "body_rates": compare_body_rates,
     "clearance": compare_clearance,
 }
+
+
+# -- design studies (``sepengine.study``: a spec and its rows) -------------------------------------
+
+#: Okabe-Ito colours (distinguishable with every common colour-vision deficiency), each verdict
+#: also with its own marker shape so the map reads in grey too.
+_VERDICT_STYLE: dict[str | None, tuple[str, str, str]] = {  # verdict -> (colour, marker, legend)
+    "met": ("#009E73", "o", "met"),
+    "not met": ("#D55E00", "X", "not met"),
+    "undecided": ("#E69F00", "^", "undecided"),
+    None: ("#999999", "s", "no verdict"),
+}
+
+
+def _study_stat_words(spec: Any) -> str:
+    """What a study's plotted numbers are, for a title."""
+    a = spec.analysis
+    if a.method == "nominal":
+        return "nominal value at each point"
+    if a.method == "fosm":
+        return "FOSM at each point: mean (eq 21), bar = band E +- 3 sigma (eq 22; a norm's 0.135 %/99.865 % points)"
+    return (f"Monte Carlo at each point ({a.samples} samples, seed {a.seed}): mean, bar = 0.135 %/99.865 % points")
+
+
+def _study_title(spec: Any, rows: list[dict[str, Any]], what: str, case_name: str | None) -> str:
+    ran = sum(1 for r in rows if r.get("status") == "ok")
+    head = f"{case_name} - " if case_name else ""
+    return (f"{what}\n{head}study {spec.name}: {spec.design} design, {ran} of {len(rows)} points ran; "
+            f"{_study_stat_words(spec)}")
+
+
+def _requirement_text(r: Any) -> str:
+    """A requirement for people: its name, else the output's name with the bounds in its unit."""
+    if r.name:
+        return r.name
+    lab = labels.label(r.output)
+    u = f" {lab.unit}" if lab.unit else ""
+    if r.min is not None and r.max is not None:
+        return f"{lab.name} in [{r.min:g}, {r.max:g}]{u}"
+    return f"{lab.name} >= {r.min:g}{u}" if r.min is not None else f"{lab.name} <= {r.max:g}{u}"
+
+
+def _variable_label(path: str) -> str:
+    from .study import variable_unit
+
+    u = variable_unit(None, path)
+    return f"{path} ({u})" if u else path
+
+
+def study_response(spec: Any, rows: list[dict[str, Any]], output: str, case_name: str | None = None) -> Figure:
+    """``output`` against each design variable (one panel each, the same y axis): the nominal, or
+    the FOSM / Monte Carlo mean with the band as a bar; the bounds of every requirement on
+    ``output`` as horizontal lines; each point's marker its verdict (all requirements), points
+    that did not run counted in the panel.  ``spec`` is a ``study.StudySpec``, ``rows`` its rows."""
+    method = spec.analysis.method
+    centre = "nominal" if method == "nominal" else "mean"
+    k = len(spec.variables)
+    cols = min(k, 3)
+    nrows = -(-k // cols)
+    fig = Figure(figsize=(4.2 * cols + 0.6, 3.4 * nrows + 1.3), layout="constrained")
+    axes = fig.subplots(nrows, cols, squeeze=False, sharey=True)
+    reqs = [r for r in spec.analysis.requirements if r.output == output]
+    lab = labels.label(output)
+    for n, var in enumerate(spec.variables):
+        ax = axes[n // cols][n % cols]
+        ok = [r for r in rows if r.get("status") == "ok" and r.get(f"{output}.{centre}") is not None]
+        for verdict, (colour, marker, name) in _VERDICT_STYLE.items():
+            pts = [r for r in ok if r.get("verdict") == verdict]
+            if not pts:
+                continue
+            xs = [r[var.path] for r in pts]
+            ys = [r[f"{output}.{centre}"] for r in pts]
+            if method != "nominal":
+                lo = [y - (r.get(f"{output}.lower") if r.get(f"{output}.lower") is not None else y)
+                      for y, r in zip(ys, pts)]
+                hi = [(r.get(f"{output}.upper") if r.get(f"{output}.upper") is not None else y) - y
+                      for y, r in zip(ys, pts)]
+                ax.errorbar(xs, ys, yerr=[lo, hi], fmt="none", ecolor=colour, alpha=0.5, linewidth=1)
+            legend = name if spec.analysis.requirements else centre
+            ax.scatter(xs, ys, c=colour, marker=marker, s=30, label=legend, zorder=3,
+                       edgecolors="black", linewidths=0.3)
+        for r in reqs:
+            for bound, word in ((r.min, "min"), (r.max, "max")):
+                if bound is not None:
+                    ax.axhline(bound, color="black", linestyle="--", linewidth=1,
+                               label=f"requirement {word} {bound:g} {lab.unit} (P {r.probability:.5g})")
+        missing = len(rows) - len(ok)
+        if missing:
+            ax.text(0.01, 0.97, f"{missing} point{'s' if missing != 1 else ''} without a value (not drawn)",
+                    transform=ax.transAxes, va="top", fontsize=8,
+                    bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "none"})
+        ax.set_xlabel(_wrap(_variable_label(var.path), 4.0))
+        if n % cols == 0:
+            ax.set_ylabel(_wrap(lab.text, 3.0))
+        if lab.magnitude:
+            ax.set_ylim(bottom=0.0)
+        ax.grid(alpha=0.3)
+        if n == k - 1 and (ax.collections or ax.lines):
+            ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    for n in range(k, nrows * cols):
+        axes[n // cols][n % cols].set_visible(False)
+    _set_title(fig, None, _study_title(spec, rows, f"response of {lab.text}", case_name))
+    _plain_ticks(fig)
+    return fig
+
+
+def study_feasibility(spec: Any, rows: list[dict[str, Any]], x: str | None = None, y: str | None = None,
+                      case_name: str | None = None) -> Figure:
+    """The feasibility map of two design variables (default the first two): each point at its
+    values, its marker (shape and colour-blind-safe colour) its verdict on all the requirements
+    (met / not met / undecided; no verdict: the point did not run).  Raises ValueError without
+    requirements or with fewer than two variables."""
+    if not spec.analysis.requirements:
+        raise ValueError("analysis.requirements: a feasibility map needs requirements")
+    paths = spec.paths
+    x = x or (paths[0] if paths else None)
+    y = y or (paths[1] if len(paths) > 1 else None)
+    if x not in paths or y not in paths or x == y:
+        raise ValueError("variables: a feasibility map needs two different design variables")
+    fig = Figure(figsize=(7.0, 5.6), layout="constrained")
+    ax = fig.add_subplot()
+    for verdict, (colour, marker, name) in _VERDICT_STYLE.items():
+        pts = [r for r in rows if r.get("verdict") == verdict]
+        if pts:
+            ax.scatter([r[x] for r in pts], [r[y] for r in pts], c=colour, marker=marker, s=55,
+                       edgecolors="black", linewidths=0.4, label=f"{name} ({len(pts)})", zorder=3)
+    basis = {"nominal": "the nominal value against the bounds", "fosm": "FOSM reliability index",
+             "montecarlo": f"Monte Carlo, Clopper-Pearson bounds ({spec.analysis.samples} samples each)"}
+    reqs = "; ".join(f"{_requirement_text(r)} with P {r.probability:.5g}" for r in spec.analysis.requirements)
+    ax.set_xlabel(_variable_label(x))
+    ax.set_ylabel(_variable_label(y))
+    ax.legend(fontsize=8, title="verdict (points)", title_fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    ax.grid(alpha=0.3)
+    _set_title(fig, ax, f"feasibility: {reqs}\n{case_name + ' - ' if case_name else ''}study {spec.name}: "
+               f"{spec.design} design, {len(rows)} points; verdict by {basis[spec.analysis.method]}")
+    _plain_ticks(fig)
+    return fig
+
+
+def study_figures(spec: Any, rows: list[dict[str, Any]], case_name: str | None = None) -> dict[str, Figure]:
+    """Every plot of a study by file name: a response plot per table output (requirement outputs
+    first) and, with requirements and two or more variables, the feasibility map of the first two."""
+    from .study import table_outputs
+
+    outs = list(dict.fromkeys([r.output for r in spec.analysis.requirements] + table_outputs(spec)))
+    figs = {f"response_{o}": study_response(spec, rows, o, case_name) for o in outs}
+    if spec.analysis.requirements and len(spec.variables) >= 2:
+        figs["feasibility"] = study_feasibility(spec, rows, case_name=case_name)
+    return figs

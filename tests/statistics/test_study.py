@@ -251,3 +251,61 @@ def test_cancelling_leaves_the_rest_cancelled(paper_case: SeparationCase) -> Non
     assert res.cancelled
     assert [r["status"] for r in res.rows] == ["ok", "ok", "cancelled", "cancelled", "cancelled"]
     assert math.isfinite(res.rows[1]["body_rate_deg_s.ongoing.nominal"])
+
+
+def test_monte_carlo_points_read_the_quantile_their_requirement_asks_for(paper_case: SeparationCase) -> None:
+    from sepengine import statistics
+
+    spec = S.StudySpec.model_validate({
+        "name": "mc", "design": "grid", "levels": 2, "seed": 5,
+        "variables": [{"path": "bodies.ongoing.cg_y_m", "lower": 0.0, "upper": 0.02}],
+        "analysis": {"method": "montecarlo", "samples": 1000,
+                     "requirements": [{"output": "body_rate_deg_s.ongoing", "max": 3.0, "probability": 0.99},
+                                      {"output": "relative_velocity_m_s", "min": 0.5}]}})
+    assert spec.analysis.seed is not None  # derived from the study's seed: the study repeats
+    res = S.run_study(paper_case, spec, keep_reports=True)
+    a, b = res.rows
+    # common random numbers: every point draws the same samples, so the spent body (which the
+    # ongoing body's CG does not move before release) has the same statistics at both points
+    assert a["body_rate_deg_s.spent.mean"] == pytest.approx(b["body_rate_deg_s.spent.mean"], rel=1e-9)
+    for row, rep, x in zip(res.rows, res.reports, res.points):
+        assert rep is not None
+        assert row["body_rate_deg_s.ongoing.upper"] == rep["statistics"]["body_rate_deg_s.ongoing"]["upper"]
+        # P = 0.99 is not the tails' 99.865 %: read off the histogram, within a bin of the samples' own quantile
+        pc = S.point_case(paper_case, spec, x)
+        plan = statistics.plan_montecarlo(pc, int(rep["samples"]), int(rep["seed"]), rep["sampling"])
+        values = []
+        for k in range(plan.blocks):
+            lo, hi = plan.block_range(k)
+            values += list(statistics.sample_table(plan, lo, hi - lo)["body_rate_deg_s.ongoing"])
+        edges = rep["histograms"]["body_rate_deg_s.ongoing"]["edges"]
+        q99 = float(np.quantile([v for v in values if v is not None], 0.99))
+        assert row["requirements.0.value"] == pytest.approx(q99, abs=edges[1] - edges[0])
+        assert row["requirements.0.margin"] == pytest.approx(3.0 - row["requirements.0.value"])
+        # the default probability is the exact lower tail of the one-sided minimum
+        assert row["requirements.1.value"] == rep["statistics"]["relative_velocity_m_s"]["lower"]
+        assert row["requirements.0.violation_upper"] == rep["requirements"][0]["montecarlo"]["interval"][1]
+    assert a["requirements.0.verdict"] == "met" and b["requirements.0.verdict"] == "not met"
+    assert b["verdict"] == "not met"
+
+
+def test_one_stiffer_spring_cancels_the_cg_offset_where_the_closed_form_says(paper_case: SeparationCase) -> None:
+    # the paper's conclusion: differential stiffness can cancel the CG offset's moment.  Spring 9
+    # (azimuth 270 deg) sits at y = +r; with the other 11 at k, the springs' force centroid is at
+    # y_c = r (k9 - k) / (11 k + k9), on the CG (cg_y) for k9 = k (r + 11 cg_y) / (r - cg_y)
+    k, r = 9360.0, paper_case.springs.radius_m.nominal
+    cg_y = paper_case.bodies.ongoing.cg_y_m.nominal
+    assert paper_case.springs.azimuth_deg(9) == pytest.approx(270.0)
+    k9 = k * (r + 11 * cg_y) / (r - cg_y)
+    levels = [k, 0.5 * (k + k9), k9 - 600.0, k9, k9 + 600.0, 1.4 * k9]
+    spec = S.StudySpec.model_validate({"name": "k9", "design": "grid",
+                                       "variables": [{"path": "springs.stiffness_n_per_m[9]", "levels": levels}]})
+    rows = S.run_study(paper_case, spec).rows
+    rate = [r_["body_rate_deg_s.ongoing.nominal"] for r_ in rows]
+    assert int(np.argmin(rate)) == levels.index(k9)
+    assert rate[levels.index(k9)] < 0.15 * rate[0]  # what is left: the initial rates and cg_x
+    # a spring moved off 270 deg puts the centroid off the CG again
+    az = S.StudySpec.model_validate({"name": "az", "design": "grid",
+                                     "variables": [{"path": "springs.azimuth_deg[9]", "levels": [250.0, 270.0, 290.0]}]})
+    rate_az = [r_["body_rate_deg_s.ongoing.nominal"] for r_ in S.run_study(paper_case, az).rows]
+    assert rate_az[1] < rate_az[0] and rate_az[1] < rate_az[2]
