@@ -476,9 +476,9 @@ def study_feasibility(spec: Any, rows: list[dict[str, Any]], x: str | None = Non
     requirements or with fewer than two variables."""
     if not spec.analysis.requirements:
         raise ValueError("analysis.requirements: a feasibility map needs requirements")
-    paths = spec.paths
-    x = x or (paths[0] if paths else None)
-    y = y or (paths[1] if len(paths) > 1 else None)
+    paths: list[str] = list(spec.paths)
+    x = x or (paths[0] if paths else "")
+    y = y or (paths[1] if len(paths) > 1 else "")
     if x not in paths or y not in paths or x == y:
         raise ValueError("variables: a feasibility map needs two different design variables")
     fig = Figure(figsize=(7.0, 5.6), layout="constrained")
