@@ -698,7 +698,7 @@ def run_point(case: SeparationCase, spec: StudySpec, index: int, values: Sequenc
         report = run_analysis(pc, spec_a, should_cancel=should_cancel)
     except Cancelled:
         return point_row(spec, index, values, None, "cancelled", "cancelled"), None
-    except (ValueError, ArithmeticError, FloatingPointError) as exc:
+    except Exception as exc:  # noqa: BLE001 - one point's failure is its row, never the study's end
         return point_row(spec, index, values, None, "failed", f"{type(exc).__name__}: {exc}"), None
     report.pop("timeseries", None)
     return point_row(spec, index, values, report, str(report.get("status", "ok"))), report

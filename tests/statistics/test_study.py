@@ -309,3 +309,47 @@ def test_one_stiffer_spring_cancels_the_cg_offset_where_the_closed_form_says(pap
                                      "variables": [{"path": "springs.azimuth_deg[9]", "levels": [250.0, 270.0, 290.0]}]})
     rate_az = [r_["body_rate_deg_s.ongoing.nominal"] for r_ in S.run_study(paper_case, az).rows]
     assert rate_az[1] < rate_az[0] and rate_az[1] < rate_az[2]
+
+
+def test_per_spring_values_reach_the_engine_arrays() -> None:
+    # a study's per-spring value is the case's override of that spring: what batch.pack gives the kernel
+    import math as m
+
+    from sepengine import batch
+    from sepengine import layout as L
+    from sepengine.examples import smallsat_ring
+
+    case = smallsat_ring()
+    spec = S.StudySpec.model_validate({"name": "ring", "design": "grid", "variables": [
+        {"path": "springs.force_curve_scale[0]", "levels": [1.2]}, {"path": "springs.azimuth_deg[1]", "levels": [100.0]},
+        {"path": "springs.stroke_m[2]", "levels": [0.035]}]})
+    S.check_study(case, spec)
+    pc = S.point_case(case, spec, S.design_points(spec)[0])
+    sp = batch.pack(pc).springs[0]
+    assert sp[0, L.S_FSCALE] == 1.2 and sp[1, L.S_FSCALE] == 1.0
+    assert sp[1, L.S_AZ] == pytest.approx(m.radians(100.0)) and sp[2, L.S_AZ] == pytest.approx(m.radians(150.0))
+    assert sp[2, L.S_XI] == 0.035 and sp[3, L.S_XI] == 0.038
+    # independent spring tolerances: the per-spring path is also a dispersed parameter, its spread
+    # following its new nominal (5 % of 1.2)
+    p = {q.path: q for q in batch.parameters(pc)}["springs.force_curve_scale[0]"]
+    assert p.nominal == 1.2 and p.tolerance == pytest.approx(0.06)
+
+
+def test_a_two_sided_requirement_takes_its_governing_side() -> None:
+    from scipy.stats import norm
+
+    from sepengine.case import Requirement
+
+    r = Requirement(output="relative_velocity_m_s", min=0.5, max=1.2, probability=0.99)
+    z = norm.isf(0.01)
+    rep = {"method": "fosm", "status": "ok", "nominal": {"relative_velocity_m_s": 1.0},
+           "statistics": {"relative_velocity_m_s": {"mean": 1.0, "std": 0.1, "lower": 0.7, "upper": 1.3}}}
+    lo, hi, margin = S.requirement_value(rep, r)
+    assert lo == pytest.approx(1.0 - z * 0.1) and hi == pytest.approx(1.0 + z * 0.1)
+    assert margin == pytest.approx(1.2 - (1.0 + z * 0.1))  # the upper side governs
+    spec = _spec(analysis={"method": "fosm", "requirements": [r.model_dump()]})
+    row = S.point_row(spec, 0, [0.0, 9000.0], rep, "ok")
+    assert row["requirements.0.value"] == pytest.approx(hi) and row["requirements.0.margin"] == pytest.approx(margin)
+    assert row["requirements.0.verdict"] is None and row["verdict"] == "undecided"  # the report judged nothing
+    nominal = {"method": "nominal", "status": "ok", "metrics": {"relative_velocity_m_s": 0.45}}
+    assert S.requirement_value(nominal, r) == (0.45, 0.45, pytest.approx(-0.05))
