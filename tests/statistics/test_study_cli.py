@@ -13,6 +13,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 from sepengine import plots
 from sepengine import study as S
+from sepengine.cli import main
 from sepengine.case import SeparationCase
 
 STUDY = """\
@@ -43,7 +44,7 @@ def workdir(tmp_path_factory: pytest.TempPathFactory, paper_case: SeparationCase
     return d
 
 
-def test_study_command_writes_the_table_plots_and_json(workdir: Path) -> None:
+def test_study_command_writes_the_table_plots_and_json(workdir: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = _cli("study", "case.json", "study.yaml", "--json", "--csv", "table.csv", "--plots", "plots", cwd=workdir)
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
@@ -60,25 +61,30 @@ def test_study_command_writes_the_table_plots_and_json(workdir: Path) -> None:
     pngs = sorted(p.name for p in (workdir / "plots").iterdir())
     assert "feasibility.png" in pngs and "response_body_rate_deg_s.ongoing.png" in pngs
     assert all((workdir / "plots" / p).read_bytes()[:4] == b"\x89PNG" for p in pngs)
-    # the same seed, the same study: the table repeats
-    again = _cli("study", "case.json", "study.yaml", "--csv", "again.csv", cwd=workdir)
-    assert again.returncode == 0, again.stderr
+
+    # the same seed, the same study: the table repeats (in this process: the kernels load once)
+    d = str(workdir)
+    assert main(["study", f"{d}/case.json", f"{d}/study.yaml", "--csv", f"{d}/again.csv"]) == 0
     assert (workdir / "again.csv").read_text() == (workdir / "table.csv").read_text()
-    assert "best point (max of body_rate_deg_s.ongoing <= 3.5: margin at P = 0.99865 (deg/s))" in again.stdout
+    text = capsys.readouterr().out
+    assert "best point (max of body_rate_deg_s.ongoing <= 3.5: margin at P = 0.99865 (deg/s))" in text
+    assert "points: 8 ok" in text
 
 
-def test_study_command_exit_codes(workdir: Path) -> None:
+def test_study_command_exit_codes(workdir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    d = str(workdir)
     (workdir / "bad_path.yaml").write_text(STUDY.replace("springs.stiffness_n_per_m[3]", "springs.stiffness[3]"))
-    out = _cli("study", "case.json", "bad_path.yaml", cwd=workdir)
-    assert out.returncode == 2 and "variables.1.path" in out.stderr
+    assert main(["study", f"{d}/case.json", f"{d}/bad_path.yaml"]) == 2
+    assert "variables.1.path" in capsys.readouterr().err
     (workdir / "bad_points.yaml").write_text(STUDY.replace("points: 8", "points: 10"))
-    out = _cli("study", "case.json", "bad_points.yaml", cwd=workdir)
-    assert out.returncode == 2 and "points" in out.stderr and "power of two" in out.stderr
+    assert main(["study", f"{d}/case.json", f"{d}/bad_points.yaml"]) == 2
+    err = capsys.readouterr().err
+    assert "points" in err and "power of two" in err
     # every point impossible: the study ran no point
     (workdir / "impossible.yaml").write_text(
         "name: bad\ndesign: grid\nvariables:\n  - {path: bodies.ongoing.izz_kg_m2, levels: [2000, 3000]}\n")
-    out = _cli("study", "case.json", "impossible.yaml", cwd=workdir)
-    assert out.returncode == 3 and "invalid" in out.stdout
+    assert main(["study", f"{d}/case.json", f"{d}/impossible.yaml"]) == 3
+    assert "invalid" in capsys.readouterr().out
 
 
 def _texts_inside(fig) -> None:
