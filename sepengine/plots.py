@@ -372,7 +372,7 @@ _VERDICT_STYLE: dict[str | None, tuple[str, str, str]] = {  # verdict -> (colour
     "met": ("#009E73", "o", "met"),
     "not met": ("#D55E00", "X", "not met"),
     "undecided": ("#E69F00", "^", "undecided"),
-    None: ("#999999", "s", "no verdict"),
+    None: ("#999999", "s", "no verdict (did not run)"),
 }
 
 

@@ -594,11 +594,15 @@ def _header(spec: StudySpec, key: str, units: dict[str, str]) -> tuple[str, str]
 def study_table(spec: StudySpec, rows: Sequence[dict[str, Any]], case: SeparationCase | None = None) -> list[Column]:
     """The rows as columns, in row-key order (the union of every row's keys: a failed first point
     still gives the later points' output columns), each with its header and unit."""
-    keys: dict[str, None] = {}
+    seen: dict[str, None] = dict.fromkeys(["point", "status", "reason", *spec.paths])
     for r in rows:
-        keys.update(dict.fromkeys(r))
-    if not rows:
-        keys.update(dict.fromkeys(["point", "status", "reason", *spec.paths]))
+        seen.update(dict.fromkeys(r))
+
+    def rank(key: str) -> int:  # head, variables, outputs, requirements, overall verdict
+        return (0 if key in ("point", "status", "reason") else 1 if key in spec.paths else
+                3 if key.startswith("requirements.") else 4 if key == "verdict" else 2)
+
+    keys = sorted(seen, key=rank)  # stable: first-seen order within each group
     units = {p: variable_unit(case, p) for p in spec.paths}
     cols = []
     for k in keys:

@@ -353,3 +353,17 @@ def test_a_two_sided_requirement_takes_its_governing_side() -> None:
     assert row["requirements.0.verdict"] is None and row["verdict"] == "undecided"  # the report judged nothing
     nominal = {"method": "nominal", "status": "ok", "metrics": {"relative_velocity_m_s": 0.45}}
     assert S.requirement_value(nominal, r) == (0.45, 0.45, pytest.approx(-0.05))
+
+
+def test_a_failed_first_point_does_not_reorder_the_table() -> None:
+    spec = _spec(analysis={"method": "fosm", "requirements": [{"output": "gap_m", "min": 0.01}]})
+    rep = {"method": "fosm", "status": "ok", "nominal": {"gap_m": 0.09, "clearance.rim.min_m": 0.1},
+           "statistics": {"gap_m": {"mean": 0.09, "std": 0.001}, "clearance.rim.min_m": {"mean": 0.1, "std": 0.0}},
+           "requirements": [{"verdict": "met", "fosm": {"beta": 80.0}}]}
+    rows = [S.point_row(spec, 0, [0.0, 9000.0], None, "invalid", "no"), S.point_row(spec, 1, [0.01, 9000.0], rep, "ok")]
+    keys = [c.key for c in S.study_table(spec, rows)]
+    assert keys[:5] == ["point", "status", "reason", "bodies.ongoing.cg_y_m", "springs.stiffness_n_per_m[3]"]
+    assert keys.index("clearance.rim.min_m.mean") < keys.index("requirements.0.verdict") < keys.index("verdict")
+    assert keys[-1] == "verdict"
+    cols = {c.key: c.values for c in S.study_table(spec, rows)}
+    assert cols["clearance.rim.min_m.mean"] == [None, 0.1] and cols["verdict"] == [None, "met"]

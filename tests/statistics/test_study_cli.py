@@ -13,8 +13,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 from sepengine import plots
 from sepengine import study as S
-from sepengine.cli import main
 from sepengine.case import SeparationCase
+from sepengine.cli import main
 
 STUDY = """\
 name: cg and stiffness
