@@ -687,7 +687,8 @@ class StudyResult:
 
 
 def run_point(case: SeparationCase, spec: StudySpec, index: int, values: Sequence[float],
-              should_cancel: Callable[[], bool] | None = None) -> tuple[dict[str, Any], dict[str, Any] | None]:
+              should_cancel: Callable[[], bool] | None = None,
+              progress: Callable[[float], None] | None = None) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """(row, report) of one design point: its case, its analysis (``analysis.run_analysis``), its
     row.  An impossible case is status ``invalid``, an exception of the analysis ``failed``; a
     numerical failure keeps the report's own status."""
@@ -699,7 +700,7 @@ def run_point(case: SeparationCase, spec: StudySpec, index: int, values: Sequenc
     except PointError as exc:
         return point_row(spec, index, values, None, "invalid", str(exc)), None
     try:
-        report = run_analysis(pc, spec_a, should_cancel=should_cancel)
+        report = run_analysis(pc, spec_a, progress=progress, should_cancel=should_cancel)
     except Cancelled:
         return point_row(spec, index, values, None, "cancelled", "cancelled"), None
     except Exception as exc:  # noqa: BLE001 - one point's failure is its row, never the study's end
@@ -723,7 +724,8 @@ def run_study(case: SeparationCase, spec: StudySpec, *, progress: Callable[[floa
             cancelled = True
             rows.append(point_row(spec, i, x, None, "cancelled", "cancelled"))
             continue
-        row, report = run_point(case, spec, i, x, should_cancel)
+        within = None if progress is None else (lambda f, i=i: progress((i + f) / len(pts)))
+        row, report = run_point(case, spec, i, x, should_cancel, within)
         cancelled = row["status"] == "cancelled"
         rows.append(row)
         if keep_reports:

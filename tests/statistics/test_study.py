@@ -228,7 +228,9 @@ def test_tip_off_grows_with_the_cg_offset(paper_case: SeparationCase) -> None:
     spec = S.StudySpec.model_validate({"name": "cg", "design": "grid", "levels": 6,
                                        "variables": [{"path": "bodies.ongoing.cg_y_m", "lower": 0.005,
                                                       "upper": 0.03}]})
-    rows = S.run_study(paper_case, spec).rows
+    seen: list[float] = []
+    rows = S.run_study(paper_case, spec, progress=seen.append).rows
+    assert seen == sorted(seen) and seen[-1] == 1.0 and len(seen) >= 6  # within points and after each
     rate = np.array([r["body_rate_deg_s.ongoing.nominal"] for r in rows])
     assert np.all(np.diff(rate) > 0)
     slope = np.diff(rate) / 0.005
