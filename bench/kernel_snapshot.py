@@ -49,8 +49,49 @@ def snapshot(out: Path) -> None:
         r = simulate(p, s, q, float(step))
         res[f"{n}/rhs0"] = rhs(0.0, r.y0, p, s)
         res[f"{n}/rhsrel"] = rhs(0.01, np.nan_to_num(r.y_release), p, s)
+    for n, (a, step) in _packed().items():
+        p, s, q = a.params, a.springs, a.points
+        put(f"{n}/hist", simulate(p, s, q, step, 1, 4096))
+        put(f"{n}/scalar", simulate(p, s, q, step, kernel="scalar"))
+        r = simulate(p, s, q, step)
+        res[f"{n}/rhs0"] = rhs(0.0, r.y0, p, s)
+        res[f"{n}/rhsrel"] = rhs(0.01, np.nan_to_num(r.y_release), p, s)
     np.savez(out, **res)
     print(f"{len(res)} arrays written to {out}")
+
+
+_CURVE = [(0.0, 40.0), (0.02, 230.0), (0.04, 410.0), (0.06, 600.0), (0.08, 760.0), (0.1, 960.0), (0.12, 1250.0)]
+
+
+def _packed() -> dict:
+    """The compression-driven models' cases (arrays, step), each tiled to 3 with a dispersed CG."""
+    from sepengine import layout as L
+    from sepengine.batch import pack, tile
+    from sepengine.case import SeparationCase
+    from sepengine.examples import EXAMPLES
+
+    def case(model: str, **springs) -> SeparationCase:
+        d = EXAMPLES["jeyakumar2006"]().model_dump()
+        d["springs"].update(model=model, **springs)
+        d["integration"]["coast_duration_s"] = 0.3
+        return SeparationCase.model_validate(d)
+
+    strokes = [{"index": j, "stroke_m": 0.0938 * (1.0 + 0.04 * ((5 * j) % 12 - 5.5) / 5.5)} for j in range(12)]
+    cases = {
+        "packed_plunger": case("plunger"),
+        "packed_plunger_housings": case("plunger", overrides=[{"index": 2, "housing": "ongoing"},
+                                                               {"index": 7, "housing": "ongoing"}]),
+        "packed_plunger_curve": case("plunger", stiffness_n_per_m=None, force_curve=_CURVE),
+        "packed_plunger_strokes": case("plunger", overrides=strokes),
+        "packed_contact_curve": case("contact", stiffness_n_per_m=None, force_curve=_CURVE),
+        "packed_smallsat": EXAMPLES["smallsat_ring"](),
+    }
+    out = {}
+    for n, c in cases.items():
+        a = tile(pack(c), 3)
+        a.params[1:, L.BODY0 + L.B_CGX] += np.array([0.004, -0.003])  # ongoing cg_x: three different cases
+        out[n] = (a, 0.0025)
+    return out
 
 
 def _view(d, k: str) -> np.ndarray:

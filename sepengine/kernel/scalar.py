@@ -299,6 +299,31 @@ def _body_w(w: np.ndarray, yo: int, ao: int, ko: int, b: int, fx: float, fy: flo
 
 
 @njit(cache=True, inline='always', error_model='numpy')
+def _cbi_to_bodies_w(w: np.ndarray, ao: int, fcx: float, fcy: float, fcz: float, n0x: float, n0y: float,
+                     n0z: float, n1x: float, n1y: float, n1z: float) -> tuple[
+        float, float, float, float, float, float, float, float, float, float, float, float]:
+    """The return of a model that sums in CBI axes (contact, plunger): the force (fcx, fcy, fcz) on
+    the ongoing body, its opposite on the spent body, and each body's moment about its CG (n0, n1),
+    turned into each body's axes (T_CBI->body of the attitude records at w[ao:]), in the spring
+    models' tuple order."""
+    c0 = ao + _AT_CB
+    c1 = ao + _N_ATT + _AT_CB
+    # the spent body's force is the negation (exact) of the ongoing body's: a - b == a + (-b)
+    return (w[c0 + 0] * fcx + w[c0 + 1] * fcy + w[c0 + 2] * fcz,
+            w[c0 + 3] * fcx + w[c0 + 4] * fcy + w[c0 + 5] * fcz,
+            w[c0 + 6] * fcx + w[c0 + 7] * fcy + w[c0 + 8] * fcz,
+            w[c0 + 0] * n0x + w[c0 + 1] * n0y + w[c0 + 2] * n0z,
+            w[c0 + 3] * n0x + w[c0 + 4] * n0y + w[c0 + 5] * n0z,
+            w[c0 + 6] * n0x + w[c0 + 7] * n0y + w[c0 + 8] * n0z,
+            -(w[c1 + 0] * fcx + w[c1 + 1] * fcy + w[c1 + 2] * fcz),
+            -(w[c1 + 3] * fcx + w[c1 + 4] * fcy + w[c1 + 5] * fcz),
+            -(w[c1 + 6] * fcx + w[c1 + 7] * fcy + w[c1 + 8] * fcz),
+            w[c1 + 0] * n1x + w[c1 + 1] * n1y + w[c1 + 2] * n1z,
+            w[c1 + 3] * n1x + w[c1 + 4] * n1y + w[c1 + 5] * n1z,
+            w[c1 + 6] * n1x + w[c1 + 7] * n1y + w[c1 + 8] * n1z)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
 def _springs_paper_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) -> tuple[
         float, float, float, float, float, float, float, float, float, float, float, float]:
     """The paper model, eqs (14)-(15): the prescribed force kappa xi cos(w t) along each body's
@@ -378,21 +403,7 @@ def _springs_contact_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray
         n1x -= qy * fz - qz * fy
         n1y -= qz * fx - qx * fz
         n1z -= qx * fy - qy * fx
-    c0 = ao + _AT_CB
-    c1 = ao + _N_ATT + _AT_CB
-    # the spent body's force is the negation (exact) of the ongoing body's: a - b == a + (-b)
-    return (w[c0 + 0] * fcx + w[c0 + 1] * fcy + w[c0 + 2] * fcz,
-            w[c0 + 3] * fcx + w[c0 + 4] * fcy + w[c0 + 5] * fcz,
-            w[c0 + 6] * fcx + w[c0 + 7] * fcy + w[c0 + 8] * fcz,
-            w[c0 + 0] * n0x + w[c0 + 1] * n0y + w[c0 + 2] * n0z,
-            w[c0 + 3] * n0x + w[c0 + 4] * n0y + w[c0 + 5] * n0z,
-            w[c0 + 6] * n0x + w[c0 + 7] * n0y + w[c0 + 8] * n0z,
-            -(w[c1 + 0] * fcx + w[c1 + 1] * fcy + w[c1 + 2] * fcz),
-            -(w[c1 + 3] * fcx + w[c1 + 4] * fcy + w[c1 + 5] * fcz),
-            -(w[c1 + 6] * fcx + w[c1 + 7] * fcy + w[c1 + 8] * fcz),
-            w[c1 + 0] * n1x + w[c1 + 1] * n1y + w[c1 + 2] * n1z,
-            w[c1 + 3] * n1x + w[c1 + 4] * n1y + w[c1 + 5] * n1z,
-            w[c1 + 6] * n1x + w[c1 + 7] * n1y + w[c1 + 8] * n1z)
+    return _cbi_to_bodies_w(w, ao, fcx, fcy, fcz, n0x, n0y, n0z, n1x, n1y, n1z)
 
 
 @njit(cache=True, error_model='numpy')
@@ -435,20 +446,7 @@ def _springs_plunger_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray
         n1x -= qy * fz - qz * fy
         n1y -= qz * fx - qx * fz
         n1z -= qx * fy - qy * fx
-    c0 = ao + _AT_CB
-    c1 = ao + _N_ATT + _AT_CB
-    return (w[c0 + 0] * fcx + w[c0 + 1] * fcy + w[c0 + 2] * fcz,
-            w[c0 + 3] * fcx + w[c0 + 4] * fcy + w[c0 + 5] * fcz,
-            w[c0 + 6] * fcx + w[c0 + 7] * fcy + w[c0 + 8] * fcz,
-            w[c0 + 0] * n0x + w[c0 + 1] * n0y + w[c0 + 2] * n0z,
-            w[c0 + 3] * n0x + w[c0 + 4] * n0y + w[c0 + 5] * n0z,
-            w[c0 + 6] * n0x + w[c0 + 7] * n0y + w[c0 + 8] * n0z,
-            -(w[c1 + 0] * fcx + w[c1 + 1] * fcy + w[c1 + 2] * fcz),
-            -(w[c1 + 3] * fcx + w[c1 + 4] * fcy + w[c1 + 5] * fcz),
-            -(w[c1 + 6] * fcx + w[c1 + 7] * fcy + w[c1 + 8] * fcz),
-            w[c1 + 0] * n1x + w[c1 + 1] * n1y + w[c1 + 2] * n1z,
-            w[c1 + 3] * n1x + w[c1 + 4] * n1y + w[c1 + 5] * n1z,
-            w[c1 + 6] * n1x + w[c1 + 7] * n1y + w[c1 + 8] * n1z)
+    return _cbi_to_bodies_w(w, ao, fcx, fcy, fcz, n0x, n0y, n0z, n1x, n1y, n1z)
 
 
 @njit(cache=True, inline='always', error_model='numpy')
