@@ -30,7 +30,7 @@ _MISSION_FIELDS = {
     "disturbance_rate_deg_s": L.DIST_RATE,
 }
 _SPRING_FIELDS = {"stiffness_n_per_m": L.S_K, "stroke_m": L.S_XI, "radius_m": L.S_RADIUS,
-                  "force_curve_scale": L.S_FSCALE}
+                  "force_curve_scale": L.S_FSCALE, "pad_friction_coefficient": L.S_FRICTION}
 
 
 @dataclass
@@ -100,6 +100,7 @@ def pack(case: SeparationCase) -> CaseArrays:
             rows[:, 1:] = tb[1]
         springs[j, L.S_XI] = sp.spring_value(j, "stroke_m")
         springs[j, L.S_HOUSING] = L.HOUSING_SPENT if sp.spring_housing(j) == "spent" else L.HOUSING_ONGOING
+        springs[j, L.S_FRICTION] = sp.spring_value(j, "pad_friction_coefficient")
         springs[j, L.S_RADIUS] = sp.spring_value(j, "radius_m")
         springs[j, L.S_AZ] = math.radians(sp.azimuth_deg(j))
         springs[j, L.S_STATION_M] = sp.station_ongoing_m
@@ -166,6 +167,8 @@ def parameters(case: SeparationCase, dispersed_only: bool = True) -> list[Parame
         qty = getattr(sp, name)
         if qty is None or (name == "force_curve_scale" and sp.force_curve is None):
             continue  # a linear system has no curve factor, a tabulated one no stiffness
+        if name == "pad_friction_coefficient" and sp.model != "plunger":
+            continue  # only a plunger has a pad
         if case.spring_tolerances == "independent" and name != "radius_m":
             for j in range(sp.count):
                 if sp.spring_enabled(j):

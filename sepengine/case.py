@@ -201,6 +201,8 @@ class SpringOverride(_Model):
     force_curve_scale: Finite | None = Field(None, gt=0.0, description="this spring's own curve factor")
     housing: Literal["spent", "ongoing"] | None = Field(None, description="plunger model: the body holding "
                                                         "this spring's housing")
+    pad_friction_coefficient: Finite | None = Field(None, ge=0.0, description="plunger model: this spring's "
+                                                    "Coulomb coefficient at its pad")
     stroke_m: Finite | None = Field(None, gt=0.0)
     radius_m: Finite | None = Field(None, ge=0.0)
     azimuth_deg: Finite | None = None
@@ -224,7 +226,8 @@ class SpringSystem(_QuantityFields):
         "quarter period (eqs 14-15); contact: push-only springs between the seats, force from "
         "each spring's own compression along its own line of action; plunger: guided plungers, the "
         "housing fixed in one body along its roll axis, the tip pushing the other body's flat pad along "
-        "the housing axis with the force of its compression along that axis (no pad friction)",
+        "the housing axis with the force of its compression along that axis (optional Coulomb friction at the pad, "
+        "pad_friction_coefficient)",
     )
     housing: Literal["spent", "ongoing"] = Field(
         "spent", description="plunger model: the body holding the springs' housings (the other holds the pads)")
@@ -240,6 +243,10 @@ class SpringSystem(_QuantityFields):
     force_curve_scale: Quantity = Field(
         q(1.0), description="factor on the whole force curve (nominal 1; a tolerance in percent disperses "
         "every spring's curve together, or each spring's with spring_tolerances independent)")
+    pad_friction_coefficient: Quantity = Field(
+        q(0.0), description="plunger model: Coulomb friction coefficient mu at each pad (default 0, none): a force "
+        "mu N opposing the pad's slip across the plunger tip, smoothed below 0.01 m/s of slip "
+        "(docs/validation.md, plunger friction); a tolerance may not reach below 0")
     stroke_m: Quantity = Field(description="stroke (initial compression) of each spring, m")
     radius_m: Quantity = Field(q(0.5), description="radial location of the springs from the geometric axis, m")
     azimuths_deg: list[Finite] | None = Field(
@@ -261,6 +268,7 @@ class SpringSystem(_QuantityFields):
         if self.stiffness_n_per_m is not None and self.stiffness_n_per_m.nominal <= 0.0:
             raise ValueError("stiffness_n_per_m: the spring stiffness must be positive")
         self._check_curves()
+        self._check_friction()
         if self.stroke_m.nominal <= 0.0:
             raise ValueError("stroke_m: the stroke must be positive")
         if self.radius_m.nominal < 0.0:
@@ -315,6 +323,21 @@ class SpringSystem(_QuantityFields):
             if not float(curve_force_n(np.array(xi), *pchip_table(curve))) > 0.0:
                 raise ValueError(f"{name}: spring {j} pushes with no force at its initial compression")
 
+    def _check_friction(self) -> None:
+        mu = self.pad_friction_coefficient
+        own = [o for o in self.overrides if o.pad_friction_coefficient is not None]
+        if self.model != "plunger":
+            if mu.nominal != 0.0 or mu.tolerance != 0.0:
+                raise ValueError("pad_friction_coefficient: pad friction acts at a plunger's pad (model plunger)")
+            if any(o.pad_friction_coefficient != 0.0 for o in own):
+                raise ValueError("overrides: a spring's pad_friction_coefficient needs the plunger model")
+            return
+        if mu.nominal < 0.0:
+            raise ValueError("pad_friction_coefficient: a friction coefficient cannot be negative")
+        if mu.dispersed and mu.tolerance_abs > mu.nominal:
+            raise ValueError("pad_friction_coefficient: the tolerance reaches below 0 (negative friction would "
+                             "feed energy in): give a tolerance no larger than the nominal")
+
     def spring_housing(self, j: int) -> str:
         """The body holding spring j's plunger housing (plunger model)."""
         o = self._override(j)
@@ -346,8 +369,8 @@ class SpringSystem(_QuantityFields):
         return self.first_azimuth_deg + 360.0 * j / self.count
 
     def spring_value(self, j: int, name: str) -> float:
-        """Nominal value of ``stiffness_n_per_m``, ``stroke_m``, ``radius_m`` or
-        ``force_curve_scale`` for spring j."""
+        """Nominal value of ``stiffness_n_per_m``, ``stroke_m``, ``radius_m``,
+        ``force_curve_scale`` or ``pad_friction_coefficient`` for spring j."""
         o = self._override(j)
         if o is not None and getattr(o, name, None) is not None:
             return float(getattr(o, name))

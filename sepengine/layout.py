@@ -52,9 +52,12 @@ SPRING_MODEL_PLUNGER = 2.0
 # S_K of a spring with a force curve is its secant stiffness F(xi)/xi at the initial compression
 # (it sets only the quarter period t_q, the unit of the step); S_CURVE_N is its number of curve
 # intervals (0: linear, kappa * compression), S_FSCALE the factor on the whole curve (nominal 1);
-# S_HOUSING the body holding a plunger's housing (HOUSING_SPENT or HOUSING_ONGOING).
-S_K, S_XI, S_RADIUS, S_AZ, S_STATION_M, S_STATION_S, S_ENABLED, S_CURVE_N, S_FSCALE, S_HOUSING = range(10)
-N_SPRING = 10
+# S_HOUSING the body holding a plunger's housing (HOUSING_SPENT or HOUSING_ONGOING); S_FRICTION the
+# Coulomb coefficient at a plunger's pad (0: none).  From S_CURVE_N on the row is the scalar
+# kernel's per-spring curve record (scalar._curve_force_w).
+(S_K, S_XI, S_RADIUS, S_AZ, S_STATION_M, S_STATION_S, S_ENABLED, S_CURVE_N, S_FSCALE, S_HOUSING,
+ S_FRICTION) = range(11)
+N_SPRING = 11
 HOUSING_ONGOING, HOUSING_SPENT = 0.0, 1.0
 #: Curve interval i of a spring: (compression at its start, m; the PCHIP cubic's coefficients c3,
 #: c2, c1, c0 in powers of (compression - start), N/m^3, N/m^2, N/m, N) at S_CURVE0 + 5 i.

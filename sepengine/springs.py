@@ -21,7 +21,10 @@ Three models:
   with the force of its compression along the axis, push-only, none beyond full extension.  Unlike
   ``contact`` the line of action does not lean as the bodies turn, so the tip-off does not depend
   on the spring length; unlike ``paper`` the force follows the compression and each spring leaves
-  at its own instant.  No pad friction in this version.
+  at its own instant.  Optional Coulomb friction at each pad (``pad_friction_force_cbi``,
+  coefficient ``pad_friction_coefficient``): the force mu N opposing the pad's slip across the
+  plunger tip, smoothed near zero slip, applied equal and opposite on the two bodies at the contact
+  point (docs/validation.md, Sec. 4.1, eqs P1-P4).
 
 Force laws of the compression-driven models: linear, kappa_j c, or a tabulated force-compression
 curve (measured data, ``SpringSystem.force_curve``) times its factor (``force_curve_scale``),
@@ -41,6 +44,18 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+
+from . import layout as L
+
+#: v_eps of the pad friction (eq P4), m/s: the slip speed below which Coulomb friction is smoothed
+#: into a viscous one.  Below it the friction acts as a damper of rate mu N / v_eps on the slip, with
+#: a time constant tau = m_eff v_eps / (mu N) (m_eff the effective mass of the slip, ~ 250 kg on the
+#: paper's case): at 0.01 m/s and mu = 0.3 tau ~ 0.8 ms, two default RK4 steps (0.0025 t_q =
+#: 0.38 ms), inside RK4's stability limit (h < 2.8 tau); a smaller v_eps makes the right-hand side
+#: stiffer than the fixed step can follow.  Above it the force is within 1 % of Coulomb's once the
+#: slip exceeds 0.07 m/s; where the pads stick (the lateral load below mu N) the slip stays well
+#: below v_eps and the model is a stiff viscous coupling (docs/validation.md, plunger friction).
+PAD_SLIP_SMOOTHING_M_S = 1e-2
 
 
 def reduced_mass_kg(mass_ongoing_kg: np.ndarray, mass_spent_kg: np.ndarray) -> np.ndarray:
@@ -142,7 +157,7 @@ def plunger_force_cbi(housing_seat_cbi_m: np.ndarray, housing_axis_cbi: np.ndarr
     flat pad (the plane through that body's seat Q normal to its roll axis n) at C = B + s u,
     s = n.(Q - B) / n.u.  The spring pushes with kappa c or ``curve_force(c)``, c = L_free - s,
     along u on the pad at C; the housing takes the opposite force on the same line (momenta
-    conserved exactly).  Pad friction: none in this version.  All (B, n, 3) CBI, u and n unit.
+    conserved exactly).  Pad friction: ``pad_friction_force_cbi``.  All (B, n, 3) CBI, u and n unit.
 
     Returns the force on the pad body at C (B, n, 3), C (B, n, 3) and the compression c (B, n)."""
     b = np.asarray(housing_seat_cbi_m, float)
@@ -153,3 +168,52 @@ def plunger_force_cbi(housing_seat_cbi_m: np.ndarray, housing_axis_cbi: np.ndarr
     law = np.asarray(stiffness_n_per_m) * c if curve_force is None else curve_force(c)
     f = law * (np.asarray(engaged) > 0.5)
     return f[..., None] * u, b + s[..., None] * u, c
+
+
+def point_velocity_cbi(velocity_body_m_s: np.ndarray, rates_body_rad_s: np.ndarray, t_cbi_to_body: np.ndarray,
+                       cg_cbi_m: np.ndarray, point_cbi_m: np.ndarray) -> np.ndarray:
+    """Eq (P3)'s body velocities: the CBI velocity of the body-fixed point now at ``point_cbi_m``,
+    T^T v + (T^T omega) x (P - X), from the body-axis velocity v (the state's, eq 4), its rates
+    omega = (r, q, p) (eq 5), T = T_CBI->body and the CG's CBI position X.  v, omega, X: (B, 3);
+    T: (B, 3, 3); P: (B, n, 3).  Returns (B, n, 3), m/s."""
+    t = np.asarray(t_cbi_to_body, float)
+    v = np.einsum("bji,bj->bi", t, np.asarray(velocity_body_m_s, float))
+    w = np.einsum("bji,bj->bi", t, np.asarray(rates_body_rad_s, float))
+    arm = np.asarray(point_cbi_m, float) - np.asarray(cg_cbi_m, float)[:, None, :]
+    return v[:, None, :] + np.cross(np.broadcast_to(w[:, None, :], arm.shape), arm)
+
+
+def pad_slip_cbi(pad_point_velocity_cbi: np.ndarray, housing_point_velocity_cbi: np.ndarray,
+                 housing_axis_cbi: np.ndarray) -> np.ndarray:
+    """Eq (P3): the pad's slip across the plunger tip, w_perp = w - (u.w) u, w = v_pad(C) - v_housing(C)
+    (the velocities of the two bodies' points at the contact point C, ``point_velocity_cbi``): the
+    part of the pad's motion relative to the housing that is across the plunger axis u; along u the
+    plunger slides in its housing.  (B, n, 3), m/s."""
+    d = np.asarray(pad_point_velocity_cbi, float) - np.asarray(housing_point_velocity_cbi, float)
+    u = np.asarray(housing_axis_cbi, float)
+    return d - np.sum(u * d, axis=-1)[..., None] * u
+
+
+def pad_friction_force_cbi(slip_cbi_m_s: np.ndarray, normal_load_n: np.ndarray, coefficient: np.ndarray,
+                           smoothing_m_s: float = PAD_SLIP_SMOOTHING_M_S) -> np.ndarray:
+    """Eq (P4): the pad friction on the pad body at the contact point C, CBI (B, n, 3), N:
+
+        F_t = -mu N w_perp / sqrt(|w_perp|^2 + v_eps^2)
+
+    with N the spring's push (kappa c or F(c), ``plunger_force_cbi``), mu the spring's
+    ``pad_friction_coefficient`` and w_perp the slip of eq (P3); the housing body gets -F_t at C.
+    Coulomb's mu N opposing the slip where |w_perp| >> v_eps (``PAD_SLIP_SMOOTHING_M_S``), a viscous
+    mu N / v_eps below.  F_t is across the plunger axis (w_perp is), so the spring alone balances the
+    plunger along its axis as without friction, and the pair's power F_t . w = F_t . w_perp =
+    -mu N |w_perp|^2 / sqrt(|w_perp|^2 + v_eps^2) <= 0: it only dissipates."""
+    w = np.asarray(slip_cbi_m_s, float)
+    scale = -np.asarray(coefficient, float) * np.asarray(normal_load_n, float) / np.sqrt(
+        np.sum(w * w, axis=-1) + smoothing_m_s * smoothing_m_s)
+    return scale[..., None] * w
+
+
+def has_pad_friction(spring_rows: np.ndarray) -> np.ndarray:
+    """Which cases of a batch of spring rows (B, n, cols) have an enabled spring with pad friction
+    (layout.S_FRICTION != 0), (B,) bool: the kernels that do not model it must not take them."""
+    s = np.asarray(spring_rows, float)
+    return np.any((s[:, :, L.S_FRICTION] != 0.0) & (s[:, :, L.S_ENABLED] > 0.5), axis=1)

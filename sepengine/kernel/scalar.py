@@ -26,6 +26,7 @@ from numba import njit
 from .. import layout as L
 from ..gravity import _acceleration
 from ..integrator import RK4
+from ..springs import PAD_SLIP_SMOOTHING_M_S
 from .packing import (
     _AT_CB,
     _AT_CF,
@@ -71,6 +72,14 @@ from .packing import (
 _A = RK4.a
 _B = RK4.b
 _C = RK4.c
+
+# A spring's curve record in cx (packing's curve block) is its row from layout.S_CURVE_N on: the
+# interval count, the curve factor, the housing, the pad friction coefficient, then the intervals.
+_CR_FSCALE = L.S_FSCALE - L.S_CURVE_N
+_CR_HOUSING = L.S_HOUSING - L.S_CURVE_N
+_CR_FRICTION = L.S_FRICTION - L.S_CURVE_N
+_CR_INTERVALS = L.S_CURVE0 - L.S_CURVE_N
+_V_EPS2 = PAD_SLIP_SMOOTHING_M_S * PAD_SLIP_SMOOTHING_M_S
 
 
 # ----------------------------------------------------------------------------- attitude records
@@ -168,7 +177,7 @@ def _plunger_reach_w(w: np.ndarray, yo: int, ao: int, cx: np.ndarray, ns: int, j
     axis u to the other body's pad plane, B and u (CBI), and the housing body (0 ongoing, 1 spent).
     u is the housing body's roll axis, pointing at the other body: +z from the spent body."""
     o = _CX_ARMS + 9 * ns + 1 + int(cx[_CX_ARMS + 9 * ns]) * j
-    hb = 1 if cx[o + 2] > 0.5 else 0  # layout.HOUSING_SPENT
+    hb = 1 if cx[o + _CR_HOUSING] > 0.5 else 0  # layout.HOUSING_SPENT
     pb = 1 - hb
     rh = _CX_ARMS + 3 * ns * hb + 3 * j
     rp = _CX_ARMS + 3 * ns * pb + 3 * j
@@ -349,14 +358,15 @@ def _springs_paper_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) 
 def _curve_force_w(cx: np.ndarray, o: int, x: float) -> float:
     """A spring's tabulated force at compression x, N: its PCHIP cubic (springs.pchip_table) on the
     interval holding x, the first or last interval's cubic extended beyond the table; the curve
-    record (interval count, factor, housing, intervals) starts at cx[o] (packing's curve block)."""
+    record (interval count, factor, housing, friction, intervals) starts at cx[o] (packing's curve
+    block; offsets _CR_*)."""
     n = int(cx[o])
     i = 0
-    while i + 1 < n and x >= cx[o + 3 + 5 * (i + 1)]:
+    while i + 1 < n and x >= cx[o + _CR_INTERVALS + 5 * (i + 1)]:
         i += 1
-    c = o + 3 + 5 * i
+    c = o + _CR_INTERVALS + 5 * i
     dx = x - cx[c]
-    return cx[o + 1] * (((cx[c + 1] * dx + cx[c + 2]) * dx + cx[c + 3]) * dx + cx[c + 4])
+    return cx[o + _CR_FSCALE] * (((cx[c + 1] * dx + cx[c + 2]) * dx + cx[c + 3]) * dx + cx[c + 4])
 
 
 @njit(cache=True, inline='always', error_model='numpy')
@@ -406,13 +416,51 @@ def _springs_contact_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray
     return _cbi_to_bodies_w(w, ao, fcx, fcy, fcz, n0x, n0y, n0z, n1x, n1y, n1z)
 
 
+@njit(cache=True, inline='always', error_model='numpy')
+def _point_velocity_w(w: np.ndarray, yo: int, ao: int, b: int, ex: float, ey: float, ez: float) -> tuple[
+        float, float, float]:
+    """CBI velocity of body b's point now at (ex, ey, ez): T^T v + (T^T omega) x (E - X)
+    (springs.point_velocity_cbi)."""
+    o = yo + 12 * b
+    c = ao + _N_ATT * b + _AT_CB
+    vx, vy, vz = w[o + L.VX], w[o + L.VY], w[o + L.VZ]
+    r, q, p = w[o + L.R], w[o + L.Q], w[o + L.P]
+    ax, ay, az = ex - w[o + L.X], ey - w[o + L.Y], ez - w[o + L.Z]
+    gx = w[c + 0] * r + w[c + 3] * q + w[c + 6] * p
+    gy = w[c + 1] * r + w[c + 4] * q + w[c + 7] * p
+    gz = w[c + 2] * r + w[c + 5] * q + w[c + 8] * p
+    return (w[c + 0] * vx + w[c + 3] * vy + w[c + 6] * vz + (gy * az - gz * ay),
+            w[c + 1] * vx + w[c + 4] * vy + w[c + 7] * vz + (gz * ax - gx * az),
+            w[c + 2] * vx + w[c + 5] * vy + w[c + 8] * vz + (gx * ay - gy * ax))
+
+
+# Not inlined: compiled once, called only for springs with pad friction.
+@njit(cache=True, error_model='numpy')
+def _pad_friction_w(w: np.ndarray, yo: int, ao: int, hb: int, ex: float, ey: float, ez: float, ux: float,
+                    uy: float, uz: float, mu: float, load: float) -> tuple[float, float, float]:
+    """The pad friction of one plunger on the ongoing body, CBI, N (springs.pad_slip_cbi and
+    pad_friction_force_cbi, eqs P3-P4): -mu N w_perp / sqrt(|w_perp|^2 + v_eps^2) on the pad body at
+    the contact point E, the opposite on the housing body hb; ``load`` is the spring's push N."""
+    px, py, pz = _point_velocity_w(w, yo, ao, 1 - hb, ex, ey, ez)
+    hx, hy, hz = _point_velocity_w(w, yo, ao, hb, ex, ey, ez)
+    dx, dy, dz = px - hx, py - hy, pz - hz
+    du = ux * dx + uy * dy + uz * dz
+    sx, sy, sz = dx - du * ux, dy - du * uy, dz - du * uz
+    k = -mu * load / math.sqrt(sx * sx + sy * sy + sz * sz + _V_EPS2)
+    if hb == 0:  # the pad is on the spent body: the ongoing (housing) body gets the opposite
+        k = -k
+    return k * sx, k * sy, k * sz
+
+
 @njit(cache=True, error_model='numpy')
 def _springs_plunger_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) -> tuple[
         float, float, float, float, float, float, float, float, float, float, float, float]:
     """The guided-plunger model (springs.plunger_force_cbi): each engaged plunger pushes the other
     body's pad along its housing axis u with kappa c or its curve F(c), c = L_free - s, at the point
     C = B + s u where the axis meets the pad, and the housing body with the opposite force on the
-    same line; moments about each CG as eqs (16)-(17), summed in CBI axes as the contact model."""
+    same line; with pad friction (mu != 0) also the friction at C (_pad_friction_w, eqs P3-P4),
+    equal and opposite; moments about each CG as eqs (16)-(17), summed in CBI axes as the contact
+    model."""
     ns = int(cx[_CX_NS])
     x0, y0, z0 = w[yo + L.X], w[yo + L.Y], w[yo + L.Z]
     x1, y1, z1 = w[yo + 12 + L.X], w[yo + 12 + L.Y], w[yo + 12 + L.Z]
@@ -431,10 +479,17 @@ def _springs_plunger_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray
             f = _curve_force_w(cx, o, c)
         else:
             f = cx[_CX_ARMS + 6 * ns + j] * c
+        load = f
         if hb == 0:  # the housing is in the ongoing body: it is pushed back along u
             f = -f
         fx, fy, fz = f * ux, f * uy, f * uz  # CBI force on the ongoing body
         ex, ey, ez = bx + s * ux, by + s * uy, bz + s * uz  # the contact point C on the pad
+        mu = cx[o + _CR_FRICTION]
+        if mu != 0.0:  # without friction nothing is added: the frictionless bits are kept
+            tx, ty, tz = _pad_friction_w(w, yo, ao, hb, ex, ey, ez, ux, uy, uz, mu, load)
+            fx += tx
+            fy += ty
+            fz += tz
         fcx += fx
         fcy += fy
         fcz += fz

@@ -76,10 +76,18 @@ def _reference_rhs(t: float, y: np.ndarray, p: np.ndarray, s: np.ndarray, y0: np
     # plungers: housing (seat, roll axis towards the other body) in the spent body or the ongoing one
     in_spent = (s[:, :, L.S_HOUSING] > 0.5)[..., None]
     roll = [bd["t_cb"][:, None, 2, :] for bd in bodies]  # each body's roll axis, CBI, (B, 1, 3)
+    axis = np.where(in_spent, roll[1], -roll[0])
     f_pad, contact_point, _ = springs.plunger_force_cbi(
-        np.where(in_spent, seat_cbi[1], seat_cbi[0]), np.where(in_spent, roll[1], -roll[0]),
+        np.where(in_spent, seat_cbi[1], seat_cbi[0]), axis,
         np.where(in_spent, seat_cbi[0], seat_cbi[1]), np.where(in_spent, roll[0], roll[1]),
         s[:, :, L.S_K], free_length, s[:, :, L.S_ENABLED], curve_force)
+    # pad friction (eqs P3-P4) at the contact point, the spring's push as the normal load
+    v_at_c = [springs.point_velocity_cbi(y[:, bd["o"] + L.VX:bd["o"] + L.VZ + 1], y[:, bd["o"] + L.R:bd["o"] + L.P + 1],
+                                         bd["t_cb"], y[:, bd["o"] + L.X:bd["o"] + L.Z + 1], contact_point)
+              for bd in bodies]
+    slip = springs.pad_slip_cbi(np.where(in_spent, v_at_c[0], v_at_c[1]), np.where(in_spent, v_at_c[1], v_at_c[0]),
+                                axis)
+    f_pad = f_pad + springs.pad_friction_force_cbi(slip, np.sum(f_pad * axis, axis=-1), s[:, :, L.S_FRICTION])
     f_plunger = np.where(in_spent, f_pad, -f_pad)  # on the ongoing body
     for b, bd in enumerate(bodies):
         o, c = bd["o"], bd["c"]
@@ -115,16 +123,22 @@ def _model_case(model: str) -> SeparationCase:
     d = jeyakumar2006().model_dump()
     name, _, law = model.partition("_")
     d["springs"]["model"] = name
+    if law.endswith("friction"):  # a common coefficient and one spring's own
+        law = law.removesuffix("friction").rstrip("_")
+        d["springs"]["pad_friction_coefficient"] = 0.3
+        d["springs"]["overrides"] = [{"index": 4, "pad_friction_coefficient": 0.05}]
     if law == "curve":
-        d["springs"].update(stiffness_n_per_m=None, force_curve=_CURVE,
-                            overrides=[{"index": 5, "force_curve": [(0.0, 0.0), (0.05, 500.0), (0.1, 990.0)]}])
+        d["springs"].update(stiffness_n_per_m=None, force_curve=_CURVE)
+        d["springs"]["overrides"] = d["springs"].get("overrides", []) + [
+            {"index": 5, "force_curve": [(0.0, 0.0), (0.05, 500.0), (0.1, 990.0)]}]
     if name == "plunger":  # housings in both bodies
         d["springs"]["overrides"] = d["springs"].get("overrides", []) + [{"index": 2, "housing": "ongoing"},
                                                                          {"index": 7, "housing": "ongoing"}]
     return SeparationCase.model_validate(d)
 
 
-@pytest.mark.parametrize("model", ["paper", "contact", "contact_curve", "plunger", "plunger_curve"])
+@pytest.mark.parametrize("model", ["paper", "contact", "contact_curve", "plunger", "plunger_curve",
+                                   "plunger_friction", "plunger_curve_friction"])
 def test_kernel_rhs_is_the_modules_physics(model: str) -> None:
     case = _model_case(model)
     arrays = tile(pack(case), 8)
@@ -140,6 +154,7 @@ def test_kernel_rhs_is_the_modules_physics(model: str) -> None:
     y[:, [L.Z, 12 + L.Z]] += np.array([0.03, -0.015])
     y[:, [L.X, L.Y, 12 + L.X, 12 + L.Y]] += rng.normal(0, 2e-3, (8, 4))
     y[:, [L.VZ, 12 + L.VZ]] += np.array([0.4, -0.2])
+    y[:, [L.VX, L.VY, 12 + L.VX, 12 + L.VY]] += np.random.default_rng(5).normal(0, 0.01, (8, 4))  # pads slip
     y[:, [L.R, L.Q, L.P, 12 + L.R, 12 + L.Q, 12 + L.P]] += rng.normal(0, 0.03, (8, 6))
     y[:, [L.PSI, L.THETA, L.PHI, 12 + L.PSI, 12 + L.THETA, 12 + L.PHI]] += rng.normal(0, 0.01, (8, 6))
     t = 0.05
