@@ -36,9 +36,10 @@ def _relative_speed(res, i: int = 0) -> float:
     return float(res.y_release[i, L.VZ] - res.y_release[i, 12 + L.VZ])
 
 
-def test_a_straight_table_is_the_linear_spring():
-    _, lin = run(make_case("contact"))
-    _, tab = run(_curved(force_curve=[(0.0, 0.0), (0.15, KAPPA * 0.15)]))
+@pytest.mark.parametrize("model", ["contact", "plunger"])
+def test_a_straight_table_is_the_linear_spring(model):
+    _, lin = run(make_case(model))
+    _, tab = run(make_case(model, springs={"stiffness_n_per_m": None, "force_curve": [(0.0, 0.0), (0.15, KAPPA * 0.15)]}))
     for a, b in ((lin.y_release, tab.y_release), (lin.y_final, tab.y_final)):
         scale = np.maximum(np.abs(a), 1e-300)
         assert np.max(np.abs(a - b) / np.where(np.abs(a) > 1e-6, scale, 1.0)) < 1e-12
