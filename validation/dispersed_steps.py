@@ -24,13 +24,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sepengine import dispersion  # noqa: E402
-from sepengine.batch import pack  # noqa: E402
-from sepengine.case import SeparationCase  # noqa: E402
-from sepengine.convergence import DEFAULT_FLOORS, _floor, reported_quantities  # noqa: E402
-from sepengine.examples import jeyakumar2006  # noqa: E402
-from sepengine.results import outputs  # noqa: E402
-from sepengine.separation import simulate  # noqa: E402
+from sepengine import dispersion
+from sepengine.batch import pack
+from sepengine.case import SeparationCase
+from sepengine.convergence import DEFAULT_FLOORS, _floor, reported_quantities
+from sepengine.examples import jeyakumar2006
+from sepengine.results import outputs
+from sepengine.separation import simulate
 
 
 def model_case(model: str, length: float = 0.1, friction: float = 0.0) -> SeparationCase:
