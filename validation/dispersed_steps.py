@@ -2,12 +2,14 @@
 docs/validation.md Sec. 4.3).
 
     .venv/bin/python validation/dispersed_steps.py [--draws 200] [--seed 13] [--models plunger contact]
-        [--length 0.1] [--friction 0.0] [--steps 0.01 0.005 0.0025 0.00125]
+        [--length 0.1] [--friction 0.0] [--independent] [--steps 0.01 0.005 0.0025 0.00125]
 
 Draws ``--draws`` cases from the paper's case's own dispersion (every Table 2 tolerance, as a Monte
 Carlo run draws them: ``dispersion.standard_scores`` / ``values_from_scores``, invalid draws
 dropped), with ``springs.model`` set to each model (``--length``: the compressed spring length
-station_spent_m - station_ongoing_m; ``--friction``: the plungers' pad friction), integrates the
+station_spent_m - station_ongoing_m; ``--friction``: the plungers' pad friction;
+``--independent``: each spring's stiffness and stroke drawn on its own, so that the springs leave
+at instants spread by the draws), integrates the
 batch at each step and at a reference step (the smallest / 16) and prints, per model and step, the
 worst, the 99th percentile and the median over the draws of the convergence study's error
 (``sepengine.convergence``: max over the Table 3 columns + v_R, d_R, |omega| of |x - x_ref| /
@@ -33,8 +35,10 @@ from sepengine.results import outputs
 from sepengine.separation import simulate
 
 
-def model_case(model: str, length: float = 0.1, friction: float = 0.0) -> SeparationCase:
+def model_case(model: str, length: float = 0.1, friction: float = 0.0, independent: bool = False) -> SeparationCase:
     d = jeyakumar2006().model_dump()
+    if independent:
+        d["spring_tolerances"] = "independent"
     d["springs"]["model"] = model
     d["springs"]["station_spent_m"] = d["springs"]["station_ongoing_m"] + length
     if model == "plunger":
@@ -79,14 +83,16 @@ def main() -> None:
     ap.add_argument("--models", nargs="+", default=["plunger", "contact"])
     ap.add_argument("--length", type=float, default=0.1)
     ap.add_argument("--friction", type=float, default=0.0)
+    ap.add_argument("--independent", action="store_true")
     ap.add_argument("--steps", type=float, nargs="+", default=[0.01, 0.005, 0.0025, 0.00125])
     args = ap.parse_args()
     print(f"draws {args.draws}, seed {args.seed}, spring length {args.length} m, pad friction {args.friction}; "
-          f"reference step {min(args.steps) / 16:g} t_q\n")
+          f"independent spring tolerances {args.independent}; reference step {min(args.steps) / 16:g} t_q\n")
     print("| model | step (t_q) | draws | worst error | 99th percentile | median | worst draw's quantity |")
     print("|---|---|---|---|---|---|---|")
     for model in args.models:
-        rows = study(model_case(model, args.length, args.friction), args.draws, args.seed, args.steps)
+        rows = study(model_case(model, args.length, args.friction, args.independent), args.draws, args.seed,
+                     args.steps)
         for r in rows:
             print(f"| {model} | {r['step']:g} | {r['draws']} | {r['worst']:.2e} | {r['p99']:.2e} | {r['median']:.2e} "
                   f"| {r['quantity']} |")

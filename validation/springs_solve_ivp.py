@@ -370,7 +370,7 @@ def main() -> None:
                      "rel. difference |")
         lines.append("|---|---|---|---|")
         for r in rows:
-            lines.append(f"| {r['quantity']} | {r['second_engine']:.10g} | {r['engine']:.10g} | {r['rel_diff']:.1e} |")
+            lines.append(f"| {r['quantity']} | {r['second_engine']:.13g} | {r['engine']:.13g} | {r['rel_diff']:.1e} |")
     text = "\n".join(lines)
     print(text)
     if args.markdown:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from enginecases import make_case, run
 
@@ -84,3 +85,53 @@ def test_the_contact_model_gets_its_own_converged_default_step():
     assert h == DEFAULT_STEP["contact"]
     s = convergence_study(case, (h,), reference_step=h / 8)
     assert s["steps"][0]["max_error"] <= 1e-8
+
+
+def _plunger(friction: float = 0.0, disturbance_deg_s: float = 0.0):
+    from sepengine.case import SeparationCase
+
+    d = jeyakumar2006().model_dump()
+    d["springs"]["model"] = "plunger"
+    d["springs"]["pad_friction_coefficient"] = friction
+    d["mission"]["disturbance_rate_deg_s"]["nominal"] = disturbance_deg_s
+    d["integration"]["step"] = None
+    return SeparationCase.model_validate(d)
+
+
+def test_plunger_default_step_meets_1e8_on_dispersed_draws():
+    """The plunger's default step on 24 draws of the paper case's own dispersion (every Table 2
+    tolerance, as Monte Carlo draws them): worst error <= 1e-8.  validation/dispersed_steps.py on
+    198 draws measured 5.3e-11 at 0.0025 (2.2e-9 even at 0.01); raising the default past what
+    the draws support fails here."""
+    from sepengine import dispersion
+    from sepengine.batch import pack
+    from sepengine.convergence import DEFAULT_FLOORS, _floor, reported_quantities
+    from sepengine.results import outputs
+    from sepengine.separation import simulate
+
+    case = _plunger()
+    h = case.integration.step
+    assert h == DEFAULT_STEP["plunger"]
+    params = dispersion.table(case)
+    values = dispersion.values_from_scores(params, dispersion.standard_scores(np.random.default_rng(5), 24,
+                                                                                len(params)))
+    ok, _ = dispersion.validity(case, params, values)
+    a = dispersion.apply(pack(case), params, values[ok])
+    runs = [simulate(a.params, a.springs, a.points, s) for s in (h, h / 16)]
+    assert all((r.status == 0).all() for r in runs)
+    got, ref = (outputs(a.params, r) for r in runs)
+    worst = max(float(np.max(np.abs(got[q] - ref[q]) / np.maximum(np.abs(ref[q]), _floor(q, DEFAULT_FLOORS))))
+                for q in reported_quantities())
+    assert 1e-13 < worst <= 1e-8
+
+
+def test_pad_friction_needs_a_finer_step_where_the_pads_slide_then_stick():
+    """Pad friction 0.3: with the bodies moving together at t = 0 the pads stick (slip << v_eps)
+    and the default step gives 1.7e-11; a 2 deg/s disturbance rate makes them slide at ~0.2 m/s and
+    then stick, a transition over tau = m_eff v_eps / (mu N) ~ 0.8 ms, two default steps: 5.1e-8
+    at 0.0025, 3.0e-9 at 0.00125 (order 4.06; docs/validation.md Sec. 4.3)."""
+    still = convergence_study(_plunger(0.3), (0.0025,), reference_step=0.0025 / 16)
+    assert still["steps"][0]["max_error"] < 1e-9
+    s = convergence_study(_plunger(0.3, 2.0), (0.0025, 0.00125), reference_step=0.00125 / 16)
+    assert s["steps"][0]["max_error"] > 1e-8 > s["steps"][1]["max_error"]
+    assert 3.8 < s["observed_order"][0]["order"] < 4.3
