@@ -24,6 +24,10 @@ def run_analysis(case: SeparationCase, spec: AnalysisSpec, *, progress: Progress
     bad = check_outputs(output_names(case), spec.requirements)
     if bad:
         raise ValueError(f"analysis.requirements.{bad[0][0]}.output: {bad[0][1]}")
+    if spec.method == "design":
+        from .design import run_design  # the optimizer (scipy.optimize) is loaded only by a design
+
+        return run_design(case, spec, progress=progress, should_cancel=should_cancel)
     if spec.method == "nominal":
         out = run_nominal(case, history=spec.history)
         if spec.requirements:

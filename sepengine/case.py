@@ -557,12 +557,124 @@ class Requirement(BaseModel):
         return f"{self.output} >= {self.min:g}" if self.min is not None else f"{self.output} <= {self.max:g}"
 
 
+#: Most catalogue entries and spring counts a design may offer (bounds the discrete search).
+MAX_CATALOGUE = 16
+MAX_DESIGN_COUNTS = 8
+
+
+class _DesignModel(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class ContinuousStiffness(_DesignModel):
+    """Each free spring's stiffness anywhere within [lower, upper] (``sepengine.design``)."""
+
+    mode: Literal["continuous"] = "continuous"
+    lower_n_per_m: Finite | None = Field(None, gt=0.0, description="lowest stiffness a free spring may get, N/m "
+                                         "(default: half of the smallest present stiffness)")
+    upper_n_per_m: Finite | None = Field(None, gt=0.0, description="highest stiffness a free spring may get, N/m "
+                                         "(default: 1.5 times the largest present stiffness)")
+    keep_total: bool = Field(True, description="keep the sum of the stiffnesses (so the quarter period, eqs 14-15, "
+                             "and the separation velocity stay as they are)")
+
+    @model_validator(mode="after")
+    def _order(self) -> ContinuousStiffness:
+        if self.lower_n_per_m is not None and self.upper_n_per_m is not None and \
+                not self.lower_n_per_m < self.upper_n_per_m:
+            raise ValueError("lower_n_per_m: must be below upper_n_per_m")
+        return self
+
+
+class CatalogueSpring(_DesignModel):
+    """A spring one can buy: a linear stiffness (linear spring systems) or a force curve (spring
+    systems with a force_curve)."""
+
+    name: str = Field(min_length=1, max_length=64)
+    stiffness_n_per_m: Finite | None = Field(None, gt=0.0)
+    force_curve: ForceCurve | None = Field(None, description="[(compression_m, force_n), ...] as "
+                                           "SpringSystem.force_curve")
+
+    _curve = field_validator("force_curve")(_check_curve_table)
+
+    @model_validator(mode="after")
+    def _one_law(self) -> CatalogueSpring:
+        if (self.stiffness_n_per_m is None) == (self.force_curve is None):
+            raise ValueError("stiffness_n_per_m: give a catalogue spring a stiffness or a force_curve")
+        return self
+
+
+class CatalogueStiffness(_DesignModel):
+    """Each free spring is one of the catalogue's springs (a discrete search)."""
+
+    mode: Literal["catalogue"]
+    catalogue: list[CatalogueSpring] = Field(min_length=1, max_length=MAX_CATALOGUE)
+
+    @model_validator(mode="after")
+    def _names(self) -> CatalogueStiffness:
+        names = [c.name for c in self.catalogue]
+        if len(names) != len(set(names)):
+            raise ValueError("catalogue: names must be unique")
+        kinds = {c.force_curve is None for c in self.catalogue}
+        if len(kinds) > 1:
+            raise ValueError("catalogue: all linear springs or all force curves (a spring system is one or the other)")
+        return self
+
+
+class AzimuthFreedom(_DesignModel):
+    """Spring azimuths: as they are, or each free spring moved within +-max_shift_deg."""
+
+    mode: Literal["fixed", "free"] = "fixed"
+    max_shift_deg: Finite = Field(15.0, gt=0.0, le=90.0, description="largest move of a spring's azimuth, deg")
+
+
+class DesignVerification(_DesignModel):
+    """How the designed case (and the original, for the before/after) is verified against the
+    analysis's requirements; a Monte Carlo uses the analysis's samples, seed and sampling."""
+
+    method: Literal["montecarlo", "fosm", "none"] = "montecarlo"
+    original: bool = Field(True, description="verify the original case too (the before column)")
+
+
+class DesignSpec(_DesignModel):
+    """A spring-arrangement design (``analysis.method = "design"``, ``sepengine.design``): the
+    free springs' stiffness (continuous or from a catalogue), optionally their azimuths and count,
+    chosen to bring ``objective`` to zero (or to its minimum / maximum) with the analysis's
+    requirements as constraints (their nominal values), then verified."""
+
+    objective: str = Field("body_rate_deg_s.ongoing", min_length=1, max_length=200, description=(
+        "an output (as in requirements), or body_rate_deg_s.both: the root sum of squares of both bodies' |omega|"))
+    sense: Literal["zero", "minimize", "maximize"] = Field(
+        "zero", description="zero: minimise the objective's square (smooth for a norm at zero); minimize; maximize")
+    stiffness: ContinuousStiffness | CatalogueStiffness = Field(
+        default_factory=ContinuousStiffness, discriminator="mode")
+    azimuths: AzimuthFreedom = Field(default_factory=AzimuthFreedom)
+    counts: list[Annotated[int, Field(ge=3, le=MAX_SPRINGS)]] | None = Field(
+        None, max_length=MAX_DESIGN_COUNTS, description="spring counts to try (evenly spaced from first_azimuth_deg, "
+        "continuous stiffness only); omitted: the case's count")
+    free_springs: list[Annotated[int, Field(ge=0, lt=MAX_SPRINGS)]] | None = Field(
+        None, max_length=MAX_SPRINGS, description="indices of the springs the design may change (default all enabled)")
+    start: Literal["closed_form", "current"] = Field(
+        "closed_form", description="continuous start: the differential stiffness that zeroes the CG-offset moment "
+        "(docs/validation.md), or the present stiffnesses")
+    max_iterations: int = Field(60, ge=1, le=500, description="optimizer iterations (or discrete-search passes)")
+    verify: DesignVerification = Field(default_factory=DesignVerification)
+
+    @model_validator(mode="after")
+    def _counts(self) -> DesignSpec:
+        if self.counts is not None:
+            if self.stiffness.mode != "continuous":
+                raise ValueError("counts: a free spring count needs continuous stiffness")
+            if self.free_springs is not None:
+                raise ValueError("counts: a free spring count frees every spring (omit free_springs)")
+        return self
+
+
 class AnalysisSpec(BaseModel):
     """What to compute for a case (the ``analysis`` object of a run request)."""
 
     model_config = ConfigDict(extra="forbid")
 
-    method: Literal["nominal", "fosm", "montecarlo"] = "nominal"
+    method: Literal["nominal", "fosm", "montecarlo", "design"] = "nominal"
     samples: int = Field(10_000, ge=2, le=MAX_SAMPLES, description="Monte Carlo sample count")
     seed: int | None = Field(None, ge=0, le=2**63 - 1, description="Monte Carlo seed; chosen and stored when omitted")
     sampling: Literal["random", "lhs"] = Field("random", description="Monte Carlo sampling: plain random or Latin hypercube")
@@ -576,3 +688,13 @@ class AnalysisSpec(BaseModel):
         description="requirements on outputs, each judged in the result's `requirements` (met / not met / undecided: "
         "Monte Carlo by the Clopper-Pearson bounds of the violation probability, FOSM by the reliability index, a "
         "nominal run by its value; docs/statistics.md)")
+    design: DesignSpec | None = Field(
+        None, exclude_if=lambda v: v is None, description="method design: the spring-arrangement design (sepengine.design; docs/statistics.md, Design)")
+
+    @model_validator(mode="after")
+    def _design(self) -> AnalysisSpec:
+        if self.method == "design" and self.design is None:
+            self.design = DesignSpec()
+        if self.method != "design" and self.design is not None:
+            raise ValueError("design: only method design takes a design")
+        return self

@@ -27,7 +27,7 @@ from typing import Any, TypedDict, cast
 import httpx
 
 from .case import SeparationCase
-from .report import FosmReport, MonteCarloReport, NominalReport, parse_report
+from .report import DesignReport, FosmReport, MonteCarloReport, NominalReport, parse_report
 
 TERMINAL = frozenset({"succeeded", "failed", "cancelled"})
 
@@ -60,7 +60,7 @@ class RunResource(TypedDict, total=False):
     result: dict[str, Any] | None
 
 
-Report = NominalReport | FosmReport | MonteCarloReport
+Report = NominalReport | FosmReport | MonteCarloReport | DesignReport
 
 
 def report(run: RunResource | dict[str, Any]) -> Report | None:

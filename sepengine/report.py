@@ -320,11 +320,111 @@ class MonteCarloReport(_StatisticalBase):
     comparison_postprocessed: dict[str, ComparisonRow] | None = None
 
 
-AnalysisReport = Annotated[NominalReport | FosmReport | MonteCarloReport, Field(discriminator="method")]
-_ADAPTER: TypeAdapter[NominalReport | FosmReport | MonteCarloReport] = TypeAdapter(AnalysisReport)
+# ----------------------------------------------------------------------------- design
 
 
-def parse_report(data: dict[str, Any]) -> NominalReport | FosmReport | MonteCarloReport:
+class DesignObjective(_Part):
+    """The design's objective at the nominal case: before, with the closed form, after."""
+
+    output: str
+    sense: Literal["zero", "minimize", "maximize"] | None = None
+    before: Num = Field(None, description="the original case's value")
+    closed_form: Num = Field(None, description="with the closed-form differential stiffness (paper model)")
+    after: Num = Field(None, description="the designed case's value")
+
+
+class DesignFreedom(_Part):
+    """What the design could change (``analysis.design`` as applied)."""
+
+    stiffness: dict[str, Any] | None = None
+    azimuths: dict[str, Any] | None = None
+    counts: list[int] | None = None
+    free_springs: list[int] | None = None
+    constraints: str | None = Field(None, description="how the requirements constrained the optimizer")
+
+
+class DesignSpring(_Part):
+    """One spring of the designed arrangement beside the original."""
+
+    index: int
+    free: bool | None = None
+    enabled: bool | None = None
+    azimuth_deg: Num = None
+    azimuth_deg_before: Num = None
+    stiffness_n_per_m: Num = None
+    stiffness_n_per_m_before: Num = None
+    closed_form_n_per_m: Num = Field(None, description="the stiffness that zeroes the CG-offset moment (eq 15)")
+    catalogue: str | None = Field(None, description="the catalogue spring chosen")
+
+
+class DesignArrangement(_Part):
+    count_before: int | None = None
+    count: int | None = None
+    springs: list[DesignSpring] | None = None
+
+
+class DesignCheck(_Part):
+    """A verification analysis of the original (before) or designed (after) case, trimmed to its
+    requirement verdicts and the statistics of the outputs the design is about."""
+
+    method: str | None = None
+    status: str | None = None
+    reason: str | None = None
+    seed: int | None = None
+    samples: int | None = None
+    valid_samples: int | None = None
+    invalid_samples: int | None = None
+    requirements: list[RequirementVerdict] | None = None
+    statistics: dict[str, dict[str, Any]] | None = None
+
+
+class DesignVerificationReport(_Part):
+    method: str | None = None
+    seed: int | None = Field(None, description="the Monte Carlo seed of both analyses (the same draws)")
+    before: DesignCheck | None = None
+    after: DesignCheck | None = None
+
+
+class DesignOptimizer(_Part):
+    """The search's record."""
+
+    method: str | None = Field(None, description="SLSQP, enumerate or greedy single swaps")
+    iterations: int | None = None
+    evaluations: int | None = Field(None, description="cases integrated by the search")
+    batches: int | None = Field(None, description="batched engine calls")
+    converged: bool | None = None
+    message: str | None = None
+    history: list[Num] | None = Field(None, description="the score (objective squared for sense zero) per iteration")
+    start: str | None = None
+    counts_tried: list[int] | None = None
+
+
+class DesignReport(_ReportBase):
+    """A spring-arrangement design (``analysis.method = "design"``, ``sepengine.design``):
+    ``metrics``/``final_state`` are the designed case's nominal run, ``requirements`` the
+    verdicts of its verification; ``designed_case`` is the new case version, whose stored id the
+    service adds as ``designed_case_id``."""
+
+    method: Literal["design"]
+    met: bool | None = Field(None, description="every requirement met by the designed case's verification")
+    objective: DesignObjective | None = None
+    freedom: DesignFreedom | None = None
+    arrangement: DesignArrangement | None = None
+    nominal_before: dict[str, Num] | None = None
+    nominal_after: dict[str, Num] | None = None
+    verification: DesignVerificationReport | None = None
+    optimizer: DesignOptimizer | None = None
+    designed_case: dict[str, Any] | None = Field(None, description="the designed case (a SeparationCase)")
+    designed_case_id: str | None = Field(None, description="the stored case version (service; its parent_id is "
+                                         "the run's case)")
+
+
+Report = NominalReport | FosmReport | MonteCarloReport | DesignReport
+AnalysisReport = Annotated[Report, Field(discriminator="method")]
+_ADAPTER: TypeAdapter[Report] = TypeAdapter(AnalysisReport)
+
+
+def parse_report(data: dict[str, Any]) -> Report:
     """The typed report of a result document (``run_analysis``'s output or a stored result)."""
     return _ADAPTER.validate_python(data)
 
