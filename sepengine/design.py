@@ -304,8 +304,11 @@ def _continuous(fr: _Frame, d: DesignSpec, reqs: Sequence[Requirement], check: C
             cache[key] = (float(f[0]), df, g[0], dg)
         return cache[key]
 
-    f_start = evaluate(x0)[0]
-    scale[0] = max(abs(f_start), 1e-300) if d.sense == "zero" else max(abs(f_start), 1.0)
+    # the score is scaled by its value at the present arrangement (not at the start, which is
+    # nearly zero from the closed form of a pure offset, and would make the gradients huge)
+    x_now = np.concatenate([fr.k0[free] / kscale, np.zeros(m if free_az else 0)])
+    f_ref = max(abs(evaluate(x_now)[0]), abs(evaluate(x0)[0]))
+    scale[0] = max(f_ref, 1e-30) if d.sense == "zero" else max(f_ref, 1.0)
     cache.clear()
     rec = _Record("SLSQP")
     best = [x0.copy(), evaluate(x0)[0]]
