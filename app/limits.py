@@ -15,6 +15,7 @@ from sepengine import layout as L
 from sepengine.analysis import AnalysisSpec
 from sepengine.batch import pack
 from sepengine.case import SeparationCase
+from sepengine.design import check_design
 from sepengine.fosm import output_names
 from sepengine.requirements import check_outputs
 from sepengine.separation import history_capacity
@@ -49,7 +50,11 @@ def check_run(case: SeparationCase, spec: AnalysisSpec, settings: Settings, case
     request (``case`` inline, ``case_id`` for a stored one), so the error names what to change."""
     for i, reason in check_outputs(output_names(case), spec.requirements):
         raise _refuse(f"analysis.requirements.{i}.output", reason)
-    if spec.method == "montecarlo" and spec.samples > settings.max_samples:
+    for field, reason in check_design(case, spec):
+        raise _refuse(f"analysis.design.{field}", reason)
+    mc = spec.method == "montecarlo" or (spec.method == "design" and spec.design is not None
+                                         and spec.design.verify.method == "montecarlo")
+    if mc and spec.samples > settings.max_samples:
         raise _refuse("analysis.samples", f"at most {settings.max_samples} samples per run")
     where = "case." if case_field == "case" else "the stored case's "
     steps = integration_steps(case)

@@ -18,7 +18,7 @@ from .db import Database
 from .dependencies import Services
 from .health_service import HealthService
 from .middleware import BodySizeLimit, SecurityHeaders
-from .routers import cases, health, plots, reports, runs
+from .routers import cases, designs, health, plots, reports, runs
 from .services import CaseService, RunService
 from .settings import Settings
 from .ui_service import ui_service
@@ -58,7 +58,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     problems.install(app)
     app.include_router(health.router)  # probes stay open: orchestrators call them without a key
     # Every other router authenticates even where a route forgets to ask for the caller.
-    authenticated = (cases.router, runs.router, plots.router, reports.router, ui.router)
+    authenticated = (cases.router, runs.router, designs.router, plots.router, reports.router, ui.router)
     _refuse_unscoped(authenticated)
     for router in authenticated:
         # Each of their operations reads the database (authentication does), so each may answer 503.

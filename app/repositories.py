@@ -292,6 +292,20 @@ class RunRepository:
         enqueue_callback(self.s, run_id, now)  # the webhook's intent, in the transaction that ends the run
         return True
 
+    def add_designed_case(self, run_id: str, values: dict[str, Any]) -> None:
+        """Store a design run's designed case as a new version of the run's case (``parent_id``),
+        owned by the run's owner and labelled like its parent; in the transaction that records the
+        run's success (``RunQueue.succeed``), so the run and its case version exist together."""
+        runs, cases = _RUNS.c, _CASES.c
+        row = self.s.execute(
+            select(runs.case_id, runs.owner_id, cases.labels).join(_CASES, cases.id == runs.case_id)
+            .where(runs.id == run_id)
+        ).one()
+        labels = dict(row.labels or {})
+        self.s.execute(insert(_CASES).values(**values, parent_id=row.case_id, owner_id=row.owner_id,
+                                             idempotency_scope=row.owner_id or "", labels=labels or None))
+        add_labels(self.s, "case", str(values["id"]), labels)
+
     def release(self, run_id: str, token: str) -> bool:
         """Give a claimed run back to the queue (worker shutting down); the claim does not count."""
         runs = _RUNS.c

@@ -22,7 +22,7 @@ from .ids import utcnow
 from .queue import rules
 from .queue.port import Cancel, Checkpoint, JobKind, LeaseLost, Outcome, ReapReport
 from .repositories import Claim, RunRepository, any_queued_run, run_lease_state
-from .run_results import finished_run
+from .run_results import designed_case, finished_run
 from .settings import Settings
 from .shard_service import ShardQueue, is_sharded
 
@@ -87,13 +87,17 @@ class RunQueue:
         numerical failure fails the run and keeps the result (``run_results.finished_run``); the
         time history is served only for succeeded runs, so only theirs is stored."""
         timeseries = result.get("timeseries")
-        status, values = finished_run({k: v for k, v in result.items() if k != "timeseries"})
+        stored = {k: v for k, v in result.items() if k != "timeseries"}
+        design = designed_case(stored)  # a design's case version: its id goes into the result
+        status, values = finished_run(stored)
         now = utcnow()
         with self.db.write() as s:
             repo = RunRepository(s)
             ok = repo.finish(claim.run_id, claim.token, now, status=status, values=values)
             if ok and status == "succeeded" and timeseries is not None:
                 repo.add_timeseries(claim.run_id, timeseries)
+            if ok and status == "succeeded" and design is not None:
+                repo.add_designed_case(claim.run_id, design)
             repo.close_execution(claim.token, now, status if ok else "stale",
                                  None if ok else "the lease had been lost; the result was discarded")
         return ok

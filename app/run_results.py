@@ -8,6 +8,7 @@ from __future__ import annotations
 from typing import Any
 
 from .compare import finite_number
+from .ids import canonical_json, new_id, sha256, utcnow
 from .queue.rules import result_outcome
 
 
@@ -42,3 +43,17 @@ def finished_run(result: dict[str, Any]) -> tuple[str, dict[str, Any]]:
     if outcome.error is not None:
         values["error"] = outcome.error
     return outcome.status, values
+
+
+def designed_case(result: dict[str, Any]) -> dict[str, Any] | None:
+    """The case row (without parent, owner and labels, which ``RunRepository.add_designed_case``
+    takes from the run) of a succeeded design run's designed case, None for any other result.
+    Its id is written into the result as ``designed_case_id`` (the run's answer names the new
+    version), so call this before the result is stored."""
+    body = result.get("designed_case")
+    if result.get("method") != "design" or result.get("status") != "ok" or not isinstance(body, dict):
+        return None
+    case_id = new_id()
+    result["designed_case_id"] = case_id
+    return {"id": case_id, "name": str(body.get("name") or "design")[:200], "body": body,
+            "content_hash": sha256(canonical_json(body)), "created_at": utcnow()}

@@ -6,10 +6,10 @@ from __future__ import annotations
 import datetime as dt
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints, computed_field, model_validator
 
 from sepengine.analysis import MAX_SAMPLES, AnalysisSpec
-from sepengine.case import SeparationCase
+from sepengine.case import DesignSpec, Requirement, SeparationCase
 from sepengine.report import ReportDocument
 
 from .settings import Settings
@@ -68,7 +68,7 @@ class CaseCreate(SeparationCase):
 
 
 RunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
-Method = Literal["nominal", "fosm", "montecarlo"]
+Method = Literal["nominal", "fosm", "montecarlo", "design"]
 
 
 class _Out(BaseModel):
@@ -117,6 +117,33 @@ class RunCreate(BaseModel):
         return self
 
 
+class DesignCreate(BaseModel):
+    """``POST /v1/designs``: the same run as ``POST /v1/runs`` with ``analysis.method = "design"``
+    (the analysis's fields at the top level)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    case_id: str | None = Field(None, description="id of a stored case")
+    case: SeparationCase | None = Field(None, description="an inline case (stored, then designed)")
+    design: DesignSpec = Field(default_factory=DesignSpec, description="the design freedom, objective and verification")
+    requirements: list[Requirement] = Field(default_factory=list, description="as analysis.requirements: the "
+                                            "optimizer's constraints (nominal) and the verification's verdicts")
+    samples: int = Field(10_000, ge=2, le=MAX_SAMPLES, json_schema_extra={"maximum": SERVICE_MAX_SAMPLES},
+                         description="Monte Carlo samples of the verification")
+    seed: int | None = Field(None, ge=0, le=2**63 - 1, description="Monte Carlo seed of the verification; chosen "
+                             "and stored when omitted")
+    sampling: Literal["random", "lhs"] = "random"
+    labels: Labels = Field(default_factory=dict)
+    callback_url: str | None = Field(None, max_length=2000, description="as for POST /v1/runs")
+
+    def run_request(self) -> RunCreate:
+        analysis = {"method": "design", "design": self.design.model_dump(mode="json"), "samples": self.samples,
+                    "seed": self.seed, "sampling": self.sampling, "history": False,
+                    "requirements": [r.model_dump(mode="json") for r in self.requirements]}
+        return RunCreate.model_validate({"case_id": self.case_id, "case": self.case, "analysis": analysis,
+                                         "labels": self.labels, "callback_url": self.callback_url})
+
+
 class RunError(BaseModel):
     code: str = Field(description="stable error code, e.g. engine_error, numerical_failure (the result says "
                       "how far it got), time_limit, invalid_case, method_unavailable, lease_expired")
@@ -150,6 +177,15 @@ class RunOut(RunSummary):
         description="the engine's result (``sepengine.report``; by ``method``: metrics, final_state, release_state, "
         "statistics with their bands and flags, sensitivity, rejected samples, engine) without the time history, "
         "which is at /v1/runs/{id}/timeseries; units are in the key names")
+
+    @computed_field(description="a succeeded design run: the id of the case version it stored (GET /v1/cases/{id}; its "
+                    "parent_id is this run's case_id); null otherwise")  # type: ignore[prop-decorator]
+    @property
+    def designed_case_id(self) -> str | None:
+        r = self.result
+        if isinstance(r, dict) and r.get("method") == "design" and isinstance(r.get("designed_case_id"), str):
+            return r["designed_case_id"]
+        return None
 
 
 class WebhookAttempt(_Out):

@@ -201,7 +201,8 @@ class RunService:
     def _new_run(self, req: RunCreate, case_id: str, key: str | None, request_hash: str) -> dict[str, Any]:
         """The column values of a new queued run."""
         spec = req.analysis
-        if spec.method == "montecarlo" and spec.seed is None:
+        verify_mc = spec.method == "design" and spec.design is not None and spec.design.verify.method == "montecarlo"
+        if (spec.method == "montecarlo" or verify_mc) and spec.seed is None:
             # Chosen here and stored, so the run can be repeated exactly.
             spec = spec.model_copy(update={"seed": secrets.randbelow(2**63)})
         return dict(id=new_id(), case_id=case_id, method=spec.method, analysis=spec.model_dump(mode="json"),

@@ -162,6 +162,7 @@ class RunView:
     parameters: list[dict[str, Any]] = field(default_factory=list)
     rejected: dict[str, Any] | None = None  # Monte Carlo: the draws rejected (``UiService.rejected``)
     requirements: list[dict[str, Any]] = field(default_factory=list)  # ``UiService.requirement_rows``
+    design: dict[str, Any] | None = None  # a design run: ``UiService.design_view``
 
     @property
     def title(self) -> str:
@@ -330,9 +331,10 @@ class UiService:
         view = RunView(run=run, case=case, plots=self.plot_names(run))
         res = run.result or {}
         view.requirements = self.requirement_rows(res)
-        if run.method == "nominal":
-            view.metrics = metric_groups(res)
+        if run.method in ("nominal", "design"):
+            view.metrics = metric_groups(res)  # a design's: the designed case's nominal run
             view.parameters = case_parameters(case.case, dispersed_only=True)
+            view.design = self.design_view(res)
         else:
             # by group (separation, ongoing body, ...); sorted() is stable, so the main outputs
             # stay first within their group
@@ -375,6 +377,33 @@ class UiService:
                       else f">= {lo:g}" if lo is not None else f"<= {hi:g}" if hi is not None else "-")
             rows.append({**v, "bounds": bounds, "css": str(v.get("verdict", "undecided")).replace(" ", "-")})
         return rows
+
+    @staticmethod
+    def design_view(res: dict[str, Any]) -> dict[str, Any] | None:
+        """A design result (``sepengine.design``) for the page: the before/after rows (objective,
+        nominal outputs, the verification's 99.865 % points), the arrangement, the optimizer, the
+        original's verdicts beside the design's; None for any other result."""
+        if res.get("method") != "design":
+            return None
+        obj = res.get("objective") or {}
+        ver = res.get("verification") or {}
+        before, after = ver.get("before") or {}, ver.get("after") or {}
+        rows = [{"what": f"objective ({obj.get('sense', 'zero')})", "key": obj.get("output"), "before": obj.get("before"),
+                 "closed_form": obj.get("closed_form"), "after": obj.get("after")}]
+        nb, na = res.get("nominal_before") or {}, res.get("nominal_after") or {}
+        rows += [{"what": "nominal", "key": k, "before": nb.get(k), "closed_form": None, "after": na.get(k)} for k in na]
+        sb, sa = before.get("statistics") or {}, after.get("statistics") or {}
+        rows += [{"what": f"{ver.get('method')} upper (99.865 %)", "key": k, "before": (sb.get(k) or {}).get("upper"),
+                  "closed_form": None, "after": (sa.get(k) or {}).get("upper")} for k in sa]
+        old = {v.get("name"): v.get("verdict") for v in before.get("requirements") or []}
+        verdicts = [{"name": v.get("name"), "before": old.get(v.get("name"), "-"), "after": v.get("verdict")}
+                    for v in after.get("requirements") or []]
+        method = ver.get("method")
+        return {"rows": rows, "springs": (res.get("arrangement") or {}).get("springs") or [],
+                "arrangement": res.get("arrangement") or {}, "optimizer": res.get("optimizer") or {},
+                "designed_case_id": res.get("designed_case_id"), "met": res.get("met"), "verdicts": verdicts,
+                "verify_method": method, "requirements_method": "nominal" if method == "none" else method,
+                "freedom": res.get("freedom") or {}}
 
     @staticmethod
     def rejected(res: dict[str, Any]) -> dict[str, Any] | None:
