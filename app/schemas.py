@@ -178,8 +178,9 @@ class RunOut(RunSummary):
         "statistics with their bands and flags, sensitivity, rejected samples, engine) without the time history, "
         "which is at /v1/runs/{id}/timeseries; units are in the key names")
 
-    @computed_field(description="a succeeded design run: the id of the case version it stored (GET /v1/cases/{id}; its "
-                    "parent_id is this run's case_id); null otherwise")  # type: ignore[prop-decorator]
+    @computed_field(  # type: ignore[prop-decorator]
+        description="a succeeded design run: the id of the case version it stored (GET /v1/cases/{id}; its "
+        "parent_id is this run's case_id); null otherwise")
     @property
     def designed_case_id(self) -> str | None:
         r = self.result

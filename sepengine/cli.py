@@ -1,7 +1,9 @@
 """The ``sepengine`` command line: the package's edge (files, terminal, exit codes).
 
 Exit codes a pipeline can act on: 0 success, 2 bad input (or a request the server refused),
-3 the run failed (numerically, or it was cancelled), 4 the server is unreachable.
+3 the run failed (numerically, or it was cancelled), 4 the server is unreachable, 5 a design
+(``sepengine design``) whose verification does not meet every requirement (the new case is still
+written).
 """
 
 from __future__ import annotations
@@ -16,9 +18,11 @@ import yaml
 from pydantic import ValidationError
 
 from . import __version__
-from .summary import _fmt, requirement_lines, result_summary, run_summary  # noqa: F401 - re-exported
+from .summary import _fmt, requirement_lines, result_summary, run_summary  # also re-exported
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_RUN_FAILED, EXIT_UNREACHABLE = 0, 2, 3, 4
+#: ``sepengine design``: the designed case's verification does not meet every requirement.
+EXIT_NOT_MET = 5
 
 
 class BadInput(Exception):
@@ -376,6 +380,140 @@ def _write_samples(path: str, case: Any, result: dict[str, Any]) -> None:
             w.writerows(zip(*cols.values()))
 
 
+# ----------------------------------------------------------------------------- design
+
+#: Keys of a DESIGN.yaml that belong to the analysis (the rest is the ``analysis.design`` object).
+_DESIGN_ANALYSIS_KEYS = ("requirements", "samples", "seed", "sampling", "invalid_samples")
+
+
+def load_design(source: str) -> dict[str, Any]:
+    """A DESIGN.yaml: the ``DesignSpec`` fields (objective, stiffness, azimuths, counts,
+    free_springs, start, max_iterations, verify) and the analysis's requirements, samples, seed,
+    sampling, invalid_samples at the top level (or the design under ``design``); returns the
+    ``analysis`` object of a design run."""
+    doc = load_document(source)
+    if doc is None:
+        doc = {}
+    if not isinstance(doc, dict):
+        raise BadInput(f"{source}: a design must be a JSON/YAML object")
+    analysis: dict[str, Any] = {"method": "design", "history": False}
+    analysis.update({k: doc[k] for k in _DESIGN_ANALYSIS_KEYS if k in doc})
+    rest = {k: v for k, v in doc.items() if k not in _DESIGN_ANALYSIS_KEYS}
+    analysis["design"] = rest.pop("design") if "design" in rest and len(rest) == 1 else rest
+    from .analysis import AnalysisSpec
+
+    try:
+        AnalysisSpec.model_validate(analysis)
+    except ValidationError as exc:
+        raise BadInput(format_validation_error(exc)) from exc
+    return analysis
+
+
+def design_lines(result: dict[str, Any]) -> list[str]:
+    """The before/after table of a design result (``report.DesignReport``)."""
+    obj = result.get("objective") or {}
+    opt = result.get("optimizer") or {}
+    lines = [f"design of case {result.get('case')}   status {result.get('status')}"
+             + (f" ({result['reason']})" if result.get("reason") else ""),
+             f"optimizer {opt.get('method')}: {opt.get('iterations')} iterations, {opt.get('evaluations')} cases, "
+             f"{'converged' if opt.get('converged') else 'not converged'} ({opt.get('message')})",
+             f"\n  {'':40s} {'before':>14s} {'closed form':>14s} {'after':>14s}",
+             f"  {'objective ' + str(obj.get('output')):40s} {_fmt(obj.get('before')):>14s} "
+             f"{_fmt(obj.get('closed_form')):>14s} {_fmt(obj.get('after')):>14s}"]
+    nb, na = result.get("nominal_before") or {}, result.get("nominal_after") or {}
+    for k in na:
+        lines.append(f"  {'nominal ' + k:40s} {_fmt(nb.get(k)):>14s} {'':>14s} {_fmt(na.get(k)):>14s}")
+    ver = result.get("verification") or {}
+    before, after = ver.get("before") or {}, ver.get("after") or {}
+    for k, row in (after.get("statistics") or {}).items():
+        b = ((before.get("statistics") or {}).get(k) or {}).get("upper")
+        lines.append(f"  {str(ver.get('method')) + ' upper ' + k:40s} {_fmt(b):>14s} {'':>14s} {_fmt(row.get('upper')):>14s}")
+    old = {v.get("name"): v.get("verdict") for v in before.get("requirements") or []}
+    for v in after.get("requirements") or []:
+        lines.append(f"  {'requirement ' + str(v.get('name')):40s} {str(old.get(v.get('name'), '-')):>14s} {'':>14s} "
+                     f"{str(v.get('verdict')):>14s}")
+    arr = result.get("arrangement") or {}
+    lines.append(f"\n  arrangement: {arr.get('count_before')} springs before, {arr.get('count')} after")
+    lines.append(f"  {'spring':>6s} {'free':>5s} {'az before':>10s} {'az':>10s} {'k before':>12s} {'closed form':>12s} "
+                 f"{'k':>12s}  catalogue")
+    for sp in arr.get("springs") or []:
+        lines.append(f"  {sp.get('index'):6d} {'yes' if sp.get('free') else 'no':>5s} {_fmt(sp.get('azimuth_deg_before'), 5):>10s} "
+                     f"{_fmt(sp.get('azimuth_deg'), 5):>10s} {_fmt(sp.get('stiffness_n_per_m_before'), 6):>12s} "
+                     f"{_fmt(sp.get('closed_form_n_per_m'), 6):>12s} {_fmt(sp.get('stiffness_n_per_m'), 6):>12s}  "
+                     f"{sp.get('catalogue') or '-'}")
+    lines += [""] + requirement_lines(result)
+    if result.get("designed_case_id"):
+        lines.append(f"designed case stored as {result['designed_case_id']}")
+    return lines
+
+
+def _write_case(path: str, case: dict[str, Any]) -> None:
+    text = _json(case) + "\n" if path.endswith(".json") else yaml.safe_dump(case, sort_keys=False)
+    Path(path).write_text(text, encoding="utf-8")
+
+
+def _design_exit(result: dict[str, Any]) -> int:
+    if result.get("status") != "ok":
+        return EXIT_RUN_FAILED
+    return EXIT_NOT_MET if result.get("met") is False else EXIT_OK
+
+
+def _cmd_design(args: argparse.Namespace) -> int:
+    import os
+
+    args.api_key = args.api_key or os.environ.get("SEP_API_KEY")
+    case = load_case(args.case)
+    analysis = load_design(args.design)
+    if args.server:
+        args.design_case, args.design_analysis = case, analysis
+        return int(_design_remote(args))
+    from .analysis import AnalysisSpec, run_analysis
+    from .design import check_design
+
+    spec = AnalysisSpec.model_validate(analysis)
+    for field, reason in check_design(case, spec):
+        raise BadInput(f"{args.design}: design.{field}: {reason}")
+    from .fosm import output_names
+    from .requirements import check_outputs
+
+    for i, reason in check_outputs(output_names(case), spec.requirements):
+        raise BadInput(f"{args.design}: requirements.{i}.output: {reason}")
+    bar = _Progress()
+    try:
+        result = run_analysis(case, spec, progress=bar)
+    finally:
+        bar.close()
+    return _design_done(args, result, result.get("designed_case"))
+
+
+@_remote
+def _design_remote(args: argparse.Namespace) -> int:
+    case, analysis = args.design_case, args.design_analysis
+    with _client(args) as c:
+        run = c.submit(case=case, analysis=analysis, wait=True, progress=not args.json)
+        if run["status"] != "succeeded":
+            if args.json:
+                print(_json(run))
+            else:
+                print("\n".join(run_summary(run, args.server)))
+            return EXIT_RUN_FAILED
+        child = c.get_case(run["designed_case_id"])["case"] if run.get("designed_case_id") else None
+    return _design_done(args, run["result"] or {}, child, run)
+
+
+def _design_done(args: argparse.Namespace, result: dict[str, Any], designed: dict[str, Any] | None,
+                 run: dict[str, Any] | None = None) -> int:
+    if args.out and designed is not None:
+        _write_case(args.out, designed)
+    if args.json:
+        print(_json(run if run is not None else result))
+    else:
+        print("\n".join(design_lines(result)))
+        if args.out and designed is not None:
+            print(f"designed case written to {args.out}")
+    return _design_exit(result)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message}\n")
@@ -428,6 +566,18 @@ def build_parser() -> argparse.ArgumentParser:
                    "probability, confidence, name} to judge (docs/statistics.md, Requirements)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_analyze)
+
+    s = sub.add_parser("design", help="design the spring arrangement (stiffness, azimuths, count) against the "
+                       "tip-off and the requirements, verified by Monte Carlo or FOSM")
+    s.add_argument("case", help="case file (JSON or YAML)")
+    s.add_argument("design", help="design file (JSON or YAML): objective, stiffness, azimuths, counts, free_springs, "
+                   "verify, and the requirements, samples, seed (docs/statistics.md, Design)")
+    s.add_argument("--out", metavar="NEW_CASE", help="write the designed case here (YAML, or JSON for .json)")
+    s.add_argument("--json", action="store_true", help="print the result (with --server: the run) as JSON")
+    s.add_argument("--server", default=None, help="run the design on this server (a design run; the new case "
+                   "version is stored there) instead of here")
+    s.add_argument("--api-key", default=None, help="API key (default $SEP_API_KEY)")
+    s.set_defaults(func=_cmd_design)
 
     s = sub.add_parser("submit", help="submit a run to a server")
     s.add_argument("case")

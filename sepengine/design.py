@@ -311,16 +311,16 @@ def _continuous(fr: _Frame, d: DesignSpec, reqs: Sequence[Requirement], check: C
     scale[0] = max(f_ref, 1e-30) if d.sense == "zero" else max(f_ref, 1.0)
     cache.clear()
     rec = _Record("SLSQP")
-    best = [x0.copy(), evaluate(x0)[0]]
-    rec.history.append(best[1] * scale[0])
+    best_x, best_f = [x0.copy()], [evaluate(x0)[0]]
+    rec.history.append(best_f[0] * scale[0])
 
     def callback(xk: np.ndarray) -> None:
         rec.iterations += 1
         fv, _, gv, _ = evaluate(xk)
         rec.history.append(fv * scale[0])
-        if fv < best[1] and (gv.size == 0 or np.min(gv) >= -1e-9) and \
+        if fv < best_f[0] and (gv.size == 0 or np.min(gv) >= -1e-9) and \
                 (not st.keep_total or abs(np.sum(xk[:m]) - total) <= 1e-9 * total):
-            best[0], best[1] = xk.copy(), fv
+            best_x[0], best_f[0] = xk.copy(), fv
         check(min(rec.iterations / d.max_iterations, 1.0))
 
     cons: list[dict[str, Any]] = []
@@ -339,8 +339,8 @@ def _continuous(fr: _Frame, d: DesignSpec, reqs: Sequence[Requirement], check: C
     fv, _, gv, _ = evaluate(x)
     feasible = (gv.size == 0 or np.min(gv) >= -1e-9) and \
         (not st.keep_total or abs(np.sum(x[:m]) - total) <= 1e-9 * total)
-    if not feasible or fv > best[1]:
-        x = best[0]
+    if not feasible or fv > best_f[0]:
+        x = best_x[0]
     k, az = unpack(x[None, :])
     return k[0], (az[0] if az is not None else fr.az0.copy()), rec, k_start
 
@@ -571,7 +571,10 @@ def run_design(case: SeparationCase, spec: AnalysisSpec, *, progress: Progress |
         base = _for_count(case, count) if d.counts is not None else case
         fr = _frame(base, _free(base, d))
         span = (0.6 * ci / len(counts), 0.6 * (ci + 1) / len(counts))
-        step_check = (lambda f, s=span: check(f, *s))  # type: ignore[misc]
+
+        def step_check(f: float, s: tuple[float, float] = span) -> None:
+            check(f, *s)
+
         if isinstance(d.stiffness, ContinuousStiffness):
             k, az, rec, start = _continuous(fr, d, spec.requirements, step_check)
             designed = _designed_case(base, k, az if d.azimuths.mode == "free" else None, None, None,

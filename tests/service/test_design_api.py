@@ -6,6 +6,7 @@ of the run's success, names it in ``designed_case_id``, shows it on the run page
 from __future__ import annotations
 
 import copy
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,7 @@ from app.repositories import Claim
 from app.run_queue import RunQueue
 from app.settings import Settings
 from sepengine.case import SeparationCase
+from sepengine.cli import main
 
 from .helpers import work_all
 from .procs import running_server, wait_until
@@ -128,7 +130,8 @@ def test_bad_designs_are_422_naming_the_field(client: TestClient, cheap_case: di
 
 
 @pytest.mark.slow
-def test_design_over_http_with_real_workers(tmp_path: Path, paper_case: dict) -> None:
+def test_design_over_http_with_real_workers(tmp_path: Path, paper_case: dict,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
     """``python -m app.serve`` with a worker process: submit, wait, read the child case."""
     with running_server(f"sqlite:///{tmp_path / 'design.db'}", tmp_path, workers=1) as server, \
             server.client() as c:
@@ -153,3 +156,12 @@ def test_design_over_http_with_real_workers(tmp_path: Path, paper_case: dict) ->
         child = c.get(f"/v1/cases/{run['designed_case_id']}").json()
         assert child["parent_id"] == run["case_id"]
         assert c.get(f"/ui/runs/{run_id}").status_code == 200
+        # the CLI against the same server: a design run there, the new version written here
+        case_file, design_file, out = tmp_path / "case.json", tmp_path / "design.yaml", tmp_path / "new.json"
+        case_file.write_text(json.dumps(case))
+        design_file.write_text(json.dumps({"verify": {"method": "fosm"}, "requirements": REQS}))
+        assert main(["design", str(case_file), str(design_file), "--server", server.base_url, "--out", str(out),
+                     "--json"]) == 0
+        remote = json.loads(capsys.readouterr().out)
+        assert remote["method"] == "design" and remote["designed_case_id"]
+        assert json.loads(out.read_text()) == c.get(f"/v1/cases/{remote['designed_case_id']}").json()["case"]

@@ -20,7 +20,7 @@ def test_openapi_describes_the_result_and_the_servers_sample_limit() -> None:
     schemas = doc["components"]["schemas"]
     result = schemas["RunOut"]["properties"]["result"]["anyOf"][0]
     assert result["discriminator"]["propertyName"] == "method"
-    assert set(result["discriminator"]["mapping"]) == {"nominal", "fosm", "montecarlo"}
+    assert set(result["discriminator"]["mapping"]) == {"nominal", "fosm", "montecarlo", "design"}
     fosm_row = schemas["FosmStatistics"]["properties"]
     assert {"band_method", "fosm_reliable", "fosm_caveat", "direct"} <= set(fosm_row)
     assert {"count", "fraction", "reasons", "policy"} <= set(schemas["RejectedSamples"]["properties"])
