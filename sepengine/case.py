@@ -656,6 +656,10 @@ class DesignSpec(_DesignModel):
     start: Literal["closed_form", "current"] = Field(
         "closed_form", description="continuous start: the differential stiffness that zeroes the CG-offset moment "
         "(docs/validation.md), or the present stiffnesses")
+    constraints: Literal["nominal", "fosm"] = Field(
+        "nominal", description="how the requirements constrain the search: their nominal values, or by FOSM under the "
+        "case's tolerances (each bound held at the requirement's probability: mean -+ Phi^-1(P) std, a norm's "
+        "P-quantile of its band's draws; 2p+1 more cases per candidate)")
     max_iterations: int = Field(60, ge=1, le=500, description="optimizer iterations (or discrete-search passes)")
     verify: DesignVerification = Field(default_factory=DesignVerification)
 

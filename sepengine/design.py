@@ -41,10 +41,11 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
+from scipy.special import ndtri
 
-from . import __version__, statistics
+from . import __version__, dispersion, statistics
 from . import layout as L
-from .batch import CaseArrays, pack, tile
+from .batch import CaseArrays, Parameter, pack, set_parameter, tile
 from .case import (
     AnalysisSpec,
     CatalogueStiffness,
@@ -53,7 +54,7 @@ from .case import (
     Requirement,
     SeparationCase,
 )
-from .fosm import output_names
+from .fosm import NORM_OUTPUTS, component_gaussian, fosm_design, fosm_from_evaluations, norm_draws, output_names
 from .montecarlo import Cancelled, Progress, ShouldCancel
 from .nominal import run_nominal
 from .requirements import check_outputs, verdicts
@@ -71,6 +72,12 @@ BATCH = 4096
 #: Central-difference step of the finite-difference gradient, in scaled variables (stiffness /
 #: mean stiffness; azimuth shift / max shift): truncation O(h^2) ~ 1e-10, round-off ~ 1e-16 / h.
 FD_STEP = 1e-5
+#: FOSM constraints hold each bound with violation probability FOSM_SAFETY * (1 - probability),
+#: so that the optimizer's constraint tolerance does not leave the verification, which judges the
+#: same FOSM, exactly on its boundary (beta 3.03 instead of 3 for the default probability).
+FOSM_SAFETY = 0.9
+#: A point is feasible when every scaled constraint is above -FEASIBLE_TOL (SLSQP's own accuracy).
+FEASIBLE_TOL = 1e-7
 _DEG = 180.0 / math.pi
 
 
@@ -187,6 +194,7 @@ class _Frame:
     step: float
     k0: np.ndarray  # (n,) present stiffness (linear systems)
     az0: np.ndarray  # (n,) present azimuths, rad
+    params: list[Parameter] = field(default_factory=list)  # the dispersed parameters (FOSM constraints)
     cases: int = 0
     batches: int = 0
 
@@ -211,7 +219,8 @@ def _frame(case: SeparationCase, free: list[int]) -> _Frame:
     base = pack(case)
     assert case.integration.step is not None  # SeparationCase fills the model's default step
     return _Frame(case, base, free, output_names(case), [p.name for p in case.critical_pairs],
-                  case.integration.step, base.springs[0, :, L.S_K].copy(), base.springs[0, :, L.S_AZ].copy())
+                  case.integration.step, base.springs[0, :, L.S_K].copy(), base.springs[0, :, L.S_AZ].copy(),
+                  dispersion.table(case))
 
 
 def objective_values(out: dict[str, np.ndarray], objective: str) -> np.ndarray:
@@ -237,6 +246,70 @@ def _margins(out: dict[str, np.ndarray], reqs: Sequence[Requirement]) -> np.ndar
             cols.append((v - r.min) / (1.0 + abs(r.min)))
     b = next(iter(out.values())).shape[0]
     return np.stack(cols, axis=1) if cols else np.zeros((b, 0))
+
+
+def _fosm_margins(fr: _Frame, cand: CaseArrays, reqs: Sequence[Requirement]) -> np.ndarray:
+    """Constraint values (B, c) >= 0 when every requirement holds at its probability under the
+    case's tolerances by FOSM (eqs 21-22 about each candidate, h_i = sigma_i): an ordinary output's
+    mean -+ Phi^-1(probability) std within the bounds, a norm's probability-quantile of the draws
+    of its components' Gaussian (``fosm.norm_draws``, the draws of its band and verdict) within
+    them; scaled as ``_margins``.  All 2p+1 points of all B candidates are one engine call."""
+    params = fr.params
+    p = len(params)
+    n_pts = 2 * p + 1
+    b = cand.size
+    big = CaseArrays(np.repeat(cand.params, n_pts, axis=0), np.repeat(cand.springs, n_pts, axis=0),
+                     np.repeat(cand.points, n_pts, axis=0))
+    x = np.empty((b, n_pts, p))
+    hs = np.empty((b, p))
+    for c in range(b):
+        x0 = np.array([q.nominal for q in params])
+        h = np.array([q.sigma for q in params])
+        for i, q in enumerate(params):
+            if q.path.startswith("springs.stiffness_n_per_m["):  # per spring: about the candidate's own value
+                j = int(q.path.split("[")[1].rstrip("]"))
+                ratio = cand.springs[c, j, L.S_K] / q.nominal
+                x0[i], h[i] = cand.springs[c, j, L.S_K], q.sigma * ratio
+        x[c] = fosm_design(x0, h)
+        hs[c] = h
+    flat = x.reshape(b * n_pts, p)
+    for i, q in enumerate(params):
+        set_parameter(big, q.path, flat[:, i], q.nominal)
+    out, _ = fr.run(big)
+    names = fr.names
+    idx = {n: k for k, n in enumerate(names)}
+    psi = np.stack([out[n] for n in names], axis=1).reshape(b, n_pts, len(names))
+    cols = np.zeros((b, sum((r.max is not None) + (r.min is not None) for r in reqs)))
+    for c in range(b):
+        f = fosm_from_evaluations(psi[c], hs[c] ** 2, hs[c])
+        draws: dict[str, np.ndarray] = {}
+        k = 0
+        for r in reqs:
+            comps = NORM_OUTPUTS.get(r.output)
+            prob = 1.0 - FOSM_SAFETY * (1.0 - r.probability)
+            if comps is not None:
+                if r.output not in draws:
+                    mu, cov, _ = component_gaussian(f, idx, comps, hs[c] ** 2)
+                    draws[r.output] = norm_draws(mu, cov)
+                hi_v, lo_v = np.quantile(draws[r.output], [prob, 1.0 - prob])
+            else:
+                beta = float(ndtri(prob))
+                m, sd = f.mean[idx[r.output]], f.std[idx[r.output]]
+                hi_v, lo_v = m + beta * sd, m - beta * sd
+            if r.max is not None:
+                cols[c, k] = (r.max - hi_v) / (1.0 + abs(r.max))
+                k += 1
+            if r.min is not None:
+                cols[c, k] = (lo_v - r.min) / (1.0 + abs(r.min))
+                k += 1
+    return cols
+
+
+def _constraints(fr: _Frame, d: DesignSpec, arrays: CaseArrays, out: dict[str, np.ndarray],
+                 reqs: Sequence[Requirement]) -> np.ndarray:
+    if d.constraints == "fosm" and reqs:
+        return _fosm_margins(fr, arrays, reqs)
+    return _margins(out, reqs)
 
 
 @dataclass
@@ -292,9 +365,10 @@ def _continuous(fr: _Frame, d: DesignSpec, reqs: Sequence[Requirement], check: C
             pts[1 + idx, idx] += FD_STEP
             pts[1 + nv + idx, idx] -= FD_STEP
             k, az = unpack(pts)
-            out, status = fr.run(fr.arrays(k, az))
+            arrays = fr.arrays(k, az)
+            out, status = fr.run(arrays)
             f = _score(objective_values(out, d.objective), d.sense) / scale[0]
-            g = _margins(out, reqs)
+            g = _constraints(fr, d, arrays, out, reqs)
             if not np.all(np.isfinite(f)) or not np.all(np.isfinite(g)):
                 bad = L.STATUS_NAMES[int(np.max(status))]
                 raise ValueError(f"analysis.design: a candidate arrangement could not be integrated ({bad})")
@@ -311,15 +385,20 @@ def _continuous(fr: _Frame, d: DesignSpec, reqs: Sequence[Requirement], check: C
     scale[0] = max(f_ref, 1e-30) if d.sense == "zero" else max(f_ref, 1.0)
     cache.clear()
     rec = _Record("SLSQP")
-    best_x, best_f = [x0.copy()], [evaluate(x0)[0]]
-    rec.history.append(best_f[0] * scale[0])
+    def feasible(xv: np.ndarray, gv: np.ndarray) -> bool:
+        return bool((gv.size == 0 or np.min(gv) >= -FEASIBLE_TOL) and
+                    (not st.keep_total or abs(np.sum(xv[:m]) - total) <= 1e-9 * total))
+
+    # the best feasible iterate, kept in case SLSQP's last point is worse or infeasible
+    f0, _, g0, _ = evaluate(x0)
+    best_x, best_f = [x0.copy()], [f0 if feasible(x0, g0) else math.inf]
+    rec.history.append(f0 * scale[0])
 
     def callback(xk: np.ndarray) -> None:
         rec.iterations += 1
         fv, _, gv, _ = evaluate(xk)
         rec.history.append(fv * scale[0])
-        if fv < best_f[0] and (gv.size == 0 or np.min(gv) >= -1e-9) and \
-                (not st.keep_total or abs(np.sum(xk[:m]) - total) <= 1e-9 * total):
+        if fv < best_f[0] and feasible(xk, gv):
             best_x[0], best_f[0] = xk.copy(), fv
         check(min(rec.iterations / d.max_iterations, 1.0))
 
@@ -337,9 +416,7 @@ def _continuous(fr: _Frame, d: DesignSpec, reqs: Sequence[Requirement], check: C
     rec.message = str(res.message)
     x = np.clip(res.x, [b[0] for b in bounds], [b[1] for b in bounds])
     fv, _, gv, _ = evaluate(x)
-    feasible = (gv.size == 0 or np.min(gv) >= -1e-9) and \
-        (not st.keep_total or abs(np.sum(x[:m]) - total) <= 1e-9 * total)
-    if not feasible or fv > best_f[0]:
+    if (not feasible(x, gv) or fv > best_f[0]) and math.isfinite(best_f[0]):
         x = best_x[0]
     k, az = unpack(x[None, :])
     return k[0], (az[0] if az is not None else fr.az0.copy()), rec, k_start
@@ -367,7 +444,7 @@ def _catalogue(fr: _Frame, d: DesignSpec, reqs: Sequence[Requirement], check: Ca
             arr = _assigned_arrays(fr, st, part, kc) if linear else _curve_arrays(fr, st, part)
             out, _ = fr.run(arr)
             f = _score(objective_values(out, d.objective), d.sense)
-            g = _margins(out, reqs)
+            g = _constraints(fr, d, arr, out, reqs)
             fs.append(np.where(np.isfinite(f), f, np.inf))
             ok.append(np.all(g >= 0.0, axis=1) & np.isfinite(f))
         return np.concatenate(fs), np.concatenate(ok)
@@ -658,7 +735,9 @@ def run_design(case: SeparationCase, spec: AnalysisSpec, *, progress: Progress |
             "azimuths": d.azimuths.model_dump(mode="json"),
             "counts": d.counts,
             "free_springs": _free(base, d),
-            "constraints": "the requirements' nominal values" if spec.requirements else "none",
+            "constraints": ("none" if not spec.requirements else
+                            "the requirements at their probability by FOSM" if d.constraints == "fosm"
+                            else "the requirements' nominal values"),
         },
         "arrangement": {"count_before": sp0.count, "count": sp1.count, "springs": springs},
         "nominal_before": {n: before.get(n) for n in keep},

@@ -224,3 +224,49 @@ def test_design_refusals_name_the_field() -> None:
 def test_cancel_stops_the_design() -> None:
     with pytest.raises(Cancelled):
         run_analysis(_offset_case(True), AnalysisSpec(method="design"), should_cancel=lambda: True)
+
+
+def test_fosm_margins_are_the_engines_fosm_band() -> None:
+    """The FOSM constraint of a candidate is the FOSM analysis of that candidate: at the default
+    probability (before the safety factor) a norm's quantile is its band's upper end and an
+    ordinary output's mean - 3 std its band's lower end."""
+    from sepengine import statistics as S
+
+    case = _offset_case(False)
+    reqs = [AnalysisSpec.model_validate({"requirements": [{"output": "body_rate_deg_s.ongoing", "max": 5.0},
+                                                          {"output": "gap_m", "min": 0.01}]}).requirements][0]
+    fr = D._frame(case, D._free(case, AnalysisSpec(method="design").design))  # type: ignore[arg-type]
+    old = D.FOSM_SAFETY
+    try:
+        D.FOSM_SAFETY = 1.0
+        g = D._fosm_margins(fr, fr.base, reqs)[0]
+    finally:
+        D.FOSM_SAFETY = old
+    stats = S.analyze(case, AnalysisSpec(method="fosm"))["statistics"]
+    assert 5.0 - 6.0 * g[0] == pytest.approx(stats["body_rate_deg_s.ongoing"]["upper"], rel=1e-9)
+    assert 0.01 + 1.01 * g[1] == pytest.approx(stats["gap_m"]["lower"], rel=1e-9)
+
+
+def test_fosm_constraints_hold_the_requirement_under_the_tolerances() -> None:
+    """A requirement that binds (the satellite's yaw rate r >= 0.05 deg/s, while the objective
+    wants every rate zero), without the 2 deg/s disturbance: held nominally the design sits on
+    the bound (FOSM: not met, half the cases below); held by FOSM it keeps 3 sigma of margin."""
+    d = _offset_case(False).model_dump(mode="json")
+    d["mission"]["disturbance_rate_deg_s"]["tolerance"] = 0.0
+    case = SeparationCase.model_validate(d)
+    req = [{"output": "ongoing.r_deg_s", "min": 0.05}]
+    runs = {}
+    for how in ("nominal", "fosm"):
+        runs[how] = run_analysis(case, AnalysisSpec.model_validate({
+            "method": "design", "requirements": req,
+            "design": {"constraints": how, "verify": {"method": "fosm", "original": False}}}))
+    nom, fos = runs["nominal"], runs["fosm"]
+    r_nom, r_fos = nom["final_state"]["ongoing"]["r_deg_s"], fos["final_state"]["ongoing"]["r_deg_s"]
+    assert r_nom == pytest.approx(0.05, abs=1e-5)
+    assert nom["requirements"][0]["verdict"] == "not met"
+    assert fos["requirements"][0]["verdict"] == "met"
+    f = fos["requirements"][0]["fosm"]
+    assert 3.0 <= f["beta"] < 3.2  # on the (safety-tightened) FOSM bound, not far beyond it
+    assert r_fos > r_nom + 2.5 * f["std"]
+    assert fos["objective"]["after"] > nom["objective"]["after"]
+    assert fos["freedom"]["constraints"] == "the requirements at their probability by FOSM"
