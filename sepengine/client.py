@@ -58,6 +58,7 @@ class RunResource(TypedDict, total=False):
     analysis: dict[str, Any]
     error: RunError | None
     result: dict[str, Any] | None
+    designed_case_id: str | None  # a succeeded design run's new case version
 
 
 Report = NominalReport | FosmReport | MonteCarloReport | DesignReport

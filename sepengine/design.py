@@ -674,7 +674,7 @@ def run_design(case: SeparationCase, spec: AnalysisSpec, *, progress: Progress |
     count, base, designed, rec, start, choice, after = min(trials, key=rank)
     closed = closed_form_stiffness(base, _free(base, d)) if base.springs.stiffness_n_per_m is not None else None
     closed_obj = None
-    if closed is not None and base.springs.model == "paper":
+    if closed is not None:  # exact for the paper model, a first-order start for the others
         cf = _designed_case(base, closed, None, None, None, rename=False)
         closed_obj = _objective_nominal(_nominal(cf, names), d.objective)
 
@@ -747,12 +747,20 @@ def run_design(case: SeparationCase, spec: AnalysisSpec, *, progress: Progress |
         "optimizer": {"method": rec.method, "iterations": rec.iterations, "evaluations": total_cases,
                       "batches": total_batches, "converged": rec.converged, "message": rec.message,
                       "history": [_f(h) for h in rec.history],
-                      "start": "closed_form" if isinstance(d.stiffness, ContinuousStiffness) and d.start == "closed_form"
-                      else ("closed form rounded to the catalogue" if choice is not None else d.start),
+                      "start": _start_label(d, rec),
                       "counts_tried": [t[0] for t in trials]},
         "designed_case": designed.model_dump(mode="json"),
     }
     return out
+
+
+def _start_label(d: DesignSpec, rec: _Record) -> str:
+    if isinstance(d.stiffness, ContinuousStiffness):
+        return d.start
+    if rec.method.startswith("enumerate"):
+        return "none (every assignment)"
+    linear = d.stiffness.catalogue[0].stiffness_n_per_m is not None
+    return "closed form rounded to the catalogue" if linear else "the first catalogue entry"
 
 
 def _note(case: SeparationCase, d: DesignSpec) -> str:

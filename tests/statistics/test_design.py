@@ -270,3 +270,28 @@ def test_fosm_constraints_hold_the_requirement_under_the_tolerances() -> None:
     assert r_fos > r_nom + 2.5 * f["std"]
     assert fos["objective"]["after"] > nom["objective"]["after"]
     assert fos["freedom"]["constraints"] == "the requirements at their probability by FOSM"
+
+
+def test_force_curve_catalogue_on_the_plunger_example() -> None:
+    """A catalogue of force curves (the plunger model of ``smallsat_ring``): each candidate packed
+    as a case; the enumeration's optimum equals an independent search over validated cases."""
+    from sepengine.examples import SMALLSAT_RING_CURVE, smallsat_ring
+
+    case = smallsat_ring()
+    scales = {"soft": 0.85, "std": 1.0, "hard": 1.15}
+    cat = {"mode": "catalogue", "catalogue": [{"name": n, "force_curve": [[x, f * s] for x, f in SMALLSAT_RING_CURVE]}
+                                              for n, s in scales.items()]}
+    free = [0, 2, 4]
+    r = _design(case, stiffness=cat, free_springs=free)
+    assert r["optimizer"]["evaluations"] == 27 and r["optimizer"]["start"] == "none (every assignment)"
+    best = math.inf
+    for combo in itertools.product(scales.values(), repeat=3):
+        d = case.model_dump(mode="json")
+        d["springs"]["overrides"] = [{"index": j, "force_curve": [[x, f * s] for x, f in SMALLSAT_RING_CURVE]}
+                                     for j, s in zip(free, combo)]
+        best = min(best, _tip_off(SeparationCase.model_validate(d)))
+    assert r["objective"]["after"] == pytest.approx(best, rel=1e-12)
+    assert r["objective"]["after"] < r["objective"]["before"]
+    chosen = [s["catalogue"] for s in r["arrangement"]["springs"]]
+    assert all(chosen[j] in scales for j in free) and all(chosen[j] is None for j in (1, 3, 5))
+    assert _tip_off(SeparationCase.model_validate(r["designed_case"])) == pytest.approx(best, rel=1e-12)
