@@ -18,7 +18,7 @@ import yaml
 from pydantic import ValidationError
 
 from . import __version__
-from .summary import _fmt, requirement_lines, result_summary, run_summary  # also re-exported
+from .summary import _fmt, design_lines, requirement_lines, result_summary, run_summary  # noqa: F401 - re-exported
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_RUN_FAILED, EXIT_UNREACHABLE = 0, 2, 3, 4
 #: ``sepengine design``: the designed case's verification does not meet every requirement.
@@ -407,44 +407,6 @@ def load_design(source: str) -> dict[str, Any]:
     except ValidationError as exc:
         raise BadInput(format_validation_error(exc)) from exc
     return analysis
-
-
-def design_lines(result: dict[str, Any]) -> list[str]:
-    """The before/after table of a design result (``report.DesignReport``)."""
-    obj = result.get("objective") or {}
-    opt = result.get("optimizer") or {}
-    lines = [f"design of case {result.get('case')}   status {result.get('status')}"
-             + (f" ({result['reason']})" if result.get("reason") else ""),
-             f"optimizer {opt.get('method')}: {opt.get('iterations')} iterations, {opt.get('evaluations')} cases, "
-             f"{'converged' if opt.get('converged') else 'not converged'} ({opt.get('message')})",
-             f"\n  {'':40s} {'before':>14s} {'closed form':>14s} {'after':>14s}",
-             f"  {'objective ' + str(obj.get('output')):40s} {_fmt(obj.get('before')):>14s} "
-             f"{_fmt(obj.get('closed_form')):>14s} {_fmt(obj.get('after')):>14s}"]
-    nb, na = result.get("nominal_before") or {}, result.get("nominal_after") or {}
-    for k in na:
-        lines.append(f"  {'nominal ' + k:40s} {_fmt(nb.get(k)):>14s} {'':>14s} {_fmt(na.get(k)):>14s}")
-    ver = result.get("verification") or {}
-    before, after = ver.get("before") or {}, ver.get("after") or {}
-    for k, row in (after.get("statistics") or {}).items():
-        b = ((before.get("statistics") or {}).get(k) or {}).get("upper")
-        lines.append(f"  {str(ver.get('method')) + ' upper ' + k:40s} {_fmt(b):>14s} {'':>14s} {_fmt(row.get('upper')):>14s}")
-    old = {v.get("name"): v.get("verdict") for v in before.get("requirements") or []}
-    for v in after.get("requirements") or []:
-        lines.append(f"  {'requirement ' + str(v.get('name')):40s} {str(old.get(v.get('name'), '-')):>14s} {'':>14s} "
-                     f"{str(v.get('verdict')):>14s}")
-    arr = result.get("arrangement") or {}
-    lines.append(f"\n  arrangement: {arr.get('count_before')} springs before, {arr.get('count')} after")
-    lines.append(f"  {'spring':>6s} {'free':>5s} {'az before':>10s} {'az':>10s} {'k before':>12s} {'closed form':>12s} "
-                 f"{'k':>12s}  catalogue")
-    for sp in arr.get("springs") or []:
-        lines.append(f"  {sp.get('index'):6d} {'yes' if sp.get('free') else 'no':>5s} {_fmt(sp.get('azimuth_deg_before'), 5):>10s} "
-                     f"{_fmt(sp.get('azimuth_deg'), 5):>10s} {_fmt(sp.get('stiffness_n_per_m_before'), 6):>12s} "
-                     f"{_fmt(sp.get('closed_form_n_per_m'), 6):>12s} {_fmt(sp.get('stiffness_n_per_m'), 6):>12s}  "
-                     f"{sp.get('catalogue') or '-'}")
-    lines += [""] + requirement_lines(result)
-    if result.get("designed_case_id"):
-        lines.append(f"designed case stored as {result['designed_case_id']}")
-    return lines
 
 
 def _write_case(path: str, case: dict[str, Any]) -> None:

@@ -41,6 +41,8 @@ def result_summary(result: dict[str, Any]) -> list[str]:
     lines = [f"case {result.get('case')}   method {result.get('method')}   status {result.get('status')}"
              + (f" ({result['reason']})" if result.get("reason") else "")]
     method = result.get("method")
+    if method == "design":
+        return design_lines(result)
     if method == "nominal":
         m = result.get("metrics") or {}
         rates = m.get("body_rate_deg_s") or {}
@@ -109,6 +111,44 @@ def requirement_lines(result: dict[str, Any]) -> list[str]:
         lines.append(f"  {str(v.get('verdict')).upper():9s} {v.get('name')}: {how}")
         if v.get("note"):
             lines.append(f"            {v['note']}")
+    return lines
+
+
+def design_lines(result: dict[str, Any]) -> list[str]:
+    """The before/after table of a design result (``report.DesignReport``)."""
+    obj = result.get("objective") or {}
+    opt = result.get("optimizer") or {}
+    lines = [f"design of case {result.get('case')}   status {result.get('status')}"
+             + (f" ({result['reason']})" if result.get("reason") else ""),
+             f"optimizer {opt.get('method')}: {opt.get('iterations')} iterations, {opt.get('evaluations')} cases, "
+             f"{'converged' if opt.get('converged') else 'not converged'} ({opt.get('message')})",
+             f"\n  {'':40s} {'before':>14s} {'closed form':>14s} {'after':>14s}",
+             f"  {'objective ' + str(obj.get('output')):40s} {_fmt(obj.get('before')):>14s} "
+             f"{_fmt(obj.get('closed_form')):>14s} {_fmt(obj.get('after')):>14s}"]
+    nb, na = result.get("nominal_before") or {}, result.get("nominal_after") or {}
+    for k in na:
+        lines.append(f"  {'nominal ' + k:40s} {_fmt(nb.get(k)):>14s} {'':>14s} {_fmt(na.get(k)):>14s}")
+    ver = result.get("verification") or {}
+    before, after = ver.get("before") or {}, ver.get("after") or {}
+    for k, row in (after.get("statistics") or {}).items():
+        b = ((before.get("statistics") or {}).get(k) or {}).get("upper")
+        lines.append(f"  {str(ver.get('method')) + ' upper ' + k:40s} {_fmt(b):>14s} {'':>14s} {_fmt(row.get('upper')):>14s}")
+    old = {v.get("name"): v.get("verdict") for v in before.get("requirements") or []}
+    for v in after.get("requirements") or []:
+        lines.append(f"  {'requirement ' + str(v.get('name')):40s} {str(old.get(v.get('name'), '-')):>14s} {'':>14s} "
+                     f"{str(v.get('verdict')):>14s}")
+    arr = result.get("arrangement") or {}
+    lines.append(f"\n  arrangement: {arr.get('count_before')} springs before, {arr.get('count')} after")
+    lines.append(f"  {'spring':>6s} {'free':>5s} {'az before':>10s} {'az':>10s} {'k before':>12s} {'closed form':>12s} "
+                 f"{'k':>12s}  catalogue")
+    for sp in arr.get("springs") or []:
+        lines.append(f"  {sp.get('index'):6d} {'yes' if sp.get('free') else 'no':>5s} {_fmt(sp.get('azimuth_deg_before'), 5):>10s} "
+                     f"{_fmt(sp.get('azimuth_deg'), 5):>10s} {_fmt(sp.get('stiffness_n_per_m_before'), 6):>12s} "
+                     f"{_fmt(sp.get('closed_form_n_per_m'), 6):>12s} {_fmt(sp.get('stiffness_n_per_m'), 6):>12s}  "
+                     f"{sp.get('catalogue') or '-'}")
+    lines += [""] + requirement_lines(result)
+    if result.get("designed_case_id"):
+        lines.append(f"designed case stored as {result['designed_case_id']}")
     return lines
 
 

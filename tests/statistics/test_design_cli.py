@@ -13,6 +13,7 @@ from sepengine.case import SeparationCase
 from sepengine.cli import EXIT_BAD_INPUT, EXIT_NOT_MET, EXIT_OK, main
 from sepengine.examples import jeyakumar2006
 from sepengine.nominal import run_nominal
+from sepengine.summary import result_summary
 
 
 @pytest.fixture
@@ -54,6 +55,8 @@ def test_unmet_requirements_exit_5_and_json(tmp_path: Path, offset_case: Path,
     res = json.loads(capsys.readouterr().out)
     assert res["method"] == "design" and res["met"] is False and res["requirements"][0]["verdict"] == "not met"
     assert json.loads(out.read_text()) == res["designed_case"]
+    # the summary `runs show` and `submit --wait` print for a design run is the same table
+    assert "arrangement: 12 springs before, 12 after" in "\n".join(result_summary(res))
 
 
 @pytest.mark.parametrize(("doc", "where"), [({"free_springs": [30]}, "design.free_springs.0"),
