@@ -110,6 +110,11 @@ def test_post_designs_is_the_same_run(client: TestClient, database: Database, se
     ra, rb = (client.get(f"/v1/runs/{x.json()['id']}").json() for x in (a, b))
     assert ra["status"] == rb["status"] == "succeeded"
     assert ra["designed_case_id"] != rb["designed_case_id"]  # each run its own version
+    # design runs are runs: listed by method, compared like any two runs
+    listed = client.get("/v1/runs", params={"method": "design"}).json()["items"]
+    assert {r["id"] for r in listed} == {ra["id"], rb["id"]}
+    cmp = client.get("/v1/compare", params=[("run_id", ra["id"]), ("run_id", rb["id"])])
+    assert cmp.status_code == 200 and any(m["path"] == "objective.after" for m in cmp.json()["metrics"])
     strip = ("designed_case_id",)
     assert {k: v for k, v in ra["result"].items() if k not in strip} == \
         {k: v for k, v in rb["result"].items() if k not in strip}
