@@ -21,11 +21,13 @@ The optimizer works on the engine directly: every objective and constraint evalu
 batched ``separation.simulate`` call holding the point and its central-difference neighbours
 (the finite-difference gradient is one batch of 2v+1 cases for v variables).  Continuous
 stiffness and azimuths: ``scipy.optimize.minimize(method="SLSQP")`` with the requirements'
-nominal values as inequality constraints and the total stiffness as an equality.  Catalogue
+nominal values (or their FOSM margins) as inequality constraints and the total stiffness as an
+equality.  Catalogue
 choices: exhaustive enumeration when the catalogue offers at most ``ENUMERATE_LIMIT``
 assignments (c^m for c entries and m free springs, in batches of ``BATCH``), otherwise a greedy
 best-single-swap descent from the closed form rounded to the catalogue, m (c - 1) cases per pass,
-at most ``max_iterations`` passes (a local optimum; documented in docs/statistics.md).
+at most ``max_iterations`` passes, trying the m (m - 1) / 2 (c - 1)^2 pair swaps when no single
+swap improves (a local optimum; documented in docs/statistics.md).
 
 Pure: no I/O; the result is the JSON-ready ``report.DesignReport``.  SI inside, degrees at the edges.
 """
@@ -466,7 +468,7 @@ def _catalogue(fr: _Frame, d: DesignSpec, reqs: Sequence[Requirement], check: Ca
         rec.history.append(float(f[i]))
         check(1.0)
     else:
-        rec = _Record(f"greedy single swaps ({m} springs x {c - 1} alternatives per pass)")
+        rec = _Record(f"greedy swaps ({m} springs x {c - 1} alternatives; pairs when no single swap improves)")
         if linear:
             best = np.array([int(np.argmin(np.abs(kc - closed[j]))) for j in fr.free])
         else:
@@ -474,27 +476,47 @@ def _catalogue(fr: _Frame, d: DesignSpec, reqs: Sequence[Requirement], check: Ca
         f0, ok0 = score(best[None, :])
         cur, cur_ok = float(f0[0]), bool(ok0[0])
         rec.history.append(cur)
-        for it in range(d.max_iterations):
-            swaps = []
+
+        def singles(at: np.ndarray) -> np.ndarray:
+            rows = []
             for p in range(m):
                 for e in range(c):
-                    if e != best[p]:
-                        row = best.copy()
+                    if e != at[p]:
+                        row = at.copy()
                         row[p] = e
-                        swaps.append(row)
-            cand = np.array(swaps)
-            f, ok = score(cand)
-            # feasibility first, then the objective
-            key = np.where(ok, f, np.inf) if (ok.any() or cur_ok) else f
-            i = int(np.argmin(key))
+                        rows.append(row)
+            return np.array(rows)
+
+        def pairs(at: np.ndarray) -> np.ndarray:
+            rows = []
+            for p, q in itertools.combinations(range(m), 2):
+                for e, g in itertools.product(range(c), repeat=2):
+                    if e != at[p] and g != at[q]:
+                        row = at.copy()
+                        row[p], row[q] = e, g
+                        rows.append(row)
+            return np.array(rows)
+
+        for it in range(d.max_iterations):
             rec.iterations = it + 1
-            better = (ok[i] and not cur_ok) or (ok[i] == cur_ok and f[i] < cur * (1.0 - 1e-12))
-            if not better:
+            moved = False
+            for neighbours in (singles, pairs):  # pairs only when no single swap improves
+                cand = neighbours(best)
+                if not cand.size:
+                    continue
+                f, ok = score(cand)
+                # feasibility first, then the objective
+                key = np.where(ok, f, np.inf) if (ok.any() or cur_ok) else f
+                i = int(np.argmin(key))
+                if (ok[i] and not cur_ok) or (ok[i] == cur_ok and f[i] < cur * (1.0 - 1e-12)):
+                    best, cur, cur_ok = cand[i], float(f[i]), bool(ok[i])
+                    rec.history.append(cur)
+                    moved = True
+                    break
+            if not moved:
                 rec.converged = True
-                rec.message = "no single swap improves: a local optimum of the catalogue"
+                rec.message = "no single or pair swap improves: a local optimum of the catalogue"
                 break
-            best, cur, cur_ok = cand[i], float(f[i]), bool(ok[i])
-            rec.history.append(cur)
             check(min((it + 1) / d.max_iterations, 1.0))
         else:
             rec.message = f"stopped after {d.max_iterations} passes"

@@ -159,15 +159,25 @@ def test_catalogue_greedy_improves_on_the_rounded_closed_form() -> None:
     assert opt["method"].startswith("greedy")  # 3^12 > ENUMERATE_LIMIT
     assert opt["history"][-1] <= opt["history"][0]
     assert r["objective"]["after"] < 0.2 < r["objective"]["before"]
+    assert opt["evaluations"] > 264  # at least one batch of pair swaps
     assert all(s["catalogue"] in ("soft", "mid", "stiff") for s in r["arrangement"]["springs"])
-    # a local optimum: no single swap does better
+    assert "no single or pair swap improves" in opt["message"]
+    # a local optimum: no single swap and no pair swap does better
     k = np.array([s["stiffness_n_per_m"] for s in r["arrangement"]["springs"]])
+    values = (8000.0, 9360.0, 10800.0)
     for j in range(12):
-        for v in (8000.0, 9360.0, 10800.0):
+        for v in values:
             if v != k[j]:
                 kk = k.copy()
                 kk[j] = v
                 assert _tip_off(_with_stiffness(case, kk)) >= r["objective"]["after"] * (1 - 1e-9)
+    rng = np.random.default_rng(1)
+    for _ in range(40):  # a sample of the 264 pair swaps, through validated cases
+        j, i = rng.choice(12, 2, replace=False)
+        kk = k.copy()
+        kk[j] = rng.choice([v for v in values if v != k[j]])
+        kk[i] = rng.choice([v for v in values if v != k[i]])
+        assert _tip_off(_with_stiffness(case, kk)) >= r["objective"]["after"] * (1 - 1e-9)
 
 
 def test_done_when_paper_case_with_a_20_mm_offset() -> None:
