@@ -127,8 +127,6 @@ def check_design(case: SeparationCase, spec: AnalysisSpec) -> list[tuple[str, st
                 out.append(("counts", f"spring {o.index} overrides {', '.join(sorted(extra))}: a free count rebuilds "
                             "the springs evenly spaced and would drop it"))
                 break
-        if sp.azimuths_deg is not None and d.azimuths.mode == "fixed":
-            pass  # rebuilt evenly spaced from first_azimuth_deg (documented)
     if not any(sp.spring_enabled(j) for j in _free(case, d)) and not out:
         out.append(("free_springs", "no enabled spring is free"))
     return out
@@ -580,7 +578,8 @@ def _designed_case(case: SeparationCase, k: np.ndarray | None, az: np.ndarray | 
     for j in range(sp.count):
         o = {key: v for key, v in prior.get(j, {"index": j}).items() if v is not None}
         o["index"] = j
-        if k is not None and sp.spring_enabled(j):
+        # only what the design changed: a spring it left alone keeps its case's value
+        if k is not None and sp.spring_enabled(j) and float(k[j]) != sp.spring_value(j, "stiffness_n_per_m"):
             o["stiffness_n_per_m"] = float(k[j])
         if choice is not None and cat is not None and choice[j] >= 0:
             e = cat.catalogue[int(choice[j])]
@@ -588,7 +587,7 @@ def _designed_case(case: SeparationCase, k: np.ndarray | None, az: np.ndarray | 
                 o["stiffness_n_per_m"] = float(e.stiffness_n_per_m)
             else:
                 o["force_curve"] = [list(p) for p in e.force_curve or []]
-        if az is not None:
+        if az is not None and float(az[j] * _DEG) != sp.azimuth_deg(j):
             o["azimuth_deg"] = float(az[j] * _DEG)
         if len(o) > 1:
             overrides.append(o)

@@ -305,3 +305,17 @@ def test_force_curve_catalogue_on_the_plunger_example() -> None:
     chosen = [s["catalogue"] for s in r["arrangement"]["springs"]]
     assert all(chosen[j] in scales for j in free) and all(chosen[j] is None for j in (1, 3, 5))
     assert _tip_off(SeparationCase.model_validate(r["designed_case"])) == pytest.approx(best, rel=1e-12)
+
+
+def test_the_designed_case_changes_only_the_free_springs() -> None:
+    case = _offset_case(True)
+    free = [0, 3, 6, 9]
+    r = _design(case, free_springs=free)
+    designed = SeparationCase.model_validate(r["designed_case"])
+    assert sorted(o.index for o in designed.springs.overrides) == free
+    for j in range(12):
+        if j not in free:
+            assert designed.springs.spring_value(j, "stiffness_n_per_m") == case.springs.spring_value(j, "stiffness_n_per_m")
+    # 4 free springs meet the 3 conditions of the closed form (total, two moment components)
+    assert r["objective"]["after"] < 1e-9
+    assert designed.name == "jeyakumar2006 (design)" and "designed by sepengine" in designed.description
