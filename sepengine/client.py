@@ -27,7 +27,7 @@ from typing import Any, TypedDict, cast
 import httpx
 
 from .case import SeparationCase
-from .report import FosmReport, MonteCarloReport, NominalReport, parse_report
+from .report import DesignReport, FosmReport, MonteCarloReport, NominalReport, parse_report
 
 TERMINAL = frozenset({"succeeded", "failed", "cancelled"})
 
@@ -58,9 +58,10 @@ class RunResource(TypedDict, total=False):
     analysis: dict[str, Any]
     error: RunError | None
     result: dict[str, Any] | None
+    designed_case_id: str | None  # a succeeded design run's new case version
 
 
-Report = NominalReport | FosmReport | MonteCarloReport
+Report = NominalReport | FosmReport | MonteCarloReport | DesignReport
 
 
 def report(run: RunResource | dict[str, Any]) -> Report | None:
