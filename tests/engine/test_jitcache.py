@@ -64,12 +64,12 @@ def test_an_edit_of_one_kernel_source_clears_every_kernel_cache(tmp_path):
 def test_a_new_kernel_module_and_a_newly_imported_model_module_are_covered(tmp_path):
     src, cache = _tree(tmp_path)
     where = _cache_of(src, cache)
-    shutil.copy(PKG / "springs.py", src / "springs.py")  # a model module no kernel imports yet
+    shutil.copy(PKG / "rigidbody.py", src / "rigidbody.py")  # a model module no kernel imports yet
     _jitcache.refresh(where, src)
-    assert "springs.py" not in _names(_jitcache.kernel_sources(src), src)
+    assert "rigidbody.py" not in _names(_jitcache.kernel_sources(src), src)
     # a new spring model in a new kernel module, which imports that model module
-    (src / "kernel" / "plunger.py").write_text("from ..springs import reduced_mass_kg\n")
-    assert {"kernel/plunger.py", "springs.py"} <= _names(_jitcache.kernel_sources(src), src)
+    (src / "kernel" / "plunger.py").write_text("from ..rigidbody import body_derivative\n")
+    assert {"kernel/plunger.py", "rigidbody.py"} <= _names(_jitcache.kernel_sources(src), src)
     (cache / "kernel").mkdir(parents=True)
     stale = cache / "kernel" / "scalar._rhs_w-200.py311.nbi"
     stale.write_bytes(b"x")
@@ -77,7 +77,7 @@ def test_a_new_kernel_module_and_a_newly_imported_model_module_are_covered(tmp_p
     # from now on an edit of the newly imported model module is a kernel edit
     stale.write_bytes(b"x")
     assert _jitcache.refresh(where, src) is False and stale.exists()
-    (src / "springs.py").write_text((src / "springs.py").read_text() + "\n# edited\n")
+    (src / "rigidbody.py").write_text((src / "rigidbody.py").read_text() + "\n# edited\n")
     assert _jitcache.refresh(where, src) is True and not stale.exists()
 
 
