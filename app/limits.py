@@ -19,6 +19,7 @@ from sepengine.fosm import output_names
 from sepengine.requirements import check_outputs
 from sepengine.separation import history_capacity
 from sepengine.springs import quarter_period_s, reduced_mass_kg
+from sepengine.stepping import smallest_auto_step
 
 from .problems import FieldError, InvalidRequest
 from .settings import Settings
@@ -34,9 +35,9 @@ def coast_over_tq(case: SeparationCase) -> float:
 
 
 def integration_steps(case: SeparationCase) -> int:
-    """Upper bound of the RK4 steps of one trajectory of ``case``."""
-    step = case.integration.step
-    assert step is not None  # the case model fills in the default step
+    """Upper bound of the RK4 steps of one trajectory of ``case`` (an omitted step: the smallest
+    its accuracy target can choose, without integrating)."""
+    step = smallest_auto_step(case)
     return math.ceil(3.0 / step) + math.ceil(coast_over_tq(case) / step) + 2
 
 
@@ -58,8 +59,7 @@ def check_run(case: SeparationCase, spec: AnalysisSpec, settings: Settings, case
                       f"{where}integration needs about {steps} steps per trajectory (limit "
                       f"{settings.max_steps}): raise integration.step or shorten integration.coast_duration_s")
     if spec.method == "nominal" and spec.history:
-        step = case.integration.step
-        assert step is not None
+        step = smallest_auto_step(case)
         rows = history_capacity(step, coast_over_tq(case), case.integration.output_every, case.springs.count)
         if rows > settings.max_history_rows:
             raise _refuse(f"{case_field}.integration.output_every" if case_field == "case" else case_field,

@@ -25,7 +25,7 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from sepengine import dispersion, separation
+from sepengine import dispersion, separation, stepping
 from sepengine import statistics as S
 from sepengine.analysis import AnalysisSpec
 from sepengine.examples import jeyakumar2006
@@ -169,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--baseline-cases", type=int, default=20)
     ap.add_argument("--json", help="write the Monte Carlo analysis result here")
     args = ap.parse_args(argv)
-    case = jeyakumar2006()
+    case = stepping.resolved(jeyakumar2006())
     print(f"case {case.name}: step {case.integration.step} quarter periods, {len(dispersion.table(case))} dispersed "
           f"parameters, {os.cpu_count()} CPUs, numba threads {os.environ.get('NUMBA_NUM_THREADS', 'default')}")
 

@@ -34,8 +34,11 @@ MAX_CRITICAL_PAIRS = 32
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
-#: Default RK4 step (quarter periods) per spring model: the largest steps meeting 1e-8 relative
-#: accuracy on the reported quantities (convergence study, docs/validation.md).
+#: RK4 step (quarter periods) per spring model meeting 1e-8 relative accuracy on the reported
+#: quantities (convergence study, docs/validation.md).  No longer the default of an omitted step
+#: (``sepengine.stepping`` chooses it from ``Integration.accuracy_target``): the step an omitted
+#: one falls back to when the error estimate fails, and the scale of the work bound
+#: ``stepping.smallest_auto_step``.
 DEFAULT_STEP = {"paper": 0.02, "contact": 0.0025, "plunger": 0.0025}
 
 
@@ -444,9 +447,15 @@ class Integration(_Model):
 
     step: Finite | None = Field(
         None, gt=1e-5, le=0.5,
-        description="RK4 step in units of the spring quarter period (the paper uses 0.001). Omitted: "
-        "0.02 for the paper spring model, 0.0025 for the contact and plunger models - the largest steps that "
-        "give 1e-8 relative accuracy in the convergence study of docs/validation.md",
+        description="RK4 step in units of the spring quarter period (the paper uses 0.001). Omitted: chosen "
+        "for the case from accuracy_target (sepengine.stepping: step doubling on the nominal case, a safety "
+        "factor per spring model for the dispersed draws); the report's engine.step says which step was used",
+    )
+    accuracy_target: Finite = Field(
+        1e-8, ge=1e-13, le=1e-2,
+        description="the error an omitted step is chosen for: relative on the reported outputs (the 12 dof "
+        "of both bodies, |omega|, v_R, d_R, gap), with absolute floors 0.01 m/s, 0.01 m, 0.1 deg/s, 0.01 deg "
+        "(the convergence study's)",
     )
     coast_duration_s: Finite = Field(0.0, ge=0.0, le=600.0, description="coast after spring release (springs off, gravity on), s")
     output_every: int = Field(1, ge=1, le=100000, description="keep every n-th step in the time histories")
@@ -476,14 +485,6 @@ class SeparationCase(_Model):
         description="shared: one stiffness/stroke draw for all springs (the paper's reading); "
         "independent: each spring dispersed on its own",
     )
-
-    @model_validator(mode="after")
-    def _default_step(self) -> SeparationCase:
-        # The converged step depends on the spring model: the contact model's force follows the
-        # bodies' own motion and needs a finer step for the same accuracy (docs/validation.md).
-        if self.integration.step is None:
-            self.integration.step = DEFAULT_STEP[self.springs.model]
-        return self
 
     @model_validator(mode="after")
     def _unique_pairs(self) -> SeparationCase:

@@ -30,6 +30,7 @@ from .batch import CaseArrays, Parameter
 from .case import SeparationCase
 from .results import outputs
 from .separation import simulate
+from .stepping import step_for
 
 #: Lower and upper tail probability of a band (the normal mass outside +-3 sigma).
 TAIL_P = 0.0013498980316301035
@@ -172,12 +173,13 @@ def postprocessed(mean: dict[str, float], variance: dict[str, float]) -> dict[st
 
 def engine_outputs(case: SeparationCase, params: Sequence[Parameter], values: np.ndarray,
                    names: Sequence[str], base: CaseArrays | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Integrate one batch of parameter rows (case units) at ``case.integration.step``; returns
+    """Integrate one batch of parameter rows (case units) at ``case.integration.step`` (omitted: the
+    step ``stepping.choose_step`` chooses from the nominal case; the analyses resolve it once,
+    ``stepping.resolved``, so that a Monte Carlo's blocks do not repeat the choice); returns
     the (B, K) outputs ``names`` (NaN where a case failed) and the (B,) kernel status."""
     base = batch.pack(case) if base is None else base
     arrays = dispersion.apply(base, params, values)
-    assert case.integration.step is not None  # SeparationCase fills the model's default step
-    res = simulate(arrays.params, arrays.springs, arrays.points, case.integration.step)
+    res = simulate(arrays.params, arrays.springs, arrays.points, step_for(case))
     out = outputs(arrays.params, res, [p.name for p in case.critical_pairs])
     return np.stack([out[n] for n in names], axis=1), res.status
 

@@ -167,10 +167,28 @@ def t_cbi_to_body(psi_rad: np.ndarray, theta_rad: np.ndarray, phi_rad: np.ndarra
     """CBI -> body: T_LB(psi, theta, phi) T_LB(psi0, theta0, phi0)^T, batch (B, 3, 3).
 
     The CBI axes are the combined body's axes at separation, i.e. the LPI axes turned by the
-    initial attitude; the paper's remark under eq (10) is this product (docs/validation.md)."""
-    now = t_lpi_to_body(np.asarray(psi_rad, float), np.asarray(theta_rad, float), np.asarray(phi_rad, float))
-    at0 = t_lpi_to_body(np.asarray(psi0_rad, float), np.asarray(theta0_rad, float), np.asarray(phi0_rad, float))
-    return now @ np.swapaxes(at0, -1, -2)
+    initial attitude; the paper's remark under eq (10) is this product (docs/validation.md).
+    One compiled loop (the product of two eq-10 matrices per case): the Monte Carlo's outputs
+    call it eight times per block, and numpy's stacked 3x3 matmul and temporaries cost 5x more."""
+    f = [np.ascontiguousarray(np.broadcast_to(np.asarray(a, float), np.shape(psi_rad))).ravel()
+         for a in (psi_rad, theta_rad, phi_rad, psi0_rad, theta0_rad, phi0_rad)]
+    return _t_cbi_to_body(*f).reshape(np.shape(psi_rad) + (3, 3))
+
+
+@njit(cache=True)
+def _t_cbi_to_body(psi: np.ndarray, theta: np.ndarray, phi: np.ndarray, psi0: np.ndarray, theta0: np.ndarray,
+                   phi0: np.ndarray) -> np.ndarray:
+    n = psi.shape[0]
+    out = np.empty((n, 3, 3))
+    a = np.empty((3, 3))
+    b = np.empty((3, 3))
+    for i in range(n):
+        _t_lpi_to_body_into(psi[i], theta[i], phi[i], a)
+        _t_lpi_to_body_into(psi0[i], theta0[i], phi0[i], b)
+        for r in range(3):
+            for c in range(3):
+                out[i, r, c] = a[r, 0] * b[c, 0] + a[r, 1] * b[c, 1] + a[r, 2] * b[c, 2]
+    return out
 
 
 def t_cbi_to_eci(t_eci_to_lpi_: np.ndarray, t_lpi_to_body0: np.ndarray) -> np.ndarray:

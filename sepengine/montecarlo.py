@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from . import batch, dispersion
+from . import batch, dispersion, stepping
 from . import layout as L
 from . import requirements as req
 from .batch import CaseArrays, Parameter
@@ -151,6 +151,7 @@ def plan_montecarlo(case: SeparationCase, samples: int, seed: int | None = None,
         raise ValueError(f"unknown invalid_samples policy {invalid_samples!r}")
     if seed is None:
         seed = secrets.randbits(63)
+    case = stepping.resolved(case)  # the step is fixed in the plan: its blocks integrate at it
     f = engine_fosm(case) if fosm_result is None else fosm_result
     return MonteCarloPlan(case, tuple(f.params), tuple(f.names), int(seed), int(samples), sampling,
                           int(block_size), _histogram_edges(f), batch.pack(case), invalid_samples, tuple(requirements))
@@ -356,7 +357,9 @@ def restore_plan(case: SeparationCase, samples: int, seed: int, sampling: str, e
                  requirements: Sequence[Requirement] = ()) -> MonteCarloPlan:
     """The plan ``plan_montecarlo`` made, rebuilt from its stored seed and histogram edges without
     the FOSM (the table and output names follow from the case alone), so every shard of a run
-    samples and bins exactly as the process that planned it."""
+    samples and bins exactly as the process that planned it.  An omitted step is chosen again from
+    the nominal case (``stepping.resolved``): the same step as the planning process's."""
+    case = stepping.resolved(case)
     return MonteCarloPlan(case, tuple(dispersion.table(case)), tuple(output_names(case)), int(seed), int(samples),
                           sampling, int(block_size), np.asarray(edges, dtype=float), batch.pack(case),
                           invalid_samples, tuple(requirements))

@@ -16,6 +16,7 @@ from .frames import position_geodesy
 from .results import history_table, outputs, release_outputs
 from .separation import history_capacity, simulate
 from .springs import quarter_period_s, reduced_mass_kg
+from .stepping import StepChoice, choose_step
 
 #: Largest time history one nominal run keeps (rows of 25 floats).
 MAX_HISTORY_ROWS = 200_000
@@ -32,12 +33,15 @@ def _state(o: dict[str, np.ndarray], body: str) -> dict[str, float | None]:
     return {name: _f(o[f"{body}.{name}"][0]) for name in L.DOF_NAMES}
 
 
-def run_nominal(case: SeparationCase, *, history: bool = True) -> dict[str, Any]:
+def run_nominal(case: SeparationCase, *, history: bool = True, step_choice: StepChoice | None = None) -> dict[str, Any]:
     """Integrate the nominal case; return status, metrics, final/release states and (optionally)
-    the decimated time history as columns."""
+    the decimated time history as columns.  The step is ``step_choice``'s (``stepping.choose_step``,
+    made here when not given): the report's ``engine`` says which step and its estimated error."""
+    choice = choose_step(case) if step_choice is None else step_choice
+    case = choice.case
     arrays = pack(case)
     integ = case.integration
-    assert integ.step is not None  # SeparationCase fills the model's default step
+    assert integ.step is not None  # choice.case carries the chosen step
     names = [p.name for p in case.critical_pairs]
     rows = 0
     if history:
@@ -102,6 +106,7 @@ def run_nominal(case: SeparationCase, *, history: bool = True) -> dict[str, Any]
             "step": integ.step,
             "steps": int(res.steps[0]),
             "events": int(res.events[0]),
+            **choice.engine_fields(),
         },
         "metrics": metrics,
         "final_state": {b: _state(out, b) for b in L.BODY_NAMES},

@@ -119,7 +119,19 @@ class Metrics(_Part):
 class EngineInfo(_Part):
     version: str | None = None
     spring_model: str | None = None
-    step: Num = Field(None, description="RK4 step, spring quarter periods")
+    step: Num = Field(None, description="RK4 step used, spring quarter periods")
+    step_source: Literal["explicit", "accuracy_target", "default_fallback"] | None = Field(
+        None, description="explicit: integration.step; accuracy_target: chosen for integration.accuracy_target "
+        "(sepengine.stepping); default_fallback: the error estimate failed, the spring model's default step")
+    accuracy_target: Num = Field(None, description="integration.accuracy_target (relative, with the convergence "
+                                 "study's absolute floors)")
+    safety_factor: Num = Field(None, description="the chosen step's estimated error times this meets the target "
+                               "(covers the dispersed draws; per spring model)")
+    estimated_error: Num = Field(None, description="the nominal case's error at the step used, by step doubling "
+                                 "(Richardson, order 4): largest over the reported outputs, relative with floors")
+    error_quantity: str | None = Field(None, description="the output with the largest estimated error")
+    observed_order: Num = Field(None, description="the order observed between the probe steps 1/20, 1/40, 1/80")
+    step_note: str | None = Field(None, description="why the target is not met or the step fell back, if so")
     steps: int | None = Field(None, description="steps taken (nominal runs)")
     events: int | None = Field(None, description="located events (nominal runs)")
 

@@ -68,7 +68,7 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__, dispersion, requirements
+from . import __version__, dispersion, requirements, stepping
 from . import layout as L
 from .case import AnalysisSpec, Requirement, SeparationCase
 from .fosm import (  # noqa: F401  (re-exported: the statistics API is one namespace)
@@ -195,8 +195,10 @@ def _fosm_report(f: EngineFosm) -> dict[str, Any]:
     return {"statistics": stats, "statistics_postprocessed": post, "sensitivity": sens}
 
 
-def _analysis_head(case: SeparationCase, spec: AnalysisSpec) -> tuple[dict[str, Any], EngineFosm, dict[str, Any]]:
-    """FOSM, the nominal run and the part of the result both methods share; (head, FOSM, report)."""
+def _analysis_head(case: SeparationCase, spec: AnalysisSpec,
+                   choice: stepping.StepChoice) -> tuple[dict[str, Any], EngineFosm, dict[str, Any]]:
+    """FOSM, the nominal run and the part of the result both methods share; (head, FOSM, report).
+    ``case`` carries the step of ``choice`` (``stepping.choose_step``)."""
     f = engine_fosm(case)
     rep = _fosm_report(f)
     out: dict[str, Any] = {
@@ -204,7 +206,7 @@ def _analysis_head(case: SeparationCase, spec: AnalysisSpec) -> tuple[dict[str, 
         "method": spec.method,
         "status": "ok",
         "reason": None,
-        "engine": {"version": __version__, "spring_model": case.springs.model, "step": case.integration.step},
+        "engine": {"version": __version__, "spring_model": case.springs.model, **choice.engine_fields()},
         "parameters": dispersion.table_json(f.params),
         "nominal": {n: _f(f.result.nominal[k]) for k, n in enumerate(f.names)},
         "fosm_step": "h_i = sigma_i (central differences, 2n+1 cases in one batch)",
@@ -213,7 +215,7 @@ def _analysis_head(case: SeparationCase, spec: AnalysisSpec) -> tuple[dict[str, 
     }
     # The nominal run's report, so that every analysis answers with the same metrics/final_state
     # as ``sepengine run --json`` (one more case: negligible beside the 2n+1).
-    nominal_run = run_nominal(case, history=False)
+    nominal_run = run_nominal(case, history=False, step_choice=choice)
     out.update({k: nominal_run[k] for k in ("metrics", "final_state", "release_state")})
     if not f.ok:
         bad = {L.STATUS_NAMES[int(c)]: int(np.count_nonzero(f.status == c)) for c in np.unique(f.status) if c != 0}
@@ -237,8 +239,12 @@ class MonteCarloSetup:
 
 
 def prepare_montecarlo(case: SeparationCase, spec: AnalysisSpec) -> MonteCarloSetup:
-    """The FOSM part of a Monte Carlo analysis and its plan (``spec.seed`` None draws one)."""
-    head, f, rep = _analysis_head(case, spec)
+    """The FOSM part of a Monte Carlo analysis and its plan (``spec.seed`` None draws one).  The
+    plan's case carries the step ``stepping.choose_step`` chose from the nominal case (a shard's
+    ``restore_plan`` chooses the same one)."""
+    choice = stepping.choose_step(case)
+    case = choice.case
+    head, f, rep = _analysis_head(case, spec, choice)
     head["fosm"] = {"statistics": rep["statistics"], "statistics_postprocessed": rep["statistics_postprocessed"]}
     if spec.requirements:  # the FOSM of norm requirements needs the component Gaussians: kept with the head
         head["fosm"][_NORM_COUNTS] = requirements.norm_counts(f, spec.requirements)
@@ -285,7 +291,8 @@ def analyze(case: SeparationCase, spec: AnalysisSpec, progress: Progress | None 
     if should_cancel is not None and should_cancel():
         raise Cancelled("cancelled")
     if spec.method == "fosm":
-        out, f, rep = _analysis_head(case, spec)
+        choice = stepping.choose_step(case)
+        out, f, rep = _analysis_head(choice.case, spec, choice)
         if progress is not None:
             progress(1.0)
         out["statistics"] = rep["statistics"]

@@ -17,6 +17,7 @@ from sepengine import layout as L
 from sepengine.batch import CaseArrays, pack
 from sepengine.case import SeparationCase
 from sepengine.separation import BatchResult, simulate
+from sepengine.stepping import step_for
 
 # Paper-like numbers (Table 2, Sec. 4) so that the magnitudes tested are the ones that matter.
 M_ONGOING = 1582.6
@@ -62,7 +63,7 @@ def make_case(model: str = "paper", **patch: Any) -> SeparationCase:
 def run(case: SeparationCase, step: float | None = None, history_rows: int = 0,
         arrays: CaseArrays | None = None) -> tuple[CaseArrays, BatchResult]:
     a = arrays if arrays is not None else pack(case)
-    res = simulate(a.params, a.springs, a.points, case.integration.step if step is None else step,
+    res = simulate(a.params, a.springs, a.points, step_for(case) if step is None else step,
                    history_rows=history_rows)
     assert res.status[0] == L.STATUS_OK, L.STATUS_MESSAGES[int(res.status[0])]
     return a, res

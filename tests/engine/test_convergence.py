@@ -36,7 +36,7 @@ def test_default_step_meets_1e8_for_the_paper_model():
     disturbance within their tolerances, validation/convergence_table.py).  If someone raises the
     default, this fails."""
     h = DEFAULT_STEP["paper"]
-    assert jeyakumar2006().integration.step == h
+    assert jeyakumar2006().integration.step is None  # chosen by sepengine.stepping; DEFAULT_STEP is its fallback
     s = convergence_study(jeyakumar2006(), (2 * h, h), reference_step=h / 32)
     assert s["steps"][1]["max_error"] <= 1e-8
     assert s["largest_step_meeting_target"] == h
@@ -71,16 +71,16 @@ def test_seat_opening_at_release_equals_stroke_in_the_symmetric_case(model):
 
 
 def test_the_contact_model_gets_its_own_converged_default_step():
-    """A case that omits the step gets DEFAULT_STEP for its spring model; for the contact model
-    that step meets 1e-8 on the paper's case (the margin covers the worst dispersed draw of
-    validation/convergence_table.py, which needed 0.0025)."""
+    """A case that omits the step gets the step its accuracy target chooses (sepengine.stepping);
+    DEFAULT_STEP, the fallback, still meets 1e-8 for the contact model on the paper's case (the
+    margin covers the worst dispersed draw of validation/convergence_table.py, which needed 0.0025)."""
     doc = jeyakumar2006().model_dump(mode="json")
     doc["springs"]["model"] = "contact"
     doc["integration"]["step"] = None
     from sepengine.case import SeparationCase
 
     case = SeparationCase.model_validate(doc)
-    h = case.integration.step
-    assert h == DEFAULT_STEP["contact"]
+    assert case.integration.step is None
+    h = DEFAULT_STEP["contact"]
     s = convergence_study(case, (h,), reference_step=h / 8)
     assert s["steps"][0]["max_error"] <= 1e-8

@@ -12,6 +12,7 @@ from sepengine import layout as L
 from sepengine.examples import EXAMPLES, SMALLSAT_RING_CURVE, smallsat_ring
 from sepengine.results import outputs
 from sepengine.separation import simulate
+from sepengine.stepping import step_for
 
 
 def test_the_ring_example_is_a_plunger_case_with_a_curve_that_runs():
@@ -23,7 +24,7 @@ def test_the_ring_example_is_a_plunger_case_with_a_curve_that_runs():
     paths = {p.path for p in batch.parameters(case)}
     assert {f"springs.force_curve_scale[{j}]" for j in range(sp.count)} <= paths
     a = batch.pack(case)
-    res = simulate(a.params, a.springs, a.points, case.integration.step)
+    res = simulate(a.params, a.springs, a.points, step_for(case))
     assert res.status[0] == L.STATUS_OK and res.events[0] == sp.count
     v_r = outputs(a.params, res)["relative_velocity_m_s"][0]
     assert 0.5 < v_r < 1.5 and np.isfinite(v_r)
