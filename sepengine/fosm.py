@@ -10,8 +10,8 @@ wrong where |X| is not far from zero compared with its spread: the paper's case 
 own nominal 0.23 deg/s.  The FOSM's own answer for a norm is therefore taken from the FOSM of the
 components: X ~ N(mu, Sigma) with mu the eq (21) means of the components and
 Sigma_ij = sum_p Var(x_p) dX_i/dx_p dX_j/dx_p (the cross terms of eq 22), and the band is the
-0.135 % / 99.865 % points of |X| for that Gaussian (``norm_of_gaussian``, by sampling the
-Gaussian with a fixed seed).  It is never negative and keeps the correlations of the components.
+0.135 % / 99.865 % points of |X| for that Gaussian (``norm_of_gaussian``, by quadrature,
+``norm_band``).  It is never negative and keeps the correlations of the components.
 """
 
 from __future__ import annotations
@@ -30,15 +30,15 @@ from .batch import CaseArrays, Parameter
 from .case import SeparationCase
 from .results import outputs
 from .separation import simulate
+from .norm_band import norm_band
 from .stepping import step_for
 
 #: Lower and upper tail probability of a band (the normal mass outside +-3 sigma).
 TAIL_P = 0.0013498980316301035
-#: Draws of the Gaussian component vector behind a norm band, and their fixed seed (the band is
-#: a deterministic function of the FOSM).  The 0.135 % point of 2^18 draws has a standard error
-#: of about 0.016 sigma of the norm (order statistics), the mean about 0.002 sigma.  2^20 draws
-#: (0.008 sigma) made the four norm bands 90 % of a small Monte Carlo run's time (0.36 of 0.40 s
-#: for 2,000 samples of the paper's case) and slowed the service's queue tests past their limits.
+#: Draws of the Gaussian component vector behind a norm requirement's FOSM verdict
+#: (``requirements``; the band itself is computed by quadrature, ``norm_of_gaussian``), and their
+#: fixed seed.  The 0.135 % point of 2^18 draws has a standard error of about 0.016 sigma of the
+#: norm (order statistics), the mean about 0.002 sigma.
 NORM_DRAWS = 1 << 18
 NORM_SEED = 2006
 #: A FOSM band is flagged when the second-order terms of the output (or of a norm's components)
@@ -272,14 +272,14 @@ def norm_draws(mu: np.ndarray, cov: np.ndarray, draws: int = NORM_DRAWS, seed: i
     return np.sqrt(r2)
 
 
-def norm_of_gaussian(mu: np.ndarray, cov: np.ndarray, draws: int = NORM_DRAWS,
-                     seed: int = NORM_SEED) -> dict[str, float]:
-    """Mean, std and the TAIL_P / 1 - TAIL_P points of |X| for X ~ N(mu, cov), from ``draws``
-    samples X = mu + L z of the Gaussian with a fixed seed (``_cholesky``; a singular ``cov`` is
-    allowed).  Element-wise arithmetic only, so the band is bit-identical in every process."""
-    r = norm_draws(mu, cov, draws, seed)
-    q_lo, q_hi = np.quantile(r, [TAIL_P, 1.0 - TAIL_P])
-    return {"mean": float(np.mean(r)), "std": float(np.std(r, ddof=1)), "lower": float(q_lo), "upper": float(q_hi)}
+def norm_of_gaussian(mu: np.ndarray, cov: np.ndarray) -> dict[str, float]:
+    """Mean, std and the TAIL_P / 1 - TAIL_P points of |X| for X ~ N(mu, cov), by quadrature
+    (``norm_band``: the along-the-slice variable exact, Gauss-Legendre over the others; a
+    singular ``cov`` is allowed).  Against 2^24 draws the band ends agree within the draws' own
+    standard error (~0.005 std), where the 2^18 draws used before carried 0.016 std; 4 bands of
+    the paper's case cost ~3 ms instead of 40 ms.  Element-wise arithmetic only, so the band is
+    bit-identical in every process."""
+    return norm_band(mu, cov, TAIL_P)
 
 
 def _second_order_spread(r: Fosm, rows: np.ndarray | list[int], weights: np.ndarray, variance: np.ndarray) -> float:

@@ -149,3 +149,83 @@ def test_a_monte_carlo_disagreement_flags_the_fosm_row() -> None:
     out = S.flag_from_comparison(fosm_stats, cmp)
     assert out["a"]["fosm_reliable"] is False and "Monte Carlo" in out["a"]["fosm_caveat"]
     assert fosm_stats["a"]["fosm_reliable"] is True  # the input is not changed
+
+
+# ----------------------------------------------------------------------------- quadrature (issue 14)
+
+from sepengine import dispersion  # noqa: E402
+from sepengine import norm_band as NB  # noqa: E402
+
+
+def _maxwell_cdf(r: float, s: float) -> float:
+    x = r / s
+    return float(math.erf(x / math.sqrt(2.0)) - math.sqrt(2.0 / math.pi) * x * math.exp(-0.5 * x * x))
+
+
+def test_quadrature_meets_the_closed_forms_to_round_off() -> None:
+    """Folded normal (1 component), Rayleigh (2, isotropic, zero mean), Maxwell (3): the band
+    ends solve the exact CDFs to 1e-9; the means within 1e-6 std, but 2e-3 std for Maxwell (the
+    cone point of |X| at a zero mean lies inside the outer variables' rule)."""
+    for mu, sigma in [(0.0, 1.0), (0.3, 1.0), (-1.638, 0.671), (5.0, 0.5)]:
+        b = NB.norm_band(np.array([mu]), np.array([[sigma**2]]), S.TAIL_P)
+        cdf = lambda q: float(ndtr((q - mu) / sigma) - ndtr((-q - mu) / sigma))  # noqa: E731
+        assert cdf(b["lower"]) == pytest.approx(S.TAIL_P, abs=1e-9)
+        assert cdf(b["upper"]) == pytest.approx(1 - S.TAIL_P, abs=1e-9)
+        mean = sigma * math.sqrt(2 / math.pi) * math.exp(-mu * mu / (2 * sigma * sigma)) + mu * (1 - 2 * ndtr(-mu / sigma))
+        assert b["mean"] == pytest.approx(mean, abs=1e-6 * b["std"])
+    s = 0.7
+    b = NB.norm_band(np.zeros(2), np.eye(2) * s * s, S.TAIL_P)
+    for p, q in ((S.TAIL_P, b["lower"]), (1 - S.TAIL_P, b["upper"])):
+        assert q == pytest.approx(s * math.sqrt(-2 * math.log(1 - p)), rel=1e-9)
+    b = NB.norm_band(np.zeros(3), np.eye(3) * s * s, S.TAIL_P)
+    assert _maxwell_cdf(b["lower"], s) == pytest.approx(S.TAIL_P, abs=1e-9)
+    assert _maxwell_cdf(b["upper"], s) == pytest.approx(1 - S.TAIL_P, abs=1e-9)
+    assert b["mean"] == pytest.approx(2 * s * math.sqrt(2 / math.pi), abs=2e-3 * b["std"])
+    assert b["std"] == pytest.approx(s * math.sqrt(3 - 8 / math.pi), abs=2e-3 * b["std"])
+
+
+def _gaussians(paper_case) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    f = F.engine_fosm(paper_case)
+    idx = {n: k for k, n in enumerate(f.names)}
+    var = dispersion.variances(f.params)
+    out = {n: F.component_gaussian(f.result, idx, F.NORM_OUTPUTS[n], var)[:2] for n in NORMS}
+    out["near zero, anisotropic"] = (np.array([0.1, 0.0, 0.05]), np.diag([1.0, 0.01, 0.3]))
+    out["singular (rank 1)"] = (np.array([1.0, 0.5, 0.0]), 0.2 * np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 0.0]]))
+    out["correlated, one component without spread"] = (np.array([0.2, -0.1, 0.4]),
+                                                        np.array([[0.04, 0.01, 0.0], [0.01, 0.09, 0.0], [0.0, 0.0, 0.0]]))
+    return out
+
+
+def test_quadrature_band_agrees_with_two_million_draws(paper_case) -> None:
+    """The paper's four norms and harder Gaussians: the quadrature band ends lie within 4
+    standard errors of the 0.135 % / 99.865 % points of 2^21 draws (order-statistic error
+    sqrt(p (1 - p) / N) / density, from the quadrature's own density), the mean and std within 4
+    standard errors plus 1e-3 std; and within 4 standard errors of the previous 2^18-draw band."""
+    n = 1 << 21
+    for k, (name, (mu, cov)) in enumerate(_gaussians(paper_case).items()):
+        d = NB.NormDistribution(mu, cov)
+        band = NB.norm_band(mu, cov, S.TAIL_P)
+        z = np.random.default_rng(100 + k).standard_normal((n, mu.shape[0]))
+        lo = np.array(NB._pivoted_cholesky(cov.tolist())).T if np.any(cov) else np.zeros((mu.shape[0], 0))
+        r = np.sqrt(np.sum((mu + z[:, :lo.shape[1]] @ lo.T) ** 2, axis=1))
+        std = float(np.std(r, ddof=1))
+        _, dens = d.cdf_pdf(np.array([band["lower"], band["upper"]]))
+        for end, p, de in (("lower", S.TAIL_P, dens[0]), ("upper", 1 - S.TAIL_P, dens[1])):
+            se = math.sqrt(p * (1 - p) / n) / de
+            assert abs(band[end] - np.quantile(r, p)) <= 4 * se, (name, end, band[end], np.quantile(r, p), se)
+            old = F.norm_draws(mu, cov)
+            se_old = math.sqrt(p * (1 - p) / old.shape[0]) / de
+            assert abs(band[end] - np.quantile(old, p)) <= 4 * se_old, (name, end)
+        assert abs(band["mean"] - r.mean()) <= 4 * std / math.sqrt(n) + 1e-3 * std, name
+        assert abs(band["std"] - std) <= 4 * std / math.sqrt(2 * n) + 1e-3 * std, name
+
+
+def test_quadrature_band_is_deterministic_and_converged(paper_case) -> None:
+    """The same bits on every call; the rule converged: 96 nodes per dimension move the band
+    ends by less than 1e-4 of the norm's std."""
+    for mu, cov in _gaussians(paper_case).values():
+        a = NB.norm_band(mu, cov, S.TAIL_P)
+        assert NB.norm_band(mu, cov, S.TAIL_P) == a
+        fine = NB.norm_band(mu, cov, S.TAIL_P, nodes=96)
+        for end in ("lower", "upper"):
+            assert abs(fine[end] - a[end]) <= 1e-4 * max(a["std"], 1e-12), (end, fine[end], a[end])
