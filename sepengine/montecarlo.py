@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit, prange
 
 from . import batch, dispersion, stepping
 from . import layout as L
@@ -217,24 +218,89 @@ def reduce_block(plan: MonteCarloPlan, k: int, psi: np.ndarray, status: np.ndarr
     kk, tail = x.shape[0], plan.tail
     mom = np.full((5, kk), np.nan)
     low, high = np.full((kk, tail), np.inf), np.full((kk, tail), -np.inf)
-    for j in range(kk):
-        v = x[j][np.isfinite(x[j])]
-        n = v.shape[0]
-        mom[0, j] = n
-        if n:
-            mean = np.mean(v)
-            mom[1, j], mom[2, j] = mean, np.sum((v - mean) ** 2)
-            mom[3, j], mom[4, j] = np.min(v), np.max(v)
-            s = np.sort(v)
-            low[j, :min(n, tail)] = s[:tail]
-            high[j, :min(n, tail)] = s[::-1][:tail]
-            idx = np.searchsorted(plan.edges[j], v, side="right")  # 0 underflow .. HIST_BINS+1 overflow
-            acc.hist[j] += np.bincount(idx, minlength=HIST_BINS + 2)
+    _reduce_rows(x, np.ascontiguousarray(plan.edges, dtype=float), mom, low, high, acc.hist)
     acc.moments[k] = mom
     if plan.requirements:
         acc.violations = acc.violations + req.count_violations(psi, *plan.bounds)
-    acc.low = np.sort(np.concatenate([acc.low, low], axis=1), axis=1)[:, :tail]
-    acc.high = -np.sort(-np.concatenate([acc.high, high], axis=1), axis=1)[:, :tail]
+    acc.low, acc.high = _merge_tails(acc.low, low, acc.high, high)
+
+
+@njit(cache=True, parallel=True)
+def _reduce_rows(x: np.ndarray, edges: np.ndarray, mom: np.ndarray, low: np.ndarray, high: np.ndarray,
+                 hist: np.ndarray) -> None:
+    """One block's reduction, an output per row of x (K, m), rows in parallel (each row's
+    arithmetic is sequential, so the bits do not depend on the threads): over the finite values,
+    count, mean, M2 = sum (v - mean)^2, min, max into ``mom`` (5, K); the ``tail`` smallest into
+    ``low`` and largest into ``high`` (K, tail, already padded); the histogram counts added to
+    ``hist`` (K, bins + 2: underflow, bins, overflow; a value on an edge goes to the bin above,
+    as numpy's searchsorted side="right")."""
+    kk, m = x.shape
+    tail = low.shape[1]
+    nb = edges.shape[1]
+    for j in prange(kk):
+        v = np.empty(m)
+        n = 0
+        for i in range(m):
+            if np.isfinite(x[j, i]):
+                v[n] = x[j, i]
+                n += 1
+        mom[0, j] = n
+        if n == 0:
+            continue
+        total = 0.0
+        for i in range(n):
+            total += v[i]
+        mean = total / n
+        m2 = 0.0
+        for i in range(n):
+            m2 += (v[i] - mean) * (v[i] - mean)
+        s = np.sort(v[:n])
+        mom[1, j] = mean
+        mom[2, j] = m2
+        mom[3, j] = s[0]
+        mom[4, j] = s[n - 1]
+        for i in range(min(n, tail)):
+            low[j, i] = s[i]
+            high[j, i] = s[n - 1 - i]
+        for i in range(n):
+            a, b = 0, nb  # first edge > v: 0 underflow .. nb overflow
+            while a < b:
+                c = (a + b) // 2
+                if edges[j, c] <= s[i]:
+                    a = c + 1
+                else:
+                    b = c
+            hist[j, a] += 1
+
+
+@njit(cache=True)
+def _merge_tails(low_a: np.ndarray, low_b: np.ndarray, high_a: np.ndarray,
+                 high_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ``tail`` smallest of two ascending tails and the largest of two descending ones, per
+    row: a merge, the same values as sorting the concatenation and cutting it."""
+    kk, tail = low_a.shape
+    low = np.empty((kk, tail))
+    high = np.empty((kk, tail))
+    for j in range(kk):
+        a = 0
+        b = 0
+        for i in range(tail):
+            if low_a[j, a] <= low_b[j, b]:
+                low[j, i] = low_a[j, a]
+                a += 1
+            else:
+                low[j, i] = low_b[j, b]
+                b += 1
+        a = 0
+        b = 0
+        for i in range(tail):
+            if high_a[j, a] >= high_b[j, b]:
+                high[j, i] = high_a[j, a]
+                a += 1
+            else:
+                high[j, i] = high_b[j, b]
+                b += 1
+    return low, high
 
 
 #: The outputs ``sample_table`` lists beside the sampled inputs.
@@ -304,8 +370,7 @@ def merge(plan: MonteCarloPlan, partials: Sequence[Partial]) -> Partial:
         if overlap:
             raise ValueError(f"blocks {sorted(overlap)} appear in two partials")
         acc.moments.update(p.moments)
-        acc.low = np.sort(np.concatenate([acc.low, p.low], axis=1), axis=1)[:, :plan.tail]
-        acc.high = -np.sort(-np.concatenate([acc.high, p.high], axis=1), axis=1)[:, :plan.tail]
+        acc.low, acc.high = _merge_tails(acc.low, p.low, acc.high, p.high)
         acc.hist += p.hist
         _add_counts(acc.invalid, p.invalid)
         _add_counts(acc.failed, p.failed)

@@ -54,6 +54,11 @@ def _relative(y: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return np.linalg.norm(dv, axis=1), np.linalg.norm(dr, axis=1)
 
 
+def _distance(y: np.ndarray) -> np.ndarray:
+    """d_R (eq 20) of states (B, 24), as ``_relative`` computes it."""
+    return np.linalg.norm(y[:, L.X:L.Z + 1] - y[:, 12 + L.X:12 + L.Z + 1], axis=1)
+
+
 def outputs(params: np.ndarray, result: BatchResult, pair_names: list[str] | tuple[str, ...] = ()) -> dict[str, np.ndarray]:
     """Every named output (see module doc) for a batch, (B,) arrays; NaN where a case failed."""
     y = result.y_final
@@ -62,8 +67,8 @@ def outputs(params: np.ndarray, result: BatchResult, pair_names: list[str] | tup
         o = 12 * b
         out[f"body_rate_deg_s.{body}"] = np.linalg.norm(y[:, o + L.R:o + L.P + 1], axis=1) * _DEG  # eq (18)
     v_r, d_r = _relative(y, params)
-    _, d_0 = _relative(result.y0, params)
-    _, d_rel = _relative(result.y_release, params)
+    d_0 = _distance(result.y0)  # the same bits as _relative's, without its two attitude transforms
+    d_rel = _distance(result.y_release)
     out["relative_velocity_m_s"] = v_r  # eq (19)
     out["relative_distance_m"] = d_r  # eq (20)
     out["initial_distance_m"] = d_0
