@@ -125,8 +125,8 @@ def validity(case: SeparationCase, params: Sequence[Parameter], values: np.ndarr
         pre = f"bodies.{bname}."
         fail(f"{pre}mass_kg<=0", _column(params, values, pre + "mass_kg", body.mass_kg.nominal) <= 0.0)
         ixx, iyy, izz, ixy, ixz, iyz = (_column(params, values, pre + n, getattr(body, n).nominal) for n in _INERTIA)
-        not_pd, triangle = _inertia_flags(*(np.ascontiguousarray(a, dtype=float) for a in (ixx, iyy, izz, ixy, ixz, iyz)),
-                                          _TRIANGLE_SLACK)
+        cols = [np.ascontiguousarray(a, dtype=float) for a in (ixx, iyy, izz, ixy, ixz, iyz)]
+        not_pd, triangle = _inertia_flags(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], _TRIANGLE_SLACK)
         fail(f"{pre}inertia_not_positive_definite", not_pd)
         fail(f"{pre}inertia_triangle_inequality", triangle)
     for i, p in enumerate(params):

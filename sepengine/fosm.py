@@ -28,9 +28,9 @@ from . import batch, dispersion
 from . import layout as L
 from .batch import CaseArrays, Parameter
 from .case import SeparationCase
+from .norm_band import norm_band
 from .results import outputs
 from .separation import simulate
-from .norm_band import norm_band
 from .stepping import step_for
 
 #: Lower and upper tail probability of a band (the normal mass outside +-3 sigma).

@@ -210,16 +210,16 @@ def choose_step(case: SeparationCase) -> StepChoice:
         n_steps = int(min(max(math.ceil(n), MIN_STEPS_PER_TQ), n_max))
         note = None
         for _ in range(REFINE_ROUNDS + 1):
-            err, worst = doubling(1.0 / n_steps)
-            if safety * err <= target or n_steps >= n_max:
+            e_h, worst = doubling(1.0 / n_steps)
+            if safety * e_h <= target or n_steps >= n_max:
                 break
-            n_steps = int(min(math.ceil(n_steps * 1.02 * (safety * err / target) ** (1.0 / ORDER)), n_max))
-        if safety * err > target:
+            n_steps = int(min(math.ceil(n_steps * 1.02 * (safety * e_h / target) ** (1.0 / ORDER)), n_max))
+        if safety * e_h > target:
             note = (f"the target is not met at the smallest step allowed ({1.0 / n_steps:g} t_q, "
                     f"{MAX_STEP_RATIO:g}x the steps of the model's default scaled to the target): estimated "
-                    f"error {err:.2e} x safety {safety:g}")
+                    f"error {e_h:.2e} x safety {safety:g}")
         h = 1.0 / n_steps
-        return StepChoice(h, "accuracy_target", target, safety, err, worst, order, count[0], note, _with_step(case, h))
+        return StepChoice(h, "accuracy_target", target, safety, e_h, worst, order, count[0], note, _with_step(case, h))
     except _EstimateFailed as exc:
         h = DEFAULT_STEP[model]
         return StepChoice(h, "default_fallback", target, safety, None, None, None, count[0],
