@@ -127,40 +127,49 @@ def whole_process(case_path: str, samples: int) -> dict:
 
 
 def split(case, blocks: int) -> dict:
-    """Seconds per block in each part of a Monte Carlo block (as montecarlo._block does them)."""
-    plan = statistics.plan_montecarlo(stepping.resolved(case), blocks * statistics.BLOCK_SIZE, 7)
+    """Seconds per part of a Monte Carlo block (as montecarlo._block does them), wall and process
+    CPU (every thread), after one block that is not counted (first calls load compiled code)."""
+    plan = statistics.plan_montecarlo(stepping.resolved(case), (blocks + 1) * statistics.BLOCK_SIZE, 7)
     names = [p.name for p in plan.case.critical_pairs]
     acc = statistics.empty_partial(plan)
-    t = dict.fromkeys(("sampling", "kernel", "outputs", "reductions"), 0.0)
-    for k in range(blocks):
-        t0 = time.perf_counter()
+    keys = ("sampling", "kernel", "outputs", "reductions")
+    wall = dict.fromkeys(keys, 0.0)
+    cpu = dict.fromkeys(keys, 0.0)
+    for k in range(blocks + 1):
+        marks = [(time.perf_counter(), time.process_time())]
         values, ok, reasons = statistics.block_sample(plan, k)
         arrays = dispersion.apply(plan.base, plan.params, values[ok])
-        t1 = time.perf_counter()
+        marks.append((time.perf_counter(), time.process_time()))
         res = separation.simulate(arrays.params, arrays.springs, arrays.points, plan.case.integration.step)
-        t2 = time.perf_counter()
+        marks.append((time.perf_counter(), time.process_time()))
         out = outputs(arrays.params, res, names)
         psi = np.stack([out[n] for n in plan.names], axis=1)
-        t3 = time.perf_counter()
+        marks.append((time.perf_counter(), time.process_time()))
         statistics.reduce_block(plan, k, psi, res.status, reasons, acc)
-        t4 = time.perf_counter()
-        for key, a, b in (("sampling", t0, t1), ("kernel", t1, t2), ("outputs", t2, t3), ("reductions", t3, t4)):
-            t[key] += b - a
-    total = sum(t.values())
-    return {"blocks": blocks, "seconds": t, "fractions": {k: v / total for k, v in t.items()}}
+        marks.append((time.perf_counter(), time.process_time()))
+        if k == 0:
+            continue
+        for i, key in enumerate(keys):
+            wall[key] += marks[i + 1][0] - marks[i][0]
+            cpu[key] += marks[i + 1][1] - marks[i][1]
+    tw, tc = sum(wall.values()), sum(cpu.values())
+    return {"blocks": blocks, "wall_s": wall, "cpu_s": cpu, "fractions": {k: v / tw for k, v in wall.items()},
+            "cpu_fractions": {k: v / tc for k, v in cpu.items()}}
 
 
 def fosm_cost(case) -> dict:
+    """Best of 5 of the FOSM analysis and its parts: wall ms and process CPU ms."""
     spec = AnalysisSpec(method="fosm")
     run_analysis(case, spec)
 
-    def best(fn) -> float:
-        ts = []
+    def best(fn) -> tuple[float, float]:
+        ts, cs = [], []
         for _ in range(5):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             fn()
             ts.append(time.perf_counter() - t)
-        return 1e3 * min(ts)
+            cs.append(time.process_time() - c)
+        return 1e3 * min(ts), 1e3 * min(cs)
 
     c = stepping.resolved(case)
     f = fosm.engine_fosm(c)
@@ -174,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch", type=int, default=100_000, help="the batch of the step check")
     ap.add_argument("--baseline-cases", type=int, default=20)
     ap.add_argument("--split-blocks", type=int, default=25)
+    ap.add_argument("--split-only", action="store_true", help="only the block split and the FOSM cost")
     ap.add_argument("--json", help="write the figures here")
     args = ap.parse_args(argv)
     case = jeyakumar2006()
@@ -181,12 +191,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{os.cpu_count()} CPUs, numba threads {os.environ.get('NUMBA_NUM_THREADS', 'default')}, "
           f"load average {out['load_before']} (the machine is shared)")
     with tempfile.TemporaryDirectory() as tmp:
+        if args.split_only:
+            args.samples = []
         case_path = str(Path(tmp) / "case.json")
         Path(case_path).write_text(case.model_dump_json(indent=2))
-        whole_process(case_path, 2_000)  # load the kernels' cache once (a cold compile would be timed otherwise)
+        if not args.split_only:
+            whole_process(case_path, 2_000)  # load the kernels' cache once (a cold compile would be timed otherwise)
         out["baseline_cases_per_s"] = baseline(case, args.baseline_cases)
         print(f"baseline solve_ivp (RK45, rtol 1e-9): {out['baseline_cases_per_s']:,.0f} cases/s")
-        s = out["step"] = step_at_scale(case, args.batch)
+        s = out["step"] = step_at_scale(case, args.batch if not args.split_only else 8192)
         print(f"step chosen for target {s['target']:g}: {s['step']:.6g} t_q ({s['steps_per_tq']} steps per t_q, "
               f"{s['source']}), estimated error {s['estimated_error']:.2e} ({s['error_quantity']}); choice "
               f"{s['choice_ms']:.1f} ms, {s['choice_integrations']} nominal integrations")
@@ -202,11 +215,12 @@ def main(argv: list[str] | None = None) -> int:
                   f"max RSS {r['max_rss_mib']:.0f} MiB, {r['cases_per_s']:,.0f} cases/s "
                   f"({r['cases_per_s'] / out['baseline_cases_per_s']:.0f}x baseline), step {r['step']:.6g}, {r['status']}")
     sp = out["split"] = split(case, args.split_blocks)
-    print(f"split of {sp['blocks']} blocks of {statistics.BLOCK_SIZE}: " +
-          ", ".join(f"{k} {100 * v:.1f} %" for k, v in sp["fractions"].items()))
+    print(f"split of {sp['blocks']} blocks of {statistics.BLOCK_SIZE}, wall: " +
+          ", ".join(f"{k} {100 * v:.1f} %" for k, v in sp["fractions"].items()) + "; CPU (all threads): " +
+          ", ".join(f"{k} {100 * v:.1f} %" for k, v in sp["cpu_fractions"].items()))
     fc = out["fosm"] = fosm_cost(case)
-    print(f"FOSM of the paper's case: {fc['fosm_ms']:.1f} ms (step choice {fc['choose_step_ms']:.1f}, 2n+1 "
-          f"integrations {fc['engine_fosm_ms']:.1f}, norm bands and flags {fc['bands_and_flags_ms']:.1f}; best of 5)")
+    print("FOSM of the paper's case, best of 5, wall / CPU ms: " + ", ".join(
+        f"{k.removesuffix('_ms')} {w:.1f} / {c:.1f}" for k, (w, c) in fc.items()))
     out["load_after"] = _load()
     print(f"load average after: {out['load_after']}")
     if args.json:

@@ -218,7 +218,7 @@ def reduce_block(plan: MonteCarloPlan, k: int, psi: np.ndarray, status: np.ndarr
     kk, tail = x.shape[0], plan.tail
     mom = np.full((5, kk), np.nan)
     low, high = np.full((kk, tail), np.inf), np.full((kk, tail), -np.inf)
-    _reduce_rows(x, np.ascontiguousarray(plan.edges, dtype=float), mom, low, high, acc.hist)
+    _reduce_rows(x, np.ascontiguousarray(plan.edges, dtype=float), mom, low, high, acc.hist, acc.low, acc.high)
     acc.moments[k] = mom
     if plan.requirements:
         acc.violations = acc.violations + req.count_violations(psi, *plan.bounds)
@@ -227,13 +227,16 @@ def reduce_block(plan: MonteCarloPlan, k: int, psi: np.ndarray, status: np.ndarr
 
 @njit(cache=True, parallel=True)
 def _reduce_rows(x: np.ndarray, edges: np.ndarray, mom: np.ndarray, low: np.ndarray, high: np.ndarray,
-                 hist: np.ndarray) -> None:
+                 hist: np.ndarray, low_so_far: np.ndarray, high_so_far: np.ndarray) -> None:
     """One block's reduction, an output per row of x (K, m), rows in parallel (each row's
     arithmetic is sequential, so the bits do not depend on the threads): over the finite values,
-    count, mean, M2 = sum (v - mean)^2, min, max into ``mom`` (5, K); the ``tail`` smallest into
-    ``low`` and largest into ``high`` (K, tail, already padded); the histogram counts added to
-    ``hist`` (K, bins + 2: underflow, bins, overflow; a value on an edge goes to the bin above,
-    as numpy's searchsorted side="right")."""
+    count, mean, M2 = sum (v - mean)^2, min, max into ``mom`` (5, K); the histogram counts added
+    to ``hist`` (K, bins + 2: underflow, bins, overflow; a value on an edge goes to the bin above,
+    as numpy's searchsorted side="right"); and into ``low`` / ``high`` (K, tail, padded) the
+    block's smallest / largest values that can still enter the partial's tails: only values
+    <= the tail-th smallest so far (``low_so_far``) or >= the tail-th largest are candidates, so
+    after the first blocks a handful per output are sorted instead of the whole block (the merged
+    tails are the same values either way)."""
     kk, m = x.shape
     tail = low.shape[1]
     nb = edges.shape[1]
@@ -248,29 +251,54 @@ def _reduce_rows(x: np.ndarray, edges: np.ndarray, mom: np.ndarray, low: np.ndar
         if n == 0:
             continue
         total = 0.0
+        lo_v = v[0]
+        hi_v = v[0]
         for i in range(n):
             total += v[i]
+            lo_v = min(lo_v, v[i])
+            hi_v = max(hi_v, v[i])
         mean = total / n
         m2 = 0.0
         for i in range(n):
             m2 += (v[i] - mean) * (v[i] - mean)
-        s = np.sort(v[:n])
         mom[1, j] = mean
         mom[2, j] = m2
-        mom[3, j] = s[0]
-        mom[4, j] = s[n - 1]
-        for i in range(min(n, tail)):
-            low[j, i] = s[i]
-            high[j, i] = s[n - 1 - i]
+        mom[3, j] = lo_v
+        mom[4, j] = hi_v
+        e0 = edges[j, 0]
+        width = edges[j, nb - 1] - e0
+        cut_lo = low_so_far[j, tail - 1]
+        cut_hi = high_so_far[j, tail - 1]
+        cand_lo = np.empty(n)
+        cand_hi = np.empty(n)
+        n_lo = 0
+        n_hi = 0
         for i in range(n):
-            a, b = 0, nb  # first edge > v: 0 underflow .. nb overflow
-            while a < b:
-                c = (a + b) // 2
-                if edges[j, c] <= s[i]:
-                    a = c + 1
-                else:
-                    b = c
+            val = v[i]
+            if val <= cut_lo:
+                cand_lo[n_lo] = val
+                n_lo += 1
+            if val >= cut_hi:
+                cand_hi[n_hi] = val
+                n_hi += 1
+            # bin: first edge > val (0 underflow .. nb overflow); a guess from the even spacing,
+            # then moved to the edges themselves so the count is searchsorted's exactly
+            a = 0
+            if width > 0.0:
+                g = (val - e0) / width * (nb - 1)
+                if g > 0.0:
+                    a = int(min(g, nb - 1.0)) + 1
+            while a > 0 and edges[j, a - 1] > val:
+                a -= 1
+            while a < nb and edges[j, a] <= val:
+                a += 1
             hist[j, a] += 1
+        s_lo = np.sort(cand_lo[:n_lo])
+        for i in range(min(n_lo, tail)):
+            low[j, i] = s_lo[i]
+        s_hi = np.sort(cand_hi[:n_hi])
+        for i in range(min(n_hi, tail)):
+            high[j, i] = s_hi[n_hi - 1 - i]
 
 
 @njit(cache=True)
