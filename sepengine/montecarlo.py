@@ -34,8 +34,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit, prange
 
-from . import batch, dispersion
+from . import batch, dispersion, stepping
 from . import layout as L
 from . import requirements as req
 from .batch import CaseArrays, Parameter
@@ -151,6 +152,7 @@ def plan_montecarlo(case: SeparationCase, samples: int, seed: int | None = None,
         raise ValueError(f"unknown invalid_samples policy {invalid_samples!r}")
     if seed is None:
         seed = secrets.randbits(63)
+    case = stepping.resolved(case)  # the step is fixed in the plan: its blocks integrate at it
     f = engine_fosm(case) if fosm_result is None else fosm_result
     return MonteCarloPlan(case, tuple(f.params), tuple(f.names), int(seed), int(samples), sampling,
                           int(block_size), _histogram_edges(f), batch.pack(case), invalid_samples, tuple(requirements))
@@ -216,24 +218,117 @@ def reduce_block(plan: MonteCarloPlan, k: int, psi: np.ndarray, status: np.ndarr
     kk, tail = x.shape[0], plan.tail
     mom = np.full((5, kk), np.nan)
     low, high = np.full((kk, tail), np.inf), np.full((kk, tail), -np.inf)
-    for j in range(kk):
-        v = x[j][np.isfinite(x[j])]
-        n = v.shape[0]
-        mom[0, j] = n
-        if n:
-            mean = np.mean(v)
-            mom[1, j], mom[2, j] = mean, np.sum((v - mean) ** 2)
-            mom[3, j], mom[4, j] = np.min(v), np.max(v)
-            s = np.sort(v)
-            low[j, :min(n, tail)] = s[:tail]
-            high[j, :min(n, tail)] = s[::-1][:tail]
-            idx = np.searchsorted(plan.edges[j], v, side="right")  # 0 underflow .. HIST_BINS+1 overflow
-            acc.hist[j] += np.bincount(idx, minlength=HIST_BINS + 2)
+    _reduce_rows(x, np.ascontiguousarray(plan.edges, dtype=float), mom, low, high, acc.hist, acc.low, acc.high)
     acc.moments[k] = mom
     if plan.requirements:
         acc.violations = acc.violations + req.count_violations(psi, *plan.bounds)
-    acc.low = np.sort(np.concatenate([acc.low, low], axis=1), axis=1)[:, :tail]
-    acc.high = -np.sort(-np.concatenate([acc.high, high], axis=1), axis=1)[:, :tail]
+    acc.low, acc.high = _merge_tails(acc.low, low, acc.high, high)
+
+
+@njit(cache=True, parallel=True)
+def _reduce_rows(x: np.ndarray, edges: np.ndarray, mom: np.ndarray, low: np.ndarray, high: np.ndarray,
+                 hist: np.ndarray, low_so_far: np.ndarray, high_so_far: np.ndarray) -> None:
+    """One block's reduction, an output per row of x (K, m), rows in parallel (each row's
+    arithmetic is sequential, so the bits do not depend on the threads): over the finite values,
+    count, mean, M2 = sum (v - mean)^2, min, max into ``mom`` (5, K); the histogram counts added
+    to ``hist`` (K, bins + 2: underflow, bins, overflow; a value on an edge goes to the bin above,
+    as numpy's searchsorted side="right"); and into ``low`` / ``high`` (K, tail, padded) the
+    block's smallest / largest values that can still enter the partial's tails: only values
+    <= the tail-th smallest so far (``low_so_far``) or >= the tail-th largest are candidates, so
+    after the first blocks a handful per output are sorted instead of the whole block (the merged
+    tails are the same values either way)."""
+    kk, m = x.shape
+    tail = low.shape[1]
+    nb = edges.shape[1]
+    for j in prange(kk):
+        v = np.empty(m)
+        n = 0
+        for i in range(m):
+            if np.isfinite(x[j, i]):
+                v[n] = x[j, i]
+                n += 1
+        mom[0, j] = n
+        if n == 0:
+            continue
+        total = 0.0
+        lo_v = v[0]
+        hi_v = v[0]
+        for i in range(n):
+            total += v[i]
+            lo_v = min(lo_v, v[i])
+            hi_v = max(hi_v, v[i])
+        mean = total / n
+        m2 = 0.0
+        for i in range(n):
+            m2 += (v[i] - mean) * (v[i] - mean)
+        mom[1, j] = mean
+        mom[2, j] = m2
+        mom[3, j] = lo_v
+        mom[4, j] = hi_v
+        e0 = edges[j, 0]
+        width = edges[j, nb - 1] - e0
+        cut_lo = low_so_far[j, tail - 1]
+        cut_hi = high_so_far[j, tail - 1]
+        cand_lo = np.empty(n)
+        cand_hi = np.empty(n)
+        n_lo = 0
+        n_hi = 0
+        for i in range(n):
+            val = v[i]
+            if val <= cut_lo:
+                cand_lo[n_lo] = val
+                n_lo += 1
+            if val >= cut_hi:
+                cand_hi[n_hi] = val
+                n_hi += 1
+            # bin: first edge > val (0 underflow .. nb overflow); a guess from the even spacing,
+            # then moved to the edges themselves so the count is searchsorted's exactly
+            a = 0
+            if width > 0.0:
+                g = (val - e0) / width * (nb - 1)
+                if g > 0.0:
+                    a = int(min(g, nb - 1.0)) + 1
+            while a > 0 and edges[j, a - 1] > val:
+                a -= 1
+            while a < nb and edges[j, a] <= val:
+                a += 1
+            hist[j, a] += 1
+        s_lo = np.sort(cand_lo[:n_lo])
+        for i in range(min(n_lo, tail)):
+            low[j, i] = s_lo[i]
+        s_hi = np.sort(cand_hi[:n_hi])
+        for i in range(min(n_hi, tail)):
+            high[j, i] = s_hi[n_hi - 1 - i]
+
+
+@njit(cache=True)
+def _merge_tails(low_a: np.ndarray, low_b: np.ndarray, high_a: np.ndarray,
+                 high_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ``tail`` smallest of two ascending tails and the largest of two descending ones, per
+    row: a merge, the same values as sorting the concatenation and cutting it."""
+    kk, tail = low_a.shape
+    low = np.empty((kk, tail))
+    high = np.empty((kk, tail))
+    for j in range(kk):
+        a = 0
+        b = 0
+        for i in range(tail):
+            if low_a[j, a] <= low_b[j, b]:
+                low[j, i] = low_a[j, a]
+                a += 1
+            else:
+                low[j, i] = low_b[j, b]
+                b += 1
+        a = 0
+        b = 0
+        for i in range(tail):
+            if high_a[j, a] >= high_b[j, b]:
+                high[j, i] = high_a[j, a]
+                a += 1
+            else:
+                high[j, i] = high_b[j, b]
+                b += 1
+    return low, high
 
 
 #: The outputs ``sample_table`` lists beside the sampled inputs.
@@ -303,8 +398,7 @@ def merge(plan: MonteCarloPlan, partials: Sequence[Partial]) -> Partial:
         if overlap:
             raise ValueError(f"blocks {sorted(overlap)} appear in two partials")
         acc.moments.update(p.moments)
-        acc.low = np.sort(np.concatenate([acc.low, p.low], axis=1), axis=1)[:, :plan.tail]
-        acc.high = -np.sort(-np.concatenate([acc.high, p.high], axis=1), axis=1)[:, :plan.tail]
+        acc.low, acc.high = _merge_tails(acc.low, p.low, acc.high, p.high)
         acc.hist += p.hist
         _add_counts(acc.invalid, p.invalid)
         _add_counts(acc.failed, p.failed)
@@ -356,7 +450,9 @@ def restore_plan(case: SeparationCase, samples: int, seed: int, sampling: str, e
                  requirements: Sequence[Requirement] = ()) -> MonteCarloPlan:
     """The plan ``plan_montecarlo`` made, rebuilt from its stored seed and histogram edges without
     the FOSM (the table and output names follow from the case alone), so every shard of a run
-    samples and bins exactly as the process that planned it."""
+    samples and bins exactly as the process that planned it.  An omitted step is chosen again from
+    the nominal case (``stepping.resolved``): the same step as the planning process's."""
+    case = stepping.resolved(case)
     return MonteCarloPlan(case, tuple(dispersion.table(case)), tuple(output_names(case)), int(seed), int(samples),
                           sampling, int(block_size), np.asarray(edges, dtype=float), batch.pack(case),
                           invalid_samples, tuple(requirements))
