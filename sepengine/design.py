@@ -56,12 +56,14 @@ from .case import (
     Requirement,
     SeparationCase,
 )
-from .fosm import NORM_OUTPUTS, component_gaussian, fosm_design, fosm_from_evaluations, norm_draws, output_names
+from .fosm import NORM_OUTPUTS, component_gaussian, fosm_design, fosm_from_evaluations, output_names
 from .montecarlo import Cancelled, Progress, ShouldCancel
 from .nominal import run_nominal
+from .norm_band import NormDistribution
 from .requirements import check_outputs, verdicts
 from .results import outputs
 from .separation import simulate
+from .stepping import choose_step, step_for
 
 __all__ = ["DesignSpec", "OBJECTIVE_BOTH", "check_design", "closed_form_stiffness", "run_design"]
 
@@ -217,9 +219,10 @@ class _Frame:
 
 def _frame(case: SeparationCase, free: list[int]) -> _Frame:
     base = pack(case)
-    assert case.integration.step is not None  # SeparationCase fills the model's default step
+    # an omitted step is the one the case's accuracy target chooses (sepengine.stepping), as for
+    # every other analysis of the case
     return _Frame(case, base, free, output_names(case), [p.name for p in case.critical_pairs],
-                  case.integration.step, base.springs[0, :, L.S_K].copy(), base.springs[0, :, L.S_AZ].copy(),
+                  step_for(case), base.springs[0, :, L.S_K].copy(), base.springs[0, :, L.S_AZ].copy(),
                   dispersion.table(case))
 
 
@@ -252,7 +255,7 @@ def _fosm_margins(fr: _Frame, cand: CaseArrays, reqs: Sequence[Requirement]) -> 
     """Constraint values (B, c) >= 0 when every requirement holds at its probability under the
     case's tolerances by FOSM (eqs 21-22 about each candidate, h_i = sigma_i): an ordinary output's
     mean -+ Phi^-1(probability) std within the bounds, a norm's probability-quantile of the draws
-    of its components' Gaussian (``fosm.norm_draws``, the draws of its band and verdict) within
+    of its components' Gaussian (``norm_band.NormDistribution``, by quadrature as its FOSM band) within
     them; scaled as ``_margins``.  All 2p+1 points of all B candidates are one engine call."""
     params = fr.params
     p = len(params)
@@ -282,16 +285,16 @@ def _fosm_margins(fr: _Frame, cand: CaseArrays, reqs: Sequence[Requirement]) -> 
     cols = np.zeros((b, sum((r.max is not None) + (r.min is not None) for r in reqs)))
     for c in range(b):
         f = fosm_from_evaluations(psi[c], hs[c] ** 2, hs[c])
-        draws: dict[str, np.ndarray] = {}
+        dists: dict[str, NormDistribution] = {}
         k = 0
         for r in reqs:
             comps = NORM_OUTPUTS.get(r.output)
             prob = 1.0 - FOSM_SAFETY * (1.0 - r.probability)
             if comps is not None:
-                if r.output not in draws:
+                if r.output not in dists:
                     mu, cov, _ = component_gaussian(f, idx, comps, hs[c] ** 2)
-                    draws[r.output] = norm_draws(mu, cov)
-                hi_v, lo_v = np.quantile(draws[r.output], [prob, 1.0 - prob])
+                    dists[r.output] = NormDistribution(mu, cov)
+                hi_v, lo_v = dists[r.output].quantiles(np.array([prob, 1.0 - prob]))
             else:
                 beta = float(ndtri(prob))
                 m, sd = f.mean[idx[r.output]], f.std[idx[r.output]]
@@ -743,7 +746,7 @@ def run_design(case: SeparationCase, spec: AnalysisSpec, *, progress: Progress |
         "method": "design",
         "status": status,
         "reason": reason,
-        "engine": {"version": __version__, "spring_model": case.springs.model, "step": case.integration.step},
+        "engine": {"version": __version__, "spring_model": case.springs.model, **choose_step(case).engine_fields()},
         "metrics": nom["metrics"],
         "final_state": nom["final_state"],
         "release_state": nom["release_state"],

@@ -98,20 +98,23 @@ def _plunger(friction: float = 0.0, disturbance_deg_s: float = 0.0):
     return SeparationCase.model_validate(d)
 
 
-def test_plunger_default_step_meets_1e8_on_dispersed_draws():
-    """The plunger's default step on 24 draws of the paper case's own dispersion (every Table 2
-    tolerance, as Monte Carlo draws them): worst error <= 1e-8.  validation/dispersed_steps.py on
-    198 draws measured 5.3e-11 at 0.0025 (2.2e-9 even at 0.01); raising the default past what
-    the draws support fails here."""
+def test_plunger_chosen_step_meets_1e8_on_dispersed_draws():
+    """The step the plunger case's accuracy target chooses (``stepping``; an omitted step) on 24
+    draws of the paper case's own dispersion (every Table 2 tolerance, as Monte Carlo draws them):
+    worst error <= 1e-8.  validation/dispersed_steps.py on 198 draws measured 5.3e-11 at 0.0025
+    (the fixed default before steps were chosen by accuracy) and 2.2e-9 at 0.01; a choice (or a
+    safety factor) coarser than the draws support fails here."""
     from sepengine import dispersion
     from sepengine.batch import pack
     from sepengine.convergence import DEFAULT_FLOORS, _floor, reported_quantities
     from sepengine.results import outputs
     from sepengine.separation import simulate
+    from sepengine.stepping import step_for
 
     case = _plunger()
-    h = case.integration.step
-    assert h == DEFAULT_STEP["plunger"]
+    assert case.integration.step is None
+    h = step_for(case)
+    assert DEFAULT_STEP["plunger"] <= h <= 0.01  # coarser than the old fixed default, not past the measured 0.01
     params = dispersion.table(case)
     values = dispersion.values_from_scores(params, dispersion.standard_scores(np.random.default_rng(5), 24,
                                                                                 len(params)))

@@ -253,7 +253,9 @@ def test_fosm_margins_are_the_engines_fosm_band() -> None:
     finally:
         D.FOSM_SAFETY = old
     stats = S.analyze(case, AnalysisSpec(method="fosm"))["statistics"]
-    assert 5.0 - 6.0 * g[0] == pytest.approx(stats["body_rate_deg_s.ongoing"]["upper"], rel=1e-9)
+    # a norm's quantile comes from norm_band's Newton iteration (XTOL = 1e-7 of the spread), here
+    # started from the band's mean -+ 3 std and there from the bracket's middle: equal to its tolerance
+    assert 5.0 - 6.0 * g[0] == pytest.approx(stats["body_rate_deg_s.ongoing"]["upper"], rel=1e-7)
     assert 0.01 + 1.01 * g[1] == pytest.approx(stats["gap_m"]["lower"], rel=1e-9)
 
 
