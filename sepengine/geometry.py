@@ -70,7 +70,7 @@ GJK_ZERO_M = 1e-14
 EPA_TOL_M = 1e-12
 #: EPA's polytope size cap (vertices); its face buffer is EPA_FACE_FACTOR times that.
 EPA_MAX_VERTS = 160
-EPA_FACE_FACTOR = 8
+EPA_FACE_FACTOR = 4
 
 
 # -- rows ---------------------------------------------------------------------------------------
@@ -271,64 +271,99 @@ def _seg(ax, ay, az, bx, by, bz):
 
 
 @njit(cache=True)
-def _tri(ax, ay, az, bx, by, bz, cx, cy, cz):
-    """Barycentric (la, lb, lc) of the point of triangle abc closest to the origin (Ericson 5.1.5)."""
-    abx = bx - ax
-    aby = by - ay
-    abz = bz - az
-    acx = cx - ax
-    acy = cy - ay
-    acz = cz - az
-    d1 = -(abx * ax + aby * ay + abz * az)
-    d2 = -(acx * ax + acy * ay + acz * az)
-    if d1 <= 0.0 and d2 <= 0.0:
-        return 1.0, 0.0, 0.0
-    d3 = -(abx * bx + aby * by + abz * bz)
-    d4 = -(acx * bx + acy * by + acz * bz)
-    if d3 >= 0.0 and d4 <= d3:
-        return 0.0, 1.0, 0.0
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        v = d1 / (d1 - d3)
-        return 1.0 - v, v, 0.0
-    d5 = -(abx * cx + aby * cy + abz * cz)
-    d6 = -(acx * cx + acy * cy + acz * cz)
-    if d6 >= 0.0 and d5 <= d6:
-        return 0.0, 0.0, 1.0
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        w = d2 / (d2 - d6)
-        return 1.0 - w, 0.0, w
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return 0.0, 1.0 - w, w
-    den = va + vb + vc
-    if not den > 0.0:
-        # collinear (degenerate) triangle: the best of its edges
+def _tri_edges(ax, ay, az, bx, by, bz, cx, cy, cz, skip_a, skip_b, skip_c):
+    """The best of the triangle's edges (those opposite a vertex flagged skip_* are left out)."""
+    best = np.inf
+    r0 = 1.0
+    r1 = 0.0
+    r2 = 0.0
+    if not skip_c:
         l0, l1 = _seg(ax, ay, az, bx, by, bz)
         px = l0 * ax + l1 * bx
         py = l0 * ay + l1 * by
         pz = l0 * az + l1 * bz
-        best = px * px + py * py + pz * pz
-        r0, r1, r2 = l0, l1, 0.0
+        dd = px * px + py * py + pz * pz
+        if dd < best:
+            best = dd
+            r0, r1, r2 = l0, l1, 0.0
+    if not skip_b:
         l0, l1 = _seg(ax, ay, az, cx, cy, cz)
         px = l0 * ax + l1 * cx
         py = l0 * ay + l1 * cy
         pz = l0 * az + l1 * cz
-        if px * px + py * py + pz * pz < best:
-            best = px * px + py * py + pz * pz
+        dd = px * px + py * py + pz * pz
+        if dd < best:
+            best = dd
             r0, r1, r2 = l0, 0.0, l1
+    if not skip_a:
         l0, l1 = _seg(bx, by, bz, cx, cy, cz)
         px = l0 * bx + l1 * cx
         py = l0 * by + l1 * cy
         pz = l0 * bz + l1 * cz
-        if px * px + py * py + pz * pz < best:
+        dd = px * px + py * py + pz * pz
+        if dd < best:
             r0, r1, r2 = 0.0, l0, l1
-        return r0, r1, r2
-    v = vb / den
-    w = vc / den
-    return 1.0 - v - w, v, w
+    return r0, r1, r2
+
+
+@njit(cache=True)
+def _tri(ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Barycentric (la, lb, lc) of the point of triangle abc closest to the origin.
+
+    Signed areas in the coordinate plane of largest projected area (Montanari, Petrinic, Barbieri
+    2017, "S2D"), with the plane's normal taken from the two shortest edges: GJK on curved shapes
+    builds slivers (one far vertex, two nearly coincident ones) on which the textbook
+    dot-product formulas lose the few 1e-7 m that decide whether a new support point helps."""
+    lab = (bx - ax) ** 2 + (by - ay) ** 2 + (bz - az) ** 2
+    lbc = (cx - bx) ** 2 + (cy - by) ** 2 + (cz - bz) ** 2
+    lca = (ax - cx) ** 2 + (ay - cy) ** 2 + (az - cz) ** 2
+    # the normal (b - a) x (c - a), computed at the vertex opposite the longest edge
+    if lab >= lbc and lab >= lca:
+        ux, uy, uz = ax - cx, ay - cy, az - cz
+        wx, wy, wz = bx - cx, by - cy, bz - cz
+        ox, oy, oz = cx, cy, cz
+    elif lbc >= lca:
+        ux, uy, uz = bx - ax, by - ay, bz - az
+        wx, wy, wz = cx - ax, cy - ay, cz - az
+        ox, oy, oz = ax, ay, az
+    else:
+        ux, uy, uz = cx - bx, cy - by, cz - bz
+        wx, wy, wz = ax - bx, ay - by, az - bz
+        ox, oy, oz = bx, by, bz
+    nx = uy * wz - uz * wy
+    ny = uz * wx - ux * wz
+    nz = ux * wy - uy * wx
+    nn = nx * nx + ny * ny + nz * nz
+    if not nn > 0.0:
+        return _tri_edges(ax, ay, az, bx, by, bz, cx, cy, cz, False, False, False)
+    t = (nx * ox + ny * oy + nz * oz) / nn
+    px = nx * t
+    py = ny * t
+    pz = nz * t
+    # drop the coordinate of the largest normal component
+    anx = abs(nx)
+    any_ = abs(ny)
+    anz = abs(nz)
+    if anx >= any_ and anx >= anz:
+        a1, a2, b1, b2, c1, c2, p1, p2 = ay, az, by, bz, cy, cz, py, pz
+    elif any_ >= anz:
+        a1, a2, b1, b2, c1, c2, p1, p2 = az, ax, bz, bx, cz, cx, pz, px
+    else:
+        a1, a2, b1, b2, c1, c2, p1, p2 = ax, ay, bx, by, cx, cy, px, py
+    mu = (b1 - a1) * (c2 - a2) - (b2 - a2) * (c1 - a1)
+    ca = (b1 - p1) * (c2 - p2) - (b2 - p2) * (c1 - p1)
+    cb = (c1 - p1) * (a2 - p2) - (c2 - p2) * (a1 - p1)
+    cc = (a1 - p1) * (b2 - p2) - (a2 - p2) * (b1 - p1)
+    if mu == 0.0:
+        return _tri_edges(ax, ay, az, bx, by, bz, cx, cy, cz, False, False, False)
+    oa = ca * mu < 0.0
+    ob = cb * mu < 0.0
+    oc = cc * mu < 0.0
+    if not (oa or ob or oc):
+        return ca / mu, cb / mu, cc / mu
+    # outside across the edges opposite the vertices whose sub-area changed sign: the nearest
+    # point is on one of those edges
+    return _tri_edges(ax, ay, az, bx, by, bz, cx, cy, cz, not oa, not ob, not oc)
 
 
 @njit(cache=True)
@@ -337,8 +372,8 @@ def _tri_sub(S, i, j, k):
 
 
 @njit(cache=True)
-def _outside(S, i, j, k, o):
-    """True when the origin is on the other side of plane ijk than vertex o (or the tet is flat)."""
+def _det(S, i, j, k, o):
+    """(S_j - S_i) x (S_k - S_i) . (S_o - S_i), with S_o = the origin when o < 0."""
     ex = S[j, 0] - S[i, 0]
     ey = S[j, 1] - S[i, 1]
     ez = S[j, 2] - S[i, 2]
@@ -348,13 +383,9 @@ def _outside(S, i, j, k, o):
     nx = ey * fz - ez * fy
     ny = ez * fx - ex * fz
     nz = ex * fy - ey * fx
-    so = nx * (S[o, 0] - S[i, 0]) + ny * (S[o, 1] - S[i, 1]) + nz * (S[o, 2] - S[i, 2])
-    sp = -(nx * S[i, 0] + ny * S[i, 1] + nz * S[i, 2])
-    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-    eo = math.sqrt((S[o, 0] - S[i, 0]) ** 2 + (S[o, 1] - S[i, 1]) ** 2 + (S[o, 2] - S[i, 2]) ** 2)
-    if abs(so) <= 1e-13 * nn * eo:
-        return True  # flat tetrahedron: test this face as a candidate
-    return sp * so < 0.0
+    if o < 0:
+        return -(nx * S[i, 0] + ny * S[i, 1] + nz * S[i, 2])
+    return nx * (S[o, 0] - S[i, 0]) + ny * (S[o, 1] - S[i, 1]) + nz * (S[o, 2] - S[i, 2])
 
 
 @njit(cache=True)
@@ -372,9 +403,30 @@ def _closest(S, n, lam):
     elif n == 3:
         l0, l1, l2 = _tri_sub(S, 0, 1, 2)
     elif n == 4:
+        # inside when the origin is on the inner side of all four faces (each sub-volume with the
+        # origin for one vertex has the sign of the whole); a flat tetrahedron holds nothing
+        # barycentric weights of the origin, each a ratio of the face's determinant with the
+        # origin to that with the opposite vertex; on a sliver tetrahedron (nearly flat, as GJK
+        # builds near curved surfaces) round-off can make all four positive, but not all in
+        # [0, 1] with sum 1 unless the origin really is inside
+        q0 = _det(S, 1, 2, 3, 0)
+        q1 = _det(S, 0, 2, 3, 1)
+        q2 = _det(S, 0, 1, 3, 2)
+        q3 = _det(S, 0, 1, 2, 3)
+        if q0 != 0.0 and q1 != 0.0 and q2 != 0.0 and q3 != 0.0:
+            b0 = _det(S, 1, 2, 3, -1) / q0
+            b1 = _det(S, 0, 2, 3, -1) / q1
+            b2 = _det(S, 0, 1, 3, -1) / q2
+            b3 = _det(S, 0, 1, 2, -1) / q3
+            if b0 > 0.0 and b1 > 0.0 and b2 > 0.0 and b3 > 0.0 and abs(b0 + b1 + b2 + b3 - 1.0) <= 1e-9:
+                lam[0] = b0
+                lam[1] = b1
+                lam[2] = b2
+                lam[3] = b3
+                return 4
+        # outside: the nearest of the four faces' nearest points (all four, no plane-side
+        # shortcut, which round-off gets wrong on the slivers GJK builds near curved surfaces)
         best = np.inf
-        found = False
-        # faces with their opposite vertex
         for f in range(4):
             if f == 0:
                 i, j, k, o = 0, 1, 2, 3
@@ -384,9 +436,6 @@ def _closest(S, n, lam):
                 i, j, k, o = 0, 2, 3, 1
             else:
                 i, j, k, o = 1, 2, 3, 0
-            if not _outside(S, i, j, k, o):
-                continue
-            found = True
             a, b, c = _tri_sub(S, i, j, k)
             px = a * S[i, 0] + b * S[j, 0] + c * S[k, 0]
             py = a * S[i, 1] + b * S[j, 1] + c * S[k, 1]
@@ -394,22 +443,14 @@ def _closest(S, n, lam):
             dd = px * px + py * py + pz * pz
             if dd < best:
                 best = dd
-                w = (0.0, 0.0, 0.0, 0.0)
                 if o == 3:
-                    w = (a, b, c, 0.0)
+                    l0, l1, l2, l3 = a, b, c, 0.0
                 elif o == 2:
-                    w = (a, b, 0.0, c)
+                    l0, l1, l2, l3 = a, b, 0.0, c
                 elif o == 1:
-                    w = (a, 0.0, b, c)
+                    l0, l1, l2, l3 = a, 0.0, b, c
                 else:
-                    w = (0.0, a, b, c)
-                l0, l1, l2, l3 = w
-        if not found:
-            lam[0] = 0.25
-            lam[1] = 0.25
-            lam[2] = 0.25
-            lam[3] = 0.25
-            return 4
+                    l0, l1, l2, l3 = 0.0, a, b, c
     # compact to the vertices with weight > 0
     m = 0
     for i in range(n):
@@ -450,19 +491,24 @@ def _gjk(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out):
     for c in range(6):
         out[c] = S[0, 3 + c]
     zero2 = GJK_ZERO_M * GJK_ZERO_M
-    for _ in range(GJK_MAX_ITER):
+    out[7] = 3.0
+    for it in range(GJK_MAX_ITER):
+        out[6] = it
         if vv <= zero2:
+            out[7] = 4.0
             return 1, n, 0.0
         _support_pair(row_a, verts_a, fa, row_b, verts_b, fb, -vx, -vy, -vz, S, n)
         vw = vx * S[n, 0] + vy * S[n, 1] + vz * S[n, 2]
         # van den Bergen's test: |v| - v.w/|v| (upper minus lower bound) below the tolerance
         if vv - vw <= GJK_TOL_M * math.sqrt(vv):
+            out[7] = 0.0
             break
         dup = False
         for i in range(n):
             if S[i, 0] == S[n, 0] and S[i, 1] == S[n, 1] and S[i, 2] == S[n, 2]:
                 dup = True
         if dup:
+            out[7] = 1.0
             break
         n = _closest(S, n + 1, lam)
         if n == 4:
@@ -476,6 +522,7 @@ def _gjk(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out):
             nz += lam[i] * S[i, 2]
         nvv = nx * nx + ny * ny + nz * nz
         if nvv >= vv:
+            out[7] = 2.0
             break  # no progress (round-off): keep the previous, better, pair
         vx = nx
         vy = ny
@@ -528,6 +575,31 @@ def _face_plane(V, F, FN, f):
 
 
 @njit(cache=True)
+def _bary(V, ia, ib, ic, qx, qy, qz):
+    """Barycentric weights of point q (in the triangle's plane) in triangle V[ia] V[ib] V[ic]."""
+    px = qx - V[ia, 0]
+    py = qy - V[ia, 1]
+    pz = qz - V[ia, 2]
+    e0x = V[ib, 0] - V[ia, 0]
+    e0y = V[ib, 1] - V[ia, 1]
+    e0z = V[ib, 2] - V[ia, 2]
+    e1x = V[ic, 0] - V[ia, 0]
+    e1y = V[ic, 1] - V[ia, 1]
+    e1z = V[ic, 2] - V[ia, 2]
+    d00 = e0x * e0x + e0y * e0y + e0z * e0z
+    d01 = e0x * e1x + e0y * e1y + e0z * e1z
+    d11 = e1x * e1x + e1y * e1y + e1z * e1z
+    d20 = px * e0x + py * e0y + pz * e0z
+    d21 = px * e1x + py * e1y + pz * e1z
+    den = d00 * d11 - d01 * d01
+    if not den > 0.0:
+        return 1.0, -1.0, -1.0  # a sliver: never preferred
+    lb = (d11 * d20 - d01 * d21) / den
+    lc = (d00 * d21 - d01 * d20) / den
+    return 1.0 - lb - lc, lb, lc
+
+
+@njit(cache=True)
 def _perpendicular(ux, uy, uz):
     """A unit vector perpendicular to u (u need not be unit, must be nonzero)."""
     ax = abs(ux)
@@ -557,7 +629,15 @@ def _epa(row_a, verts_a, fa, row_b, verts_b, fb, S, n, out):
     F = np.empty((mf, 3), np.int64)
     FN = np.empty((mf, 4))
     alive = np.zeros(mf, np.bool_)
-    E = np.empty((mf, 2), np.int64)
+    FA = np.empty((mf, 3), np.int64)
+    E = np.empty((mf, 3), np.int64)
+    free = np.empty(mf, np.int64)  # slots of removed faces, reused for new ones
+    nfree = 0
+    seen = np.zeros(mf, np.int64)
+    stack = np.empty(mf, np.int64)
+    rem = np.empty(mf, np.int64)
+    newf = np.empty(mf, np.int64)
+    start = np.empty(mv, np.int64)
     for i in range(n):
         for c in range(9):
             V[i, c] = S[i, c]
@@ -625,9 +705,9 @@ def _epa(row_a, verts_a, fa, row_b, verts_b, fb, S, n, out):
                     break
     if nv < 4:
         # the Minkowski difference is flat (no solid): touching, depth 0
+        out[7] = 12.0
         return 0.0, 1.0, 0.0, 0.0
     # the four faces, each oriented away from the vertex it does not hold
-    nf = 0
     for f in range(4):
         if f == 0:
             i, j, k, o = 0, 1, 2, 3
@@ -646,10 +726,21 @@ def _epa(row_a, verts_a, fa, row_b, verts_b, fb, S, n, out):
             F[f, 2] = j
             _face_plane(V, F, FN, f)
         alive[f] = True
-        nf += 1
-    vis_eps = 0.25 * EPA_TOL_M
-    fbest = 0
+    # adjacency: FA[f, e] is the face across edge e = (F[f, e], F[f, e + 1]); that edge runs the
+    # other way in the neighbour
+    for f in range(4):
+        for e in range(3):
+            i = F[f, e]
+            j = F[f, (e + 1) % 3]
+            for g2 in range(4):
+                for e2 in range(3):
+                    if F[g2, e2] == j and F[g2, (e2 + 1) % 3] == i:
+                        FA[f, e] = g2
+    nf = 4
+    out[7] = 11.0
+    fbest = -1
     dbest = np.inf
+    mark = 0
     for _ in range(4 * mv):
         fbest = -1
         dbest = np.inf
@@ -657,85 +748,201 @@ def _epa(row_a, verts_a, fa, row_b, verts_b, fb, S, n, out):
             if alive[f] and FN[f, 3] < dbest:
                 dbest = FN[f, 3]
                 fbest = f
-        if fbest < 0:
-            break
-        if nv >= mv or nf + 2 * nv + 8 > mf:
+        if fbest < 0 or nv >= mv:
             break  # buffers full: the nearest face is a lower bound within the last gap
         nx = FN[fbest, 0]
         ny = FN[fbest, 1]
         nz = FN[fbest, 2]
         _support_pair(row_a, verts_a, fa, row_b, verts_b, fb, nx, ny, nz, V, nv)
-        sd = nx * V[nv, 0] + ny * V[nv, 1] + nz * V[nv, 2]
+        wx = V[nv, 0]
+        wy = V[nv, 1]
+        wz = V[nv, 2]
+        sd = nx * wx + ny * wy + nz * wz
         if sd - dbest <= EPA_TOL_M:
+            out[7] = 10.0
             break
-        # remove the faces the new point sees; their unshared edges are the horizon
+        # the faces the new point sees, by flood fill from the nearest one (a connected cap, so
+        # that its boundary, the horizon, is one loop)
+        mark += 1
+        seen[fbest] = mark
+        stack[0] = fbest
+        ns = 1
+        nrem = 0
+        while ns > 0:
+            ns -= 1
+            f = stack[ns]
+            rem[nrem] = f
+            nrem += 1
+            for e in range(3):
+                g2 = FA[f, e]
+                if seen[g2] == mark:
+                    continue
+                if FN[g2, 0] * wx + FN[g2, 1] * wy + FN[g2, 2] * wz - FN[g2, 3] > 0.0:
+                    seen[g2] = mark
+                    stack[ns] = g2
+                    ns += 1
+        # horizon edges: edges of removed faces whose neighbour stays
         ne = 0
-        for f in range(nf):
-            if not alive[f]:
-                continue
-            if FN[f, 0] * V[nv, 0] + FN[f, 1] * V[nv, 1] + FN[f, 2] * V[nv, 2] - FN[f, 3] > vis_eps:
-                alive[f] = False
-                for e in range(3):
-                    i = F[f, e]
-                    j = F[f, (e + 1) % 3]
-                    found = -1
-                    for q in range(ne):
-                        if E[q, 0] == j and E[q, 1] == i:
-                            found = q
-                            break
-                    if found >= 0:
-                        E[found, 0] = E[ne - 1, 0]
-                        E[found, 1] = E[ne - 1, 1]
-                        ne -= 1
-                    else:
-                        E[ne, 0] = i
-                        E[ne, 1] = j
-                        ne += 1
+        for q in range(nrem):
+            f = rem[q]
+            for e in range(3):
+                g2 = FA[f, e]
+                if seen[g2] != mark:
+                    E[ne, 0] = F[f, e]
+                    E[ne, 1] = F[f, (e + 1) % 3]
+                    E[ne, 2] = g2
+                    ne += 1
+        if nf - nrem + ne > mf:
+            break
+        # one loop: every horizon vertex starts exactly one horizon edge
+        ok = True
         for q in range(ne):
-            F[nf, 0] = E[q, 0]
-            F[nf, 1] = E[q, 1]
-            F[nf, 2] = nv
-            _face_plane(V, F, FN, nf)
-            alive[nf] = True
-            nf += 1
+            start[E[q, 0]] = -1
+        for q in range(ne):
+            if start[E[q, 0]] != -1:
+                ok = False
+            start[E[q, 0]] = q
+        if not ok:
+            out[7] = 14.0
+            break  # a visible region with a hole (round-off): keep the current bound
+        for q in range(nrem):
+            alive[rem[q]] = False
+            free[nfree] = rem[q]
+            nfree += 1
+        for q in range(ne):
+            if nfree > 0:
+                nfree -= 1
+                f = free[nfree]
+            else:
+                f = nf
+                nf += 1
+            F[f, 0] = E[q, 0]
+            F[f, 1] = E[q, 1]
+            F[f, 2] = nv
+            _face_plane(V, F, FN, f)
+            alive[f] = True
+            seen[f] = 0
+            newf[q] = f
+        for q in range(ne):
+            f = newf[q]
+            g2 = E[q, 2]
+            FA[f, 0] = g2
+            # the kept neighbour's edge that ran (j, i) now faces the new face
+            for e2 in range(3):
+                if F[g2, e2] == E[q, 1] and F[g2, (e2 + 1) % 3] == E[q, 0]:
+                    FA[g2, e2] = f
+            # edge 1 = (j, w): the new face of the horizon edge starting at j; edge 2 = (w, i):
+            # the one of the horizon edge ending at i
+            FA[f, 1] = newf[start[E[q, 1]]]
+        for q in range(ne):
+            f = newf[q]
+            FA[FA[f, 1], 2] = f
         nv += 1
+    out[6] = nv
     if fbest < 0:
+        out[7] = 13.0
         return 0.0, 1.0, 0.0, 0.0
     nx = FN[fbest, 0]
     ny = FN[fbest, 1]
     nz = FN[fbest, 2]
     depth = dbest
-    # barycentric coordinates of the origin's projection on the nearest face (Ericson 3.4)
+    # barycentric coordinates of the origin's projection q on the nearest face; a flat side of
+    # A - B (box faces) is several coplanar triangles and q may lie in a neighbour of the one
+    # found nearest: take the coplanar triangle that holds q best (Ericson 3.4 for the weights)
+    qx = depth * nx
+    qy = depth * ny
+    qz = depth * nz
     ia = F[fbest, 0]
     ib = F[fbest, 1]
     ic = F[fbest, 2]
-    px = depth * nx - V[ia, 0]
-    py = depth * ny - V[ia, 1]
-    pz = depth * nz - V[ia, 2]
-    e0x = V[ib, 0] - V[ia, 0]
-    e0y = V[ib, 1] - V[ia, 1]
-    e0z = V[ib, 2] - V[ia, 2]
-    e1x = V[ic, 0] - V[ia, 0]
-    e1y = V[ic, 1] - V[ia, 1]
-    e1z = V[ic, 2] - V[ia, 2]
-    d00 = e0x * e0x + e0y * e0y + e0z * e0z
-    d01 = e0x * e1x + e0y * e1y + e0z * e1z
-    d11 = e1x * e1x + e1y * e1y + e1z * e1z
-    d20 = px * e0x + py * e0y + pz * e0z
-    d21 = px * e1x + py * e1y + pz * e1z
-    den = d00 * d11 - d01 * d01
-    lb = 0.0
-    lc = 0.0
-    if den > 0.0:
-        lb = (d11 * d20 - d01 * d21) / den
-        lc = (d00 * d21 - d01 * d20) / den
-    la = 1.0 - lb - lc
+    la, lb, lc = _bary(V, ia, ib, ic, qx, qy, qz)
+    worst = min(la, min(lb, lc))
+    if worst < 0.0:
+        for f in range(nf):
+            if not alive[f] or f == fbest:
+                continue
+            # q on this face's plane too (to round-off): a coplanar neighbour
+            if abs(FN[f, 0] * qx + FN[f, 1] * qy + FN[f, 2] * qz - FN[f, 3]) > 1e-14 * (1.0 + depth):
+                continue
+            ja = F[f, 0]
+            jb = F[f, 1]
+            jc = F[f, 2]
+            ma, mb, mc = _bary(V, ja, jb, jc, qx, qy, qz)
+            m = min(ma, min(mb, mc))
+            if m > worst:
+                worst = m
+                ia, ib, ic = ja, jb, jc
+                la, lb, lc = ma, mb, mc
+    if worst < 0.0:
+        # round-off on a sliver: the point of the triangle nearest to q
+        la, lb, lc = _tri(V[ia, 0] - qx, V[ia, 1] - qy, V[ia, 2] - qz,
+                          V[ib, 0] - qx, V[ib, 1] - qy, V[ib, 2] - qz,
+                          V[ic, 0] - qx, V[ic, 1] - qy, V[ic, 2] - qz)
     for c in range(6):
         out[c] = la * V[ia, 3 + c] + lb * V[ib, 3 + c] + lc * V[ic, 3 + c]
+    # the pair must differ by q; on a sliver face the weights (even inside [0, 1]) may miss it
+    rx = (out[0] - out[3]) - qx
+    ry = (out[1] - out[4]) - qy
+    rz = (out[2] - out[5]) - qz
+    if out[7] == 10.0 and rx * rx + ry * ry + rz * rz > (1e-11 * (1.0 + depth)) ** 2:
+        out[7] = 16.0  # converged, but the pair is only near q: the caller re-derives it
     if depth < 0.0:
         depth = 0.0
     # n is the outward normal of A - B there: A's support direction, pointing from A towards B
     return depth, nx, ny, nz
+
+
+@njit(cache=True)
+def _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out, depth, nx, ny, nz, iterations):
+    """Refine a penetration depth on curved kinds, where EPA's inscribed polytope converges slowly.
+
+    B is moved along the current normal n by T = h_{A-B}(n) + eps (just apart); GJK gives the exact
+    nearest pair there and its direction u.  The fixed point u = n is the optimality condition of
+    the depth (the boundary point depth * n of A - B has normal n); the iteration contracts by about
+    T / (T + the distance from the origin to the centre of curvature).  Returns the upper bound
+    h_{A-B}(n) at the last n (EPA's face distance is a lower bound) with that iteration's pair
+    (pA - pB = T n - d u, = depth * n at the fixed point); EPA's result if GJK fails.  With
+    iterations = 1 only the pair is taken (B moved by depth + eps along EPA's converged normal) and
+    EPA's depth kept."""
+    fs = np.empty(12)
+    for c in range(12):
+        fs[c] = fb[c]
+    w6 = np.empty(8)
+    scale = row_a[17] + row_b[17]
+    eps = 1e-4 * (scale if scale > 0.0 else 1.0)
+    done = False
+    h = depth
+    for _ in range(iterations):
+        if iterations == 1:
+            h = depth
+        else:
+            _support_pair(row_a, verts_a, fa, row_b, verts_b, fb, nx, ny, nz, S, 0)
+            h = nx * S[0, 0] + ny * S[0, 1] + nz * S[0, 2]
+        t = h + eps
+        fs[9] = fb[9] + t * nx
+        fs[10] = fb[10] + t * ny
+        fs[11] = fb[11] + t * nz
+        status, m, d = _gjk(row_a, verts_a, fa, row_b, verts_b, fs, S, lam, w6)
+        if status != 0:
+            return depth, nx, ny, nz  # (cannot happen: apart by eps along n) keep EPA's answer
+        ux = (w6[3] - w6[0]) / d
+        uy = (w6[4] - w6[1]) / d
+        uz = (w6[5] - w6[2]) / d
+        for c in range(3):
+            out[c] = w6[c]
+        out[3] = w6[3] - t * nx
+        out[4] = w6[4] - t * ny
+        out[5] = w6[5] - t * nz
+        dn = (ux - nx) ** 2 + (uy - ny) ** 2 + (uz - nz) ** 2
+        if dn < 1e-22 or iterations == 1:
+            done = True
+            break
+        nx = ux
+        ny = uy
+        nz = uz
+    if not done:
+        out[7] = 15.0  # polish did not settle: the last upper bound and its pair
+    return h, nx, ny, nz
 
 
 # -- one pair, a union of pairs ------------------------------------------------------------------
@@ -782,6 +989,12 @@ def _pair(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, witness):
         depth = 0.0
     else:
         depth, nx, ny, nz = _epa(row_a, verts_a, fa, row_b, verts_b, fb, S, n, tmp)
+        if tmp[7] == 16.0:
+            # EPA converged but its pair is off (a sliver face): the pair from B moved just apart
+            depth, nx, ny, nz = _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, depth, nx, ny, nz, 1)
+        elif tmp[7] != 10.0:
+            # EPA stopped short (its polytope cap, on a curved surface)
+            depth, nx, ny, nz = _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, depth, nx, ny, nz, 60)
     witness[0, 0] = tmp[0] + ma * nx
     witness[0, 1] = tmp[1] + ma * ny
     witness[0, 2] = tmp[2] + ma * nz
@@ -793,7 +1006,7 @@ def _pair(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, witness):
 
 def workspace_size(n_a: int, n_b: int) -> int:
     """Length of the float64 workspace ``envelope_distance_ws`` needs for n_a and n_b shapes."""
-    return 12 * (n_a + n_b) + 2 * n_a * n_b + 36 + 4 + 6 + 6
+    return 12 * (n_a + n_b) + 2 * n_a * n_b + 36 + 4 + 8 + 6
 
 
 @njit(cache=True)
@@ -811,8 +1024,8 @@ def envelope_distance_ws(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, w
     o = nfr + 2 * npair
     S = ws[o:o + 36].reshape((4, 9))
     lam = ws[o + 36:o + 40]
-    tmp = ws[o + 40:o + 46]
-    wk = ws[o + 46:o + 52].reshape((2, 3))
+    tmp = ws[o + 40:o + 48]
+    wk = ws[o + 48:o + 54].reshape((2, 3))
     for i in range(na):
         _shape_frame(rows_a[i], r_a, p_a, fr[i])
     for j in range(nb):
@@ -863,19 +1076,297 @@ def envelope_distance(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, witn
     farther apart than the best distance so far are skipped.  (-1, -1) and +inf when a body has
     no shape.
     """
-    ws = np.empty(12 * (rows_a.shape[0] + rows_b.shape[0]) + 2 * rows_a.shape[0] * rows_b.shape[0] + 52)
+    ws = np.empty(12 * (rows_a.shape[0] + rows_b.shape[0]) + 2 * rows_a.shape[0] * rows_b.shape[0] + 54)
     return envelope_distance_ws(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, witness, ws)
+
+
+@njit(cache=True)
+def shape_distance_info(row_a, verts_a, r_a, p_a, row_b, verts_b, r_b, p_b, witness, info):
+    """``shape_distance``, also writing how it ended into info (8,): info[6] GJK iterations or EPA
+    vertices, info[7] the exit (GJK: 0 converged, 1 repeated support point, 2 no progress,
+    3 iteration cap, 4 cores touch; EPA: 10 converged, 11 buffers full, 12 flat difference)."""
+    ws = np.empty(24 + 40)
+    fa = ws[0:12]
+    fb = ws[12:24]
+    S = ws[24:60].reshape((4, 9))
+    lam = ws[60:64]
+    _shape_frame(row_a, r_a, p_a, fa)
+    _shape_frame(row_b, r_b, p_b, fb)
+    return _pair(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, info, witness)
 
 
 @njit(cache=True)
 def shape_distance(row_a, verts_a, r_a, p_a, row_b, verts_b, r_b, p_b, witness):
     """Signed distance between one shape of A and one of B (arguments as ``envelope_distance``)."""
-    ws = np.empty(24 + 52)
-    fa = ws[0:12]
+    info = np.empty(8)
+    return shape_distance_info(row_a, verts_a, r_a, p_a, row_b, verts_b, r_b, p_b, witness, info)
+
+
+# -- meshes --------------------------------------------------------------------------------------
+#: Size limits of a mesh envelope (the schema's 422s): triangles and vertices.
+MESH_MAX_TRIANGLES = 20_000
+MESH_MAX_VERTICES = 60_000
+#: A face whose area is below this fraction of the squared bounding-box diagonal is degenerate.
+MESH_DEGENERATE_AREA = 1e-12
+_MAX_LISTED = 5  # problems listed per kind; the rest counted
+
+
+def mesh_topology(faces: np.ndarray) -> dict:
+    """Edge counts of a triangle list: boundary edges (one face), non-manifold edges (three or
+    more), edges two faces run the same way (inconsistent orientation), and ``closed`` (a
+    consistently oriented 2-manifold without boundary: every edge in exactly two faces, once
+    each way)."""
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    undirected = np.sort(directed, axis=1)
+    _, inverse, counts = np.unique(undirected, axis=0, return_inverse=True, return_counts=True)
+    boundary = int((counts == 1).sum())
+    nonmanifold = int((counts > 2).sum())
+    # same-direction duplicates: a directed edge that occurs twice
+    _, dcounts = np.unique(directed, axis=0, return_counts=True)
+    inconsistent = int((dcounts > 1).sum())
+    return {"boundary_edges": boundary, "nonmanifold_edges": nonmanifold, "inconsistent_edges": inconsistent,
+            "closed": boundary == 0 and nonmanifold == 0 and inconsistent == 0}
+
+
+def mesh_checks(vertices, faces, *, max_triangles: int = MESH_MAX_TRIANGLES,
+                max_vertices: int = MESH_MAX_VERTICES, require_closed: bool = False) -> list[str]:
+    """Problems with a triangle mesh (empty list: fine), each naming ``vertices`` or ``faces``
+    (with an index) so that the schema's 422 can point at the field.
+
+    Checked: array shapes, finite coordinates, integer indices in range, size limits, degenerate
+    faces (a repeated index or an area below MESH_DEGENERATE_AREA of the squared bounding-box
+    diagonal), a mesh with no volume (its vertices coplanar), and with ``require_closed`` the
+    topology of ``mesh_topology`` (open: boundary edges; non-manifold edges; inconsistent
+    orientation).  Without it an open mesh is accepted: its convex hull and its exact distance
+    (to its triangles) are still defined, only inside/outside is not.
+    """
+    out: list[str] = []
+    v = np.asarray(vertices, dtype=np.float64)
+    f_raw = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 4:
+        return [f"vertices: expected an (n, 3) array with n >= 4, got shape {v.shape}"]
+    if f_raw.ndim != 2 or f_raw.shape[1] != 3 or f_raw.shape[0] < 4:
+        return [f"faces: expected an (m, 3) array of vertex indices with m >= 4, got shape {f_raw.shape}"]
+    if v.shape[0] > max_vertices:
+        out.append(f"vertices: {v.shape[0]} vertices, more than the limit of {max_vertices}")
+    if f_raw.shape[0] > max_triangles:
+        out.append(f"faces: {f_raw.shape[0]} triangles, more than the limit of {max_triangles}")
+    bad = np.flatnonzero(~np.isfinite(v).all(axis=1))
+    if bad.size:
+        out.append(f"vertices[{int(bad[0])}]: non-finite coordinate ({bad.size} such vertices)")
+    if not np.issubdtype(f_raw.dtype, np.integer):
+        if not (np.isfinite(f_raw).all() and np.all(f_raw == np.round(f_raw))):
+            return out + ["faces: indices must be integers"]
+    f = f_raw.astype(np.int64)
+    rng_bad = np.flatnonzero(((f < 0) | (f >= v.shape[0])).any(axis=1))
+    for i in rng_bad[:_MAX_LISTED]:
+        out.append(f"faces[{int(i)}]: vertex index out of range 0..{v.shape[0] - 1}: {f[i].tolist()}")
+    if rng_bad.size > _MAX_LISTED:
+        out.append(f"faces: {rng_bad.size - _MAX_LISTED} more faces with an index out of range")
+    if out:
+        return out
+    repeated = np.flatnonzero((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2]))
+    diag2 = float(((v.max(axis=0) - v.min(axis=0)) ** 2).sum())
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    tiny = np.flatnonzero(area <= MESH_DEGENERATE_AREA * diag2)
+    degenerate = np.union1d(repeated, tiny)
+    for i in degenerate[:_MAX_LISTED]:
+        why = "a repeated vertex index" if i in repeated else f"zero area ({area[i]:.3g} m^2)"
+        out.append(f"faces[{int(i)}]: degenerate triangle, {why}")
+    if degenerate.size > _MAX_LISTED:
+        out.append(f"faces: {degenerate.size - _MAX_LISTED} more degenerate triangles")
+    centred = v - v.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if not sv[-1] > 1e-9 * max(sv[0], 1e-300):
+        out.append("vertices: all coplanar, the mesh encloses no volume")
+    if require_closed:
+        top = mesh_topology(f)
+        if top["boundary_edges"]:
+            out.append(f"faces: the mesh is open ({top['boundary_edges']} edges belong to one triangle only)")
+        if top["nonmanifold_edges"]:
+            out.append(f"faces: {top['nonmanifold_edges']} edges are shared by three or more triangles (non-manifold)")
+        if top["inconsistent_edges"]:
+            out.append(f"faces: {top['inconsistent_edges']} edges are run the same way by two triangles"
+                       " (inconsistent orientation)")
+    return out
+
+
+def mesh_hull_vertices(vertices) -> np.ndarray:
+    """The vertices of the mesh's convex hull (scipy's Qhull), for a HULL row: the fast path's
+    conservative stand-in for a non-convex mesh (never closer than the mesh itself)."""
+    from scipy.spatial import ConvexHull
+    v = np.asarray(vertices, dtype=np.float64)
+    return np.ascontiguousarray(v[ConvexHull(v).vertices])
+
+
+def prepare_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The arrays ``mesh_distance`` takes: float64 vertices, int64 faces and per-triangle bounding
+    spheres (centre, radius) as an (m, 4) array; built once per mesh."""
+    v = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64))
+    f = np.ascontiguousarray(np.asarray(faces, dtype=np.int64))
+    tri = v[f]
+    centre = tri.mean(axis=1)
+    radius = np.sqrt(((tri - centre[:, None, :]) ** 2).sum(axis=2)).max(axis=1)
+    return v, f, np.ascontiguousarray(np.c_[centre, radius])
+
+
+@njit(cache=True)
+def _ray_parity_inside(v, f, px, py, pz):
+    """Is point p (mesh frame) inside the closed mesh: parity of the crossings of a ray from p
+    (Moller-Trumbore), in a direction no mesh of flat, axis-aligned faces lines up with."""
+    dx = 0.5773502691896258 + 0.0123
+    dy = 0.5773502691896258 - 0.0311
+    dz = 0.5773502691896258 + 0.0077
+    count = 0
+    for t in range(f.shape[0]):
+        ax = v[f[t, 0], 0]
+        ay = v[f[t, 0], 1]
+        az = v[f[t, 0], 2]
+        e1x = v[f[t, 1], 0] - ax
+        e1y = v[f[t, 1], 1] - ay
+        e1z = v[f[t, 1], 2] - az
+        e2x = v[f[t, 2], 0] - ax
+        e2y = v[f[t, 2], 1] - ay
+        e2z = v[f[t, 2], 2] - az
+        hx = dy * e2z - dz * e2y
+        hy = dz * e2x - dx * e2z
+        hz = dx * e2y - dy * e2x
+        det = e1x * hx + e1y * hy + e1z * hz
+        if det == 0.0:
+            continue
+        inv = 1.0 / det
+        sx = px - ax
+        sy = py - ay
+        sz = pz - az
+        u = (sx * hx + sy * hy + sz * hz) * inv
+        if u < 0.0 or u > 1.0:
+            continue
+        qx = sy * e1z - sz * e1y
+        qy = sz * e1x - sx * e1z
+        qz = sx * e1y - sy * e1x
+        w = (dx * qx + dy * qy + dz * qz) * inv
+        if w < 0.0 or u + w > 1.0:
+            continue
+        if (e2x * qx + e2y * qy + e2z * qz) * inv > 0.0:
+            count += 1
+    return count % 2 == 1
+
+
+@njit(cache=True)
+def mesh_distance(mesh_v, mesh_f, mesh_spheres, row_mesh, r_a, p_a, row_b, verts_b, r_b, p_b, witness):
+    """Exact distance between a triangle mesh of body A and one convex shape of body B.
+
+    mesh_v, mesh_f, mesh_spheres: from ``prepare_mesh`` (vertices in the mesh's shape frame);
+    row_mesh: a row whose origin and rotation place the mesh in A's body frame (its kind and
+    dimensions are ignored); the rest as ``shape_distance``.  Each triangle is a convex set of its
+    own: the distance is the least GJK distance over the triangles, visited only while their
+    bounding spheres could beat the best so far (the nearest-bound triangle first).
+
+    Sign: positive = apart (exact, to GJK's tolerance); when B meets a triangle the result is minus
+    that triangle's penetration depth (the first met, nearest bound first: the sign is exact, the
+    magnitude indicative only, that of one triangle and not of the enclosed solid); when B lies
+    wholly inside a closed mesh it is minus B's distance to the surface (a lower bound on the
+    depth).  Returns (distance_m, triangle index).
+    """
+    ws = np.empty(24 + 36 + 4 + 8 + 6 + 9)
+    fm = ws[0:12]
     fb = ws[12:24]
     S = ws[24:60].reshape((4, 9))
     lam = ws[60:64]
-    tmp = ws[64:70]
-    _shape_frame(row_a, r_a, p_a, fa)
+    tmp = ws[64:72]
+    wk = ws[72:78].reshape((2, 3))
+    tv = ws[78:87].reshape((3, 3))
+    trow = np.zeros(ROW_COLS)
+    trow[0] = HULL
+    trow[4] = 1.0
+    trow[8] = 1.0
+    trow[12] = 1.0
+    trow[13] = 0.0
+    trow[14] = 3.0
+    _shape_frame(row_mesh, r_a, p_a, fm)
     _shape_frame(row_b, r_b, p_b, fb)
-    return _pair(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, witness)
+    # B's origin in the mesh frame
+    ex = fb[9] - fm[9]
+    ey = fb[10] - fm[10]
+    ez = fb[11] - fm[11]
+    cx = fm[0] * ex + fm[3] * ey + fm[6] * ez
+    cy = fm[1] * ex + fm[4] * ey + fm[7] * ez
+    cz = fm[2] * ex + fm[5] * ey + fm[8] * ez
+    rb = row_b[17]
+    nt = mesh_f.shape[0]
+    sphere_lb = np.empty(nt)
+    first = 0
+    for t in range(nt):
+        sphere_lb[t] = math.sqrt((mesh_spheres[t, 0] - cx) ** 2 + (mesh_spheres[t, 1] - cy) ** 2
+                                 + (mesh_spheres[t, 2] - cz) ** 2) - mesh_spheres[t, 3] - rb
+        if sphere_lb[t] < sphere_lb[first]:
+            first = t
+    best = np.inf
+    best_t = -1
+    ma = _margin(row_b)
+    for k in range(nt + 1):
+        t = first if k == 0 else k - 1
+        if k > 0 and t == first:
+            continue
+        if sphere_lb[t] >= best:
+            continue
+        if k > 0:
+            # a tighter bound: the plane normal to n (from B's origin to the triangle's centre)
+            # through B's farthest point along n; the triangle is beyond it by min_i n.v_i
+            nx = mesh_spheres[t, 0] - cx
+            ny = mesh_spheres[t, 1] - cy
+            nz = mesh_spheres[t, 2] - cz
+            ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+            if ln > 0.0:
+                nx /= ln
+                ny /= ln
+                nz /= ln
+                lo = np.inf
+                for i in range(3):
+                    q = (nx * mesh_v[mesh_f[t, i], 0] + ny * mesh_v[mesh_f[t, i], 1]
+                         + nz * mesh_v[mesh_f[t, i], 2])
+                    if q < lo:
+                        lo = q
+                # n in the common frame, B's support there, brought back to the mesh frame
+                wx = fm[0] * nx + fm[1] * ny + fm[2] * nz
+                wy = fm[3] * nx + fm[4] * ny + fm[5] * nz
+                wz = fm[6] * nx + fm[7] * ny + fm[8] * nz
+                sx, sy, sz = _support_world(row_b, verts_b, fb, wx, wy, wz)
+                hb = wx * (sx - fm[9]) + wy * (sy - fm[10]) + wz * (sz - fm[11]) + ma
+                if lo - hb >= best:
+                    continue
+        for i in range(3):
+            for c in range(3):
+                tv[i, c] = mesh_v[mesh_f[t, i], c]
+        status, n, dcore = _gjk(trow, tv, fm, row_b, verts_b, fb, S, lam, tmp)
+        if status == 1 or dcore - ma <= 0.0:
+            # B meets this triangle: the sign is settled; the triangle's own depth for a magnitude
+            d = _pair(trow, tv, fm, row_b, verts_b, fb, S, lam, tmp, witness)
+            return min(d, 0.0), t
+        d = _pair(trow, tv, fm, row_b, verts_b, fb, S, lam, tmp, wk)
+        if d < best:
+            best = d
+            best_t = t
+            for c in range(3):
+                witness[0, c] = wk[0, c]
+                witness[1, c] = wk[1, c]
+    # apart from every triangle: inside the solid (closed mesh) or outside
+    lo_x = np.inf
+    hi_x = -np.inf
+    inside_box = True
+    for c in range(3):
+        lo_x = np.inf
+        hi_x = -np.inf
+        for i in range(mesh_v.shape[0]):
+            if mesh_v[i, c] < lo_x:
+                lo_x = mesh_v[i, c]
+            if mesh_v[i, c] > hi_x:
+                hi_x = mesh_v[i, c]
+        q = cx if c == 0 else (cy if c == 1 else cz)
+        if q < lo_x or q > hi_x:
+            inside_box = False
+    if inside_box and _ray_parity_inside(mesh_v, mesh_f, cx, cy, cz):
+        return -best, best_t
+    return best, best_t
