@@ -62,6 +62,8 @@ COL_BOUND = 17
 # -- tolerances -------------------------------------------------------------------------------
 #: GJK stops when its upper and lower bounds on the core distance are this close (m).
 GJK_TOL_M = 1e-12
+#: ... or this fraction of the distance, whichever is larger (1e-10: 3e-10 m at 3 m apart).
+GJK_REL_TOL = 1e-10
 #: Iteration cap of GJK (curved kinds need ~20-40 to reach GJK_TOL_M; polytopes a few).
 GJK_MAX_ITER = 200
 #: Below this core distance (m) the cores are taken as touching and EPA decides the depth.
@@ -162,7 +164,7 @@ def check_rows(rows: np.ndarray, hull_vertices: np.ndarray | None = None) -> lis
 
 # -- support functions ----------------------------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _margin(row):
     k = int(row[0])
     if k == SPHERE or k == CAPSULE:
@@ -170,7 +172,7 @@ def _margin(row):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _support_local(row, verts, x, y, z):
     """Support point of the shape's CORE (margins excluded) in direction (x, y, z), shape frame."""
     k = int(row[0])
@@ -224,7 +226,7 @@ def _shape_frame(row, r, p, f):
         f[9 + i] = r[i, 0] * row[1] + r[i, 1] * row[2] + r[i, 2] * row[3] + p[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _support_world(row, verts, f, dx, dy, dz):
     lx = f[0] * dx + f[3] * dy + f[6] * dz
     ly = f[1] * dx + f[4] * dy + f[7] * dz
@@ -235,7 +237,7 @@ def _support_world(row, verts, f, dx, dy, dz):
             f[6] * sx + f[7] * sy + f[8] * sz + f[11])
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _support_pair(row_a, verts_a, fa, row_b, verts_b, fb, dx, dy, dz, S, k):
     """S[k] = (w, a, b): a = s_A(d), b = s_B(-d), w = a - b = s_{A-B}(d)."""
     ax, ay, az = _support_world(row_a, verts_a, fa, dx, dy, dz)
@@ -253,7 +255,7 @@ def _support_pair(row_a, verts_a, fa, row_b, verts_b, fb, dx, dy, dz, S, k):
 
 # -- closest point of a simplex to the origin -------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _seg(ax, ay, az, bx, by, bz):
     """Barycentric (la, lb) of the point of segment ab closest to the origin."""
     ex = bx - ax
@@ -371,7 +373,7 @@ def _tri_sub(S, i, j, k):
     return _tri(S[i, 0], S[i, 1], S[i, 2], S[j, 0], S[j, 1], S[j, 2], S[k, 0], S[k, 1], S[k, 2])
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _det(S, i, j, k, o):
     """(S_j - S_i) x (S_k - S_i) . (S_o - S_i), with S_o = the origin when o < 0."""
     ex = S[j, 0] - S[i, 0]
@@ -470,12 +472,13 @@ def _closest(S, n, lam):
 # -- GJK -------------------------------------------------------------------------------------------
 
 @njit(cache=True)
-def _gjk(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out):
+def _gjk(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out, cutoff=np.inf):
     """Distance between the CORES of two shapes (frames fa, fb).
 
     Returns (status, n, dist): status 0 = apart, dist the core distance and out[0:3], out[3:6] the
     witness points on A and B; status 1 = the cores touch or overlap, S[:n] GJK's last simplex
-    (for EPA) and out the last witness pair."""
+    (for EPA) and out the last witness pair; status 2 = given up, the core distance being proved
+    >= cutoff by GJK's lower bound (dist = that bound): the union's pairs that cannot win."""
     dx = fa[9] - fb[9]
     dy = fa[10] - fb[10]
     dz = fa[11] - fb[11]
@@ -499,10 +502,14 @@ def _gjk(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out):
             return 1, n, 0.0
         _support_pair(row_a, verts_a, fa, row_b, verts_b, fb, -vx, -vy, -vz, S, n)
         vw = vx * S[n, 0] + vy * S[n, 1] + vz * S[n, 2]
+        nv_ = math.sqrt(vv)
         # van den Bergen's test: |v| - v.w/|v| (upper minus lower bound) below the tolerance
-        if vv - vw <= GJK_TOL_M * math.sqrt(vv):
+        if vv - vw <= max(GJK_TOL_M, GJK_REL_TOL * nv_) * nv_:
             out[7] = 0.0
             break
+        if vw >= cutoff * nv_:
+            out[7] = 5.0
+            return 2, n, vw / nv_
         dup = False
         for i in range(n):
             if S[i, 0] == S[n, 0] and S[i, 1] == S[n, 1] and S[i, 2] == S[n, 2]:
@@ -948,11 +955,13 @@ def _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out, depth, nx, ny, 
 # -- one pair, a union of pairs ------------------------------------------------------------------
 
 @njit(cache=True)
-def _pair(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, witness):
+def _pair(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, witness, cutoff=np.inf):
     """Signed distance of two shapes given their frames; witness[0], witness[1] on A and B."""
     ma = _margin(row_a)
     mb = _margin(row_b)
-    status, n, dist = _gjk(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp)
+    status, n, dist = _gjk(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, cutoff + ma + mb)
+    if status == 2:
+        return dist - ma - mb  # a lower bound >= cutoff; witness left as it was
     if status == 0:
         ux = (tmp[3] - tmp[0]) / dist
         uy = (tmp[4] - tmp[1]) / dist
@@ -1053,7 +1062,7 @@ def envelope_distance_ws(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, w
             break  # every later pair is at least this far apart
         i = q // nb
         j = q - i * nb
-        d = _pair(rows_a[i], verts_a, fr[i], rows_b[j], verts_b, fr[na + j], S, lam, tmp, wk)
+        d = _pair(rows_a[i], verts_a, fr[i], rows_b[j], verts_b, fr[na + j], S, lam, tmp, wk, best)
         if d < best:
             best = d
             bi = i
