@@ -20,7 +20,7 @@ import numpy as np
 from sepengine import geometry as g
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from geometry_reference import coal_geometry, random_rotation  # noqa: E402
+from geometry_reference import coal_geometry, random_rotation
 
 
 def icosphere(subdivisions: int = 4, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:

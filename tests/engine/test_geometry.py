@@ -18,8 +18,8 @@ import pytest
 from sepengine import geometry as g
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "validation"))
-import geometry_reference as ref  # noqa: E402
-from geometry_mesh import icosphere, torus  # noqa: E402
+import geometry_reference as ref
+from geometry_mesh import icosphere, torus
 
 I3 = np.eye(3)
 Z3 = np.zeros(3)
