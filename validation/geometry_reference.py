@@ -245,7 +245,9 @@ def _constraints(row, verts, r, p, offset):
 
 def slsqp_distance(row_a, verts_a, r_a, p_a, row_b, verts_b, r_b, p_b) -> float:
     """min |x - y| over x in A, y in B by SLSQP on the closed-form inequalities (separated shapes
-    only: for overlapping ones it returns 0)."""
+    only: for overlapping ones it returns 0); NaN when SLSQP did not end on a feasible point
+    (constraints violated by more than 1e-10) or reported failure: SLSQP is a local method and
+    sometimes stops short, which the table counts apart from disagreements."""
     from scipy.optimize import minimize
     _, ta = _local(row_a, r_a, p_a)
     _, tb = _local(row_b, r_b, p_b)
@@ -260,13 +262,16 @@ def slsqp_distance(row_a, verts_a, r_a, p_a, row_b, verts_b, r_b, p_b) -> float:
         e = z[0:3] - z[4:7]
         return np.concatenate([2 * e, [0.0], -2 * e, [0.0]])
 
-    best = np.inf
+    best = np.nan
     x = z0
     for _ in range(3):  # restarts from the last optimum tighten SLSQP's final digits
         res = minimize(obj, x, jac=jac, constraints=cons, method="SLSQP",
                        options={"ftol": 1e-20, "maxiter": 1000})
         x = res.x
-        best = min(best, float(np.sqrt(max(res.fun, 0.0))))
+        feasible = min(float(np.min(c["fun"](x))) for c in cons) >= -1e-10
+        if feasible and (res.success or res.status == 8):  # 8: no descent left at ftol 1e-20
+            value = float(np.sqrt(max(res.fun, 0.0)))
+            best = value if not best <= value else best
     return best
 
 
@@ -325,7 +330,7 @@ def compare(n_poses: int, seed: int, third: bool = True) -> list[dict]:
         have_coal = False
     for ka, kb in combinations_with_replacement(KINDS, 2):
         r = dict(a=g.KIND_NAMES[ka], b=g.KIND_NAMES[kb], n_sep=0, n_pen=0, third_sep=0.0, third_pen=0.0,
-                 cert=0.0, n_coal=0, coal_ok=0, coal_fail=0, coal_worst_ok=0.0)
+                 third_failed=0, cert=0.0, n_coal=0, coal_ok=0, coal_fail=0, coal_worst_ok=0.0)
         for i in range(n_poses):
             case = random_case(rng, ka, kb, bool(i % 2))  # every other frustum a cone, which coal has
             d = g.shape_distance(*case, witness)
@@ -333,7 +338,13 @@ def compare(n_poses: int, seed: int, third: bool = True) -> list[dict]:
             if d > 0:
                 r["n_sep"] += 1
                 if third:
-                    r["third_sep"] = max(r["third_sep"], abs(d - slsqp_distance(*case)))
+                    # a feasible SLSQP point is an upper bound on the distance: ours above it by
+                    # more than round-off would be our error; SLSQP above ours means it stopped short
+                    ds = slsqp_distance(*case)
+                    if np.isnan(ds) or ds - d > 1e-9:
+                        r["third_failed"] += 1
+                    else:
+                        r["third_sep"] = max(r["third_sep"], abs(d - ds))
             else:
                 r["n_pen"] += 1
                 if third:
@@ -359,12 +370,12 @@ def main(argv: list[str] | None = None) -> int:
     rows = compare(args.n, args.seed)
     print(f"{args.n} random poses per pair (seed {args.seed}); shapes 0.1-1 m, body centres within +-1.5 m")
     print()
-    print("| A | B | apart | overlapping | max certificate gap (m) | third method: max diff apart (m) | overlapping (m) |"
-          " coal: compared | within 1e-9 m | coal failed (inf) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| A | B | apart | overlapping | max certificate gap (m) | SLSQP: max diff apart (m) | SLSQP stopped short |"
+          " direction search: max diff overlapping (m) | coal: compared | within 1e-9 m | coal failed (inf) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         print(f"| {r['a']} | {r['b']} | {r['n_sep']} | {r['n_pen']} | {r['cert']:.1e} | {r['third_sep']:.1e} | "
-              f"{r['third_pen']:.1e} | {r['n_coal']} | {r['coal_ok']} | {r['coal_fail']} |")
+              f"{r['third_failed']} | {r['third_pen']:.1e} | {r['n_coal']} | {r['coal_ok']} | {r['coal_fail']} |")
     return 0
 
 

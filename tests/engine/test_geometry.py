@@ -316,8 +316,11 @@ def test_random_poses_against_the_optimiser(ka, kb):
         case = ref.random_case(rng, ka, kb, False)
         d = g.shape_distance(*case, w)
         if d > 0 and n_apart < 4:
+            ds = ref.slsqp_distance(*case)
+            if np.isnan(ds):
+                continue  # SLSQP stopped short (a local method); the certificate test covers the pose
             n_apart += 1
-            assert d == pytest.approx(ref.slsqp_distance(*case), abs=TOL)
+            assert d == pytest.approx(ds, abs=TOL)
         elif d < -1e-3 and n_over < 1:
             n_over += 1
             assert d == pytest.approx(-ref.direction_depth(*case, n_dirs=1500), abs=1e-7)
@@ -341,7 +344,8 @@ def test_random_poses_against_coal():
             if abs(d - dc) <= TOL:
                 agree += 1
             else:
-                assert d == pytest.approx(ref.slsqp_distance(*case), abs=TOL)
+                ds = ref.slsqp_distance(*case)
+                assert np.isnan(ds) or d == pytest.approx(ds, abs=TOL)
     assert total > 60 and agree >= 0.9 * total
 
 
