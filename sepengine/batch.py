@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -40,16 +41,19 @@ class CaseArrays:
     params: np.ndarray  # (B, N_PARAMS)
     springs: np.ndarray  # (B, n, N_SPRING)
     points: np.ndarray  # (B, m, 6)
+    #: the bodies' envelopes (``envelopes.EnvelopeArrays``, shared by every case: shapes are not
+    #: dispersed), None without envelopes on both bodies
+    envelopes: Any = None
 
     @property
     def size(self) -> int:
         return self.params.shape[0]
 
     def copy(self) -> CaseArrays:
-        return CaseArrays(self.params.copy(), self.springs.copy(), self.points.copy())
+        return CaseArrays(self.params.copy(), self.springs.copy(), self.points.copy(), self.envelopes)
 
     def take(self, sl: slice | np.ndarray) -> CaseArrays:
-        return CaseArrays(self.params[sl], self.springs[sl], self.points[sl])
+        return CaseArrays(self.params[sl], self.springs[sl], self.points[sl], self.envelopes)
 
 
 def pack(case: SeparationCase) -> CaseArrays:
@@ -109,7 +113,12 @@ def pack(case: SeparationCase) -> CaseArrays:
     for k, pair in enumerate(case.critical_pairs):
         points[k] = (pair.ongoing.x_m, pair.ongoing.y_m, pair.ongoing.z_m,
                      pair.spent.x_m, pair.spent.y_m, pair.spent.z_m)
-    return CaseArrays(p[None, :], springs[None, :, :], points[None, :, :])
+    env = None
+    if case.has_envelopes:
+        from . import envelopes  # loads the compiled geometry only for cases that need it
+
+        env = envelopes.pack(case)
+    return CaseArrays(p[None, :], springs[None, :, :], points[None, :, :], env)
 
 
 def tile(arrays: CaseArrays, n: int) -> CaseArrays:
@@ -118,6 +127,7 @@ def tile(arrays: CaseArrays, n: int) -> CaseArrays:
         np.repeat(arrays.params, n, axis=0),
         np.repeat(arrays.springs, n, axis=0),
         np.repeat(arrays.points, n, axis=0),
+        arrays.envelopes,
     )
 
 

@@ -107,6 +107,201 @@ def q(nominal: float, tolerance: float = 0.0, kind: Literal["absolute", "percent
     return Quantity(nominal=nominal, tolerance=tolerance, tolerance_kind=kind)
 
 
+
+# ----------------------------------------------------------------------------- envelopes (issue 15)
+#
+# A body's envelope is a list of shapes in its own frame, in the case's conventions: lateral x_m,
+# y_m from the geometric axis, stations z aft from the vehicle reference (body z = Z_CG - station).
+# ``sepengine.envelopes`` packs them into ``sepengine.geometry`` rows; shapes of one body never
+# collide with each other (only pairs across the two bodies are measured).
+
+#: Most shapes one body's envelope may carry, and most vertices / faces of one inline mesh (all
+#: meshes of a case together): bounded so a request cannot ask for unbounded work per step.
+MAX_SHAPES = 16
+MAX_MESH_VERTICES = 20_000
+MAX_MESH_FACES = 40_000
+
+ShapeName = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")]
+Vec3 = tuple[Finite, Finite, Finite]
+
+
+class _Shape(_Model):
+    name: ShapeName = Field(description="the shape's name, unique within its body (reports name the shapes that "
+                            "come closest)")
+
+
+def _axial_span(m: _Shape, centre: float | None, length: float | None, a: float | None,
+                b: float | None) -> tuple[float, float]:
+    """(centre station, length) from either a station range or a centre and a length."""
+    if a is not None or b is not None:
+        if a is None or b is None:
+            raise ValueError("station_from_m: give both station_from_m and station_to_m")
+        if centre is not None or length is not None:
+            raise ValueError("station_m: give a station range or a centre station and a length, not both")
+        if not b > a:
+            raise ValueError("station_to_m: must lie aft of station_from_m (stations grow aft)")
+        return 0.5 * (a + b), b - a
+    if centre is None or length is None:
+        raise ValueError("station_m: give station_from_m and station_to_m, or station_m and length_m")
+    return centre, length
+
+
+class _Axial(_Shape):
+    x_m: Finite = Field(0.0, description="lateral offset of the axis along the yaw (X) axis from the geometric axis, m")
+    y_m: Finite = Field(0.0, description="lateral offset of the axis along the pitch (Y) axis, m")
+    station_from_m: Finite | None = Field(None, description="forward end's station, m (with station_to_m)")
+    station_to_m: Finite | None = Field(None, description="aft end's station, m")
+    station_m: Finite | None = Field(None, description="centre station, m (with length_m)")
+    length_m: Finite | None = Field(None, gt=0.0, description="length along the axis, m (with station_m)")
+    axis: Vec3 | None = Field(None, description="direction of the shape's axis in body axes (x yaw, y pitch, z roll "
+                              "forward); default the roll axis. A tilted shape is given by station_m and length_m")
+
+    @model_validator(mode="after")
+    def _span(self) -> _Axial:
+        _axial_span(self, self.station_m, self.length_m, self.station_from_m, self.station_to_m)
+        if self.axis is not None:
+            if math.sqrt(sum(c * c for c in self.axis)) < 1e-12:
+                raise ValueError("axis: the axis cannot be the zero vector")
+            if self.station_m is None:
+                raise ValueError("axis: a tilted shape is placed by its centre: give station_m and length_m")
+        return self
+
+    def centre_and_length(self) -> tuple[float, float]:
+        return _axial_span(self, self.station_m, self.length_m, self.station_from_m, self.station_to_m)
+
+
+class CylinderShape(_Axial):
+    """A solid circular cylinder (flat ends)."""
+
+    kind: Literal["cylinder"]
+    radius_m: Finite = Field(gt=0.0, description="radius, m")
+
+
+class CapsuleShape(_Axial):
+    """A segment swept by a sphere: the length is that of the segment (the caps add radius_m at each end)."""
+
+    kind: Literal["capsule"]
+    radius_m: Finite = Field(gt=0.0, description="radius, m")
+
+
+class FrustumShape(_Shape):
+    """A solid cone frustum along the roll axis (an adapter cone): radius_from_m at station_from_m,
+    radius_to_m at station_to_m (either may be 0: a cone)."""
+
+    kind: Literal["frustum"]
+    x_m: Finite = Field(0.0, description="lateral offset of the axis along X, m")
+    y_m: Finite = Field(0.0, description="lateral offset of the axis along Y, m")
+    station_from_m: Finite = Field(description="forward end's station, m")
+    station_to_m: Finite = Field(description="aft end's station, m")
+    radius_from_m: Finite = Field(ge=0.0, description="radius at station_from_m, m")
+    radius_to_m: Finite = Field(ge=0.0, description="radius at station_to_m, m")
+
+    @model_validator(mode="after")
+    def _order(self) -> FrustumShape:
+        if not self.station_to_m > self.station_from_m:
+            raise ValueError("station_to_m: must lie aft of station_from_m (stations grow aft)")
+        if self.radius_from_m == 0.0 and self.radius_to_m == 0.0:
+            raise ValueError("radius_from_m: a frustum needs a positive radius at one end at least")
+        return self
+
+
+class BoxShape(_Shape):
+    """A rectangular box (an antenna, a stowed panel): centre, size, a rotation about the roll axis."""
+
+    kind: Literal["box"]
+    x_m: Finite = Field(0.0, description="centre's lateral offset along X, m")
+    y_m: Finite = Field(0.0, description="centre's lateral offset along Y, m")
+    station_m: Finite = Field(description="centre station, m")
+    half_extents_m: Vec3 | None = Field(None, description="half-extents along the box's x, y and the roll axis, m")
+    size_m: Vec3 | None = Field(None, description="full sizes along the box's x, y and the roll axis, m (or half_extents_m)")
+    roll_deg: Finite = Field(0.0, description="rotation of the box about the roll axis, deg, positive from +X toward +Y")
+
+    @model_validator(mode="after")
+    def _size(self) -> BoxShape:
+        if (self.half_extents_m is None) == (self.size_m is None):
+            raise ValueError("size_m: give size_m or half_extents_m (one of them)")
+        if min(self.half_extents()) <= 0.0:
+            raise ValueError(("size_m" if self.size_m is not None else "half_extents_m") + ": must be positive")
+        return self
+
+    def half_extents(self) -> tuple[float, float, float]:
+        if self.half_extents_m is not None:
+            return self.half_extents_m
+        assert self.size_m is not None
+        return (0.5 * self.size_m[0], 0.5 * self.size_m[1], 0.5 * self.size_m[2])
+
+
+class SphereShape(_Shape):
+    kind: Literal["sphere"]
+    x_m: Finite = Field(0.0, description="centre's lateral offset along X, m")
+    y_m: Finite = Field(0.0, description="centre's lateral offset along Y, m")
+    station_m: Finite = Field(description="centre station, m")
+    radius_m: Finite = Field(gt=0.0, description="radius, m")
+
+
+class MeshShape(_Shape):
+    """A triangle mesh given inline: vertices as (x_m, y_m, station_m) in the case's conventions,
+    faces as 0-based vertex index triples.  The fast path measures its convex hull
+    (``docs/validation.md``, clearance).  Files (STL/OBJ) are read at the edges only: the CLI
+    resolves ``{"kind": "mesh", "file": "x.stl"}`` relative to the case file; the service takes
+    inline meshes only."""
+
+    kind: Literal["mesh"]
+    vertices_m: list[Vec3] = Field(min_length=4, max_length=MAX_MESH_VERTICES,
+                                   description="vertices (x_m, y_m, station_m), m")
+    faces: list[tuple[int, int, int]] = Field(min_length=4, max_length=MAX_MESH_FACES,
+                                              description="triangles as 0-based vertex index triples")
+
+    @model_validator(mode="after")
+    def _mesh(self) -> MeshShape:
+        n = len(self.vertices_m)
+        for i, f in enumerate(self.faces):
+            if min(f) < 0 or max(f) >= n:
+                raise ValueError(f"faces: face {i} names a vertex outside 0..{n - 1}")
+        problem = check_mesh(self)
+        if problem is not None:
+            raise ValueError(problem)
+        return self
+
+
+
+def check_mesh(m: MeshShape) -> str | None:
+    """The first problem of an inline mesh as ``field: reason`` (validation_problems joins the field
+    to the shape's location), None if it can be measured: degenerate (zero-area) faces, a flat or
+    degenerate vertex set (no volume: no hull), and ``geometry.mesh_checks``'s findings."""
+    v = np.asarray(m.vertices_m, dtype=float) * np.array([1.0, 1.0, -1.0])  # body axes (x, y, -station)
+    f = np.asarray(m.faces, dtype=np.int64)
+    area2 = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    scale = float(np.max(np.ptp(v, axis=0))) if len(v) else 0.0
+    bad = np.flatnonzero(area2 <= 1e-12 * max(scale, 1e-300) ** 2)
+    if bad.size:
+        return f"faces: face {int(bad[0])} is degenerate (zero area); {bad.size} such face(s)"
+    try:
+        from scipy.spatial import ConvexHull, QhullError
+
+        try:
+            ConvexHull(v)
+        except QhullError:
+            return "vertices_m: the vertices span no volume (flat or degenerate mesh)"
+    except ImportError:  # pragma: no cover - scipy is a core dependency
+        pass
+    from . import geometry
+
+    checks = getattr(geometry, "mesh_checks", None)
+    if checks is not None:
+        problems = checks(v, f)
+        if isinstance(problems, dict):
+            problems = [f"{k}: {r}" for k, r in problems.items()] if problems else []
+        if problems:
+            text = str(problems[0])
+            return text if ": " in text.split(" ")[0] + " " else f"faces: {text}"
+    return None
+
+
+Shape = Annotated[CylinderShape | CapsuleShape | FrustumShape | BoxShape | SphereShape | MeshShape,
+                  Field(discriminator="kind")]
+
+
 class Body(_QuantityFields):
     """A rigid body: mass, CG location and inertia tensor about the CG in body axes.
 
@@ -125,9 +320,17 @@ class Body(_QuantityFields):
     ixy_kg_m2: Quantity = Field(q(0.0), description="product of inertia xy (eq 3 sign convention), kg m^2")
     ixz_kg_m2: Quantity = Field(q(0.0), description="product of inertia xz (eq 3 sign convention), kg m^2")
     iyz_kg_m2: Quantity = Field(q(0.0), description="product of inertia yz (eq 3 sign convention), kg m^2")
+    envelope: list[Shape] = Field(
+        default_factory=list, max_length=MAX_SHAPES,
+        description="the body's geometric envelope: shapes in the body's frame (case conventions: lateral x_m, y_m "
+        "from the geometric axis, stations aft); with envelopes on both bodies the run reports the minimum "
+        "distance between them over the stroke and the coast (min_clearance_m)")
 
     @model_validator(mode="after")
     def _physical(self) -> Body:
+        names = [s.name for s in self.envelope]
+        if len(names) != len(set(names)):
+            raise ValueError("envelope: shape names must be unique within a body")
         if self.mass_kg.nominal <= 0.0:
             raise ValueError("mass_kg: the mass must be positive")
         check_inertia(
@@ -471,6 +674,10 @@ class SeparationCase(_Model):
     springs: SpringSystem
     critical_pairs: list[CriticalPair] = Field(default_factory=list, max_length=MAX_CRITICAL_PAIRS)
     integration: Integration = Field(default_factory=Integration)
+    clearance_margin_m: Finite = Field(
+        0.0, ge=0.0, le=10.0,
+        description="the envelopes' clearance margin, m: a minimum clearance at or below it is a recontact "
+        "(flagged in the result; a Monte Carlo run gives the probability of it with its 95 % bound)")
     spring_tolerances: Literal["shared", "independent"] = Field(
         "shared",
         description="shared: one stiffness/stroke draw for all springs (the paper's reading); "
@@ -484,6 +691,19 @@ class SeparationCase(_Model):
         if self.integration.step is None:
             self.integration.step = DEFAULT_STEP[self.springs.model]
         return self
+
+    @model_validator(mode="after")
+    def _mesh_size(self) -> SeparationCase:
+        meshes = [s for b in (self.bodies.ongoing, self.bodies.spent) for s in b.envelope if s.kind == "mesh"]
+        nv = sum(len(m.vertices_m) for m in meshes)  # type: ignore[union-attr]
+        if nv > MAX_MESH_VERTICES:
+            raise ValueError(f"bodies: the meshes of a case have at most {MAX_MESH_VERTICES} vertices together, got {nv}")
+        return self
+
+    @property
+    def has_envelopes(self) -> bool:
+        """Both bodies carry an envelope: the run measures the distance between them."""
+        return bool(self.bodies.ongoing.envelope) and bool(self.bodies.spent.envelope)
 
     @model_validator(mode="after")
     def _unique_pairs(self) -> SeparationCase:

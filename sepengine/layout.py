@@ -81,3 +81,14 @@ STATUS_NAMES = {
     STATUS_NO_RELEASE: "no_release",
     STATUS_EVENT: "event_failure",
 }
+
+# --- envelope clearance, per case (issue 15; kernel/scalar_run, results.py) -----------------------
+# minimum signed distance between the two bodies' envelopes over the run (m), its time (s), the
+# shapes that come closest (row index in each body's envelope), the witness points on the ongoing
+# then the spent body (CBI, m), the distance at t = 0 (m), the distance evaluations made, then
+# the 24 states at the minimum (for the spent-frame witnesses and the pictures).
+C_MIN, C_TIME, C_SHAPE_ONGOING, C_SHAPE_SPENT = 0, 1, 2, 3
+C_WITNESS_ONGOING, C_WITNESS_SPENT = 4, 7
+C_INITIAL, C_EVALS = 10, 11
+C_STATE = 12
+N_CLEARANCE = C_STATE + N_STATE

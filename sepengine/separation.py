@@ -38,7 +38,9 @@ class BatchResult:
     ``pairs[:, k]`` = (initial, at release, minimum, time of minimum, minimum from release on, its
     time) distance of critical pair k;
     ``seat_opening_m`` = increase of each spring's seat distance at release; ``flags`` =
-    (recontact, events located, steps taken)."""
+    (recontact, events located, steps taken); ``clearance`` (B, layout.N_CLEARANCE) = the minimum
+    distance between the bodies' envelopes, its time, shapes, witness points and state (None
+    without envelopes), ``history_clearance`` that distance on each history row."""
 
     y0: np.ndarray
     y_release: np.ndarray
@@ -54,6 +56,8 @@ class BatchResult:
     steps: np.ndarray
     history: np.ndarray | None
     history_len: np.ndarray | None
+    clearance: np.ndarray | None = None
+    history_clearance: np.ndarray | None = None
 
 
 def history_capacity(step: float, coast_over_tq: float, output_every: int, n_springs: int) -> int:
@@ -110,12 +114,26 @@ def _checked(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: 
     return params, springs, points
 
 
+_NO_ROWS = np.zeros((0, 20))
+_NO_VERTS = np.zeros((0, 3))
+
+
+def _envelope_args(envelopes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The kernel's envelope arrays (``envelopes.EnvelopeArrays`` or None: no envelopes)."""
+    if envelopes is None:
+        return _NO_ROWS, _NO_VERTS, _NO_ROWS, _NO_VERTS
+    c = np.ascontiguousarray
+    return (c(envelopes.rows_ongoing, np.float64), c(envelopes.verts_ongoing, np.float64),
+            c(envelopes.rows_spent, np.float64), c(envelopes.verts_spent, np.float64))
+
+
 #: Which kernel runs a case: "auto" sends every case of a call without time histories whose spring
 #: model the lane kernel has (``kernel.lanes.runs_on_lanes``: the paper model) to the lane kernel,
 #: whatever the batch size, so that a case's result never depends on how many cases share its
 #: call (a lone case pays for a group of padding lanes: ~0.3 ms); the other models (contact) and
-#: calls with histories run on the scalar kernel.  "scalar" and "lanes" force one (tests,
-#: benchmarks).
+#: calls with histories run on the scalar kernel, and so do calls whose cases carry envelopes
+#: (the clearance is measured in the scalar kernel's loop only).  "scalar" and "lanes" force one
+#: (tests, benchmarks).
 KERNELS = ("auto", "scalar", "lanes")
 
 
@@ -134,11 +152,15 @@ def _on_lanes(p, s, q, step, outs) -> None:
 
 
 def _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases,
-                 kernel="auto") -> BatchResult:
+                 kernel="auto", envelopes=None) -> BatchResult:
     if kernel not in KERNELS:
         raise ValueError(f"kernel must be one of {KERNELS}")
     if kernel == "lanes" and history_rows > 0:
         raise ValueError("the lane kernel keeps no time histories (history_rows must be 0)")
+    if kernel == "lanes" and envelopes is not None:
+        raise ValueError("the lane kernel measures no envelopes (their cases run on the scalar kernel)")
+    env = _envelope_args(envelopes)
+    has_env = envelopes is not None
     nb, ns, npt = params.shape[0], springs.shape[1], points.shape[1]
     y0 = np.empty((nb, 24))
     y_rel = np.empty((nb, 24))
@@ -150,6 +172,8 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
     flags = np.zeros((nb, 3), dtype=np.int64)
     hist = np.empty((nb, history_rows, 25))
     hist_n = np.zeros((nb, 1), dtype=np.int64)
+    clr = np.full((nb, L.N_CLEARANCE), np.nan)
+    hist_clr = np.full((nb, history_rows if has_env else 0), np.nan)
     outs = (y0, y_rel, y_fin, times, status, pairs, gaps, flags)
     chunk = max(1, int(chunk_cases))
     previous = numba.set_parallel_chunksize(PARALLEL_BLOCK)
@@ -160,7 +184,7 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
             s = np.ascontiguousarray(springs[sl], dtype=np.float64)
             q = np.ascontiguousarray(points[sl], dtype=np.float64)
             on_lanes = np.zeros(p.shape[0], dtype=bool)
-            if kernel != "scalar" and history_rows == 0:
+            if kernel != "scalar" and history_rows == 0 and not has_env:
                 on_lanes = lanes.runs_on_lanes(p[:, L.SPRING_MODEL])
             if on_lanes.all():
                 _on_lanes(p, s, q, step, tuple(o[sl] for o in outs))
@@ -172,15 +196,16 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
                 for o, r in zip(outs, sub):
                     o[idx] = r
                 idx = np.flatnonzero(~on_lanes) + a
-                sub = tuple(np.empty((idx.size,) + o.shape[1:], dtype=o.dtype) for o in outs + (hist, hist_n))
+                rest = outs + (hist, hist_n, clr, hist_clr)
+                sub = tuple(np.empty((idx.size,) + o.shape[1:], dtype=o.dtype) for o in rest)
                 run = _run_batch_serial if idx.size < SERIAL_BELOW else _run_batch
-                run(p[~on_lanes], s[~on_lanes], q[~on_lanes], float(step), int(output_every), *sub)
-                for o, r in zip(outs + (hist, hist_n), sub):
+                run(p[~on_lanes], s[~on_lanes], q[~on_lanes], *env, float(step), int(output_every), *sub)
+                for o, r in zip(rest, sub):
                     o[idx] = r
                 continue
             run = _run_batch_serial if sl.stop - sl.start < SERIAL_BELOW else _run_batch
-            run(p, s, q, float(step), int(output_every), y0[sl], y_rel[sl], y_fin[sl], times[sl], status[sl],
-                pairs[sl], gaps[sl], flags[sl], hist[sl], hist_n[sl])
+            run(p, s, q, *env, float(step), int(output_every), y0[sl], y_rel[sl], y_fin[sl], times[sl], status[sl],
+                pairs[sl], gaps[sl], flags[sl], hist[sl], hist_n[sl], clr[sl], hist_clr[sl])
     finally:
         numba.set_parallel_chunksize(previous)
     return BatchResult(
@@ -188,24 +213,27 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
         final_time_s=times[:, 2], status=status[:, 0], pairs=pairs, seat_opening_m=gaps,
         recontact=flags[:, 0].astype(bool), events=flags[:, 1], steps=flags[:, 2],
         history=hist if history_rows > 0 else None, history_len=hist_n[:, 0] if history_rows > 0 else None,
+        clearance=clr if has_env else None, history_clearance=hist_clr if has_env and history_rows > 0 else None,
     )
 
 
 def simulate(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: float,
              output_every: int = 1, history_rows: int = 0, chunk_cases: int = CHUNK_CASES,
-             kernel: str = "auto") -> BatchResult:
+             kernel: str = "auto", envelopes=None) -> BatchResult:
     """Integrate a batch of cases.  params (B, N_PARAMS), springs (B, n, N_SPRING), points (B, m, 6).
 
     ``history_rows`` > 0 keeps up to that many decimated rows (t, 24 states) per case.  The batch is
     run ``chunk_cases`` cases per kernel call (the results do not depend on it).  ``kernel``: see
-    KERNELS (the two kernels agree to a few ulps, tests/engine/test_lanes.py)."""
+    KERNELS (the two kernels agree to a few ulps, tests/engine/test_lanes.py).  ``envelopes``
+    (``envelopes.EnvelopeArrays``, shared by the batch) adds the envelope clearance
+    (``BatchResult.clearance``); such calls run on the scalar kernel."""
     params, springs, points = _checked(params, springs, points, step)
-    return _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases, kernel)
+    return _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases, kernel, envelopes)
 
 
 def iter_simulate(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: float,
                   output_every: int = 1, history_rows: int = 0, chunk_cases: int = CHUNK_CASES,
-                  kernel: str = "auto"):
+                  kernel: str = "auto", envelopes=None):
     """``simulate`` one chunk at a time: yields ``(start, stop, BatchResult)`` for cases
     [start, stop), so a caller that reduces each chunk (statistics of a large Monte Carlo) holds
     one chunk of outputs at a time whatever the batch size."""
@@ -215,7 +243,7 @@ def iter_simulate(params: np.ndarray, springs: np.ndarray, points: np.ndarray, s
     for a in range(0, nb, chunk):
         b = min(nb, a + chunk)
         yield a, b, _run_chunked(params[a:b], springs[a:b], points[a:b], step, output_every, history_rows, chunk,
-                                  kernel)
+                                  kernel, envelopes)
 
 
 def rhs(t_s: float, y: np.ndarray, params: np.ndarray, springs: np.ndarray) -> np.ndarray:

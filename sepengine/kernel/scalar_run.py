@@ -20,7 +20,9 @@ import numpy as np
 from numba import njit, prange
 
 from .. import layout as L
+from ..geometry import envelope_distance
 from .packing import (
+    _AT_CB,
     _AT_CP,
     _CX_ARMS,
     _CX_SC,
@@ -62,9 +64,153 @@ def _accept(w: np.ndarray) -> None:
         w[_W_ATY + i] = w[_W_ATN + i]
 
 
+
+# ----------------------------------------------------------------------------- envelope clearance
+#
+# The distance between the two bodies' envelopes (issue 15) at a state: each body's shapes are
+# rows about its reference point (``sepengine.envelopes``), placed at CG + T^T arm with the
+# case's CG (arm = (-cg_x, -cg_y, cg_z), body axes) and the attitude record's T_CBI->body.
+#
+# Evaluations are skipped where they cannot find a new minimum: |d'(t)| is at most
+# L = |v_a - v_b| + |w_a| R_a + |w_b| R_b (CG velocities in CBI, body rates, R the largest
+# distance of an envelope point from its CG), so after an evaluation with d above the running
+# minimum m the distance stays above m for (d - m) / L.  The budget d - m is spent step by step
+# at CLEARANCE_RATE_MARGIN times the larger of L at the step's two ends.
+#
+# The minimum is refined between steps: when a sample is the running minimum and the next is not,
+# a golden-section search over [t_(k-1), t_(k+1)] evaluates the distance at states reached by one
+# RK4 sub-step from the stored state at t_(k-1) or t_k (the same integrator, a shorter step: its
+# local error is below that of the run's own steps), to CLEARANCE_TIME_TOL steps.  A bracket that
+# straddles a change of the equations (spring release, a contact event) is searched only on its
+# part after the change, or not at all (the sampled minimum stands).
+
+#: Factor on the distance-rate bound L within one step (L changes by the bodies' accelerations
+#: over a step: a fraction of a percent for the steps used; 1.25 is ample).
+CLEARANCE_RATE_MARGIN = 1.25
+#: Width, in steps, down to which the golden-section search narrows the time of the minimum.
+CLEARANCE_TIME_TOL = 1e-7
+_GOLD = 0.3819660112501051  # 2 - golden ratio
+
+
 @njit(cache=True, error_model='numpy')
-def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, status_out, pair_out,
-              gap_out, flags_out, hist, hist_n) -> None:
+def _poses_w(w, yo, ao, arms, ra, pa, rb, pb) -> None:
+    """Both bodies' body -> CBI rotations and reference-point positions at the state w[yo:]."""
+    for b in range(2):
+        o = yo + 12 * b
+        t0 = ao + _N_ATT * b + _AT_CB
+        r = ra if b == 0 else rb
+        pp = pa if b == 0 else pb
+        for i in range(3):
+            for j in range(3):
+                r[i, j] = w[t0 + 3 * j + i]
+        for i in range(3):
+            pp[i] = w[o + L.X + i] + r[i, 0] * arms[b, 0] + r[i, 1] * arms[b, 1] + r[i, 2] * arms[b, 2]
+
+
+@njit(cache=True, error_model='numpy')
+def _rate_bound_w(w, yo, ao, rad) -> float:
+    """L of the module comment at the state w[yo:]: a bound on |d clearance / dt|, m/s."""
+    dv0 = 0.0
+    dv1 = 0.0
+    dv2 = 0.0
+    for b in range(2):
+        o = yo + 12 * b
+        t0 = ao + _N_ATT * b + _AT_CB
+        sg = 1.0 if b == 0 else -1.0
+        vx, vy, vz = w[o + L.VX], w[o + L.VY], w[o + L.VZ]
+        dv0 += sg * (w[t0 + 0] * vx + w[t0 + 3] * vy + w[t0 + 6] * vz)
+        dv1 += sg * (w[t0 + 1] * vx + w[t0 + 4] * vy + w[t0 + 7] * vz)
+        dv2 += sg * (w[t0 + 2] * vx + w[t0 + 5] * vy + w[t0 + 8] * vz)
+    out = math.sqrt(dv0 * dv0 + dv1 * dv1 + dv2 * dv2)
+    for b in range(2):
+        o = yo + 12 * b
+        out += math.sqrt(w[o + L.R] ** 2 + w[o + L.Q] ** 2 + w[o + L.P] ** 2) * rad[b]
+    return out
+
+
+@njit(cache=True, error_model='numpy')
+def _clearance_at(w, yo, ao, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit) -> tuple[float, int, int]:
+    _poses_w(w, yo, ao, arms, ra, pa, rb, pb)
+    return envelope_distance(env_a, va, ra, pa, env_b, vb, rb, pb, wit)
+
+
+@njit(cache=True, error_model='numpy')
+def _clearance_keep(clr, d, t, ia, ib, wit, w, yo) -> None:
+    """Record a new minimum (layout.C_*)."""
+    clr[L.C_MIN] = d
+    clr[L.C_TIME] = t
+    clr[L.C_SHAPE_ONGOING] = ia
+    clr[L.C_SHAPE_SPENT] = ib
+    for i in range(3):
+        clr[L.C_WITNESS_ONGOING + i] = wit[0, i]
+        clr[L.C_WITNESS_SPENT + i] = wit[1, i]
+    for i in range(24):
+        clr[L.C_STATE + i] = w[yo + i]
+
+
+@njit(cache=True, error_model='numpy')
+def _clearance_probe(tau, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit,
+                     clr) -> float:
+    """The clearance at time tau by one RK4 sub-step from (t_a, y_a) (tau <= t_b) or from
+    (t_b, y_b); a new minimum is recorded.  Uses w's state slots (the caller restores them)."""
+    t0 = t_a
+    if tau > t_b:
+        t0 = t_b
+        for i in range(24):
+            w[_W_Y + i] = y_b[i]
+    else:
+        for i in range(24):
+            w[_W_Y + i] = y_a[i]
+    _att(w, _W_Y, _W_ATY, cx)
+    s = tau - t0
+    yo, ao = _W_Y, _W_ATY
+    if s > 0.0:
+        _rk4_w(t0, s, w, cx, False)
+        _att(w, _W_YN, _W_ATN, cx)
+        yo, ao = _W_YN, _W_ATN
+    clr[L.C_EVALS] += 1.0
+    d, ia, ib = _clearance_at(w, yo, ao, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit)
+    if d < clr[L.C_MIN]:
+        _clearance_keep(clr, d, tau, ia, ib, wit, w, yo)
+    return d
+
+
+@njit(cache=True, error_model='numpy')
+def _clearance_refine(lo, t_a, y_a, t_b, y_b, hi, h, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit,
+                      clr, save) -> None:
+    """Golden-section search for the minimum over [lo, hi] (module comment); w's state and
+    attitude slots are saved in ``save`` and restored."""
+    n_at = 2 * _N_ATT
+    for i in range(24):
+        save[i] = w[_W_Y + i]
+    for i in range(n_at):
+        save[24 + i] = w[_W_ATY + i]
+    a, b = lo, hi
+    c = a + _GOLD * (b - a)
+    e = b - _GOLD * (b - a)
+    fc = _clearance_probe(c, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, clr)
+    fe = _clearance_probe(e, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, clr)
+    tol = CLEARANCE_TIME_TOL * h
+    it = 0
+    while b - a > tol and it < 80:
+        it += 1
+        if fc <= fe:
+            b, e, fe = e, c, fc
+            c = a + _GOLD * (b - a)
+            fc = _clearance_probe(c, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, clr)
+        else:
+            a, c, fc = c, e, fe
+            e = b - _GOLD * (b - a)
+            fe = _clearance_probe(e, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, clr)
+    for i in range(24):
+        w[_W_Y + i] = save[i]
+    for i in range(n_at):
+        w[_W_ATY + i] = save[24 + i]
+
+
+@njit(cache=True, error_model='numpy')
+def _run_case(p, spr, pts, env_a, va, env_b, vb, step, output_every, y0_out, y_rel, y_fin, t_out, status_out,
+              pair_out, gap_out, flags_out, hist, hist_n, clr, hist_clr) -> None:
     ns = spr.shape[0]
     npts = pts.shape[0]
     pt_arms = np.empty((max(npts, 1), 2, 3))
@@ -93,6 +239,50 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
     max_events = 8 * ns + 64
     nsteps = 0
     _att(w, _W_Y, _W_ATY, cx)
+    # envelope clearance (the section above _run_case)
+    has_env = env_a.shape[0] > 0 and env_b.shape[0] > 0
+    arms = np.empty((2, 3))
+    rad = np.zeros(2)
+    ra = np.empty((3, 3))
+    rb = np.empty((3, 3))
+    pa = np.empty(3)
+    pb = np.empty(3)
+    wit = np.empty((2, 3))
+    y_start = np.empty(24)  # the state at the start of the step being taken
+    y_km1 = np.empty(24)  # the states at t_(k-1) and t_k around the running minimum's sample k
+    y_k = np.empty(24)
+    save = np.empty(24 + 2 * _N_ATT)
+    t_km1 = 0.0
+    t_k = 0.0
+    regime_t = 0.0  # when the equations last changed (release, a contact event)
+    cand = False  # the last evaluated sample is the running minimum (a bracket may follow)
+    slack = 0.0
+    rate_prev = 0.0
+    for i in range(clr.shape[0]):
+        clr[i] = np.nan
+    if has_env:
+        for b in range(2):
+            o = L.BODY0 + b * L.N_BODY_PARAMS
+            arms[b, 0] = -p[o + L.B_CGX]
+            arms[b, 1] = -p[o + L.B_CGY]
+            arms[b, 2] = p[o + L.B_CGZ]
+            rows = env_a if b == 0 else env_b
+            for k in range(rows.shape[0]):
+                ox = rows[k, 1] + arms[b, 0]
+                oy = rows[k, 2] + arms[b, 1]
+                oz = rows[k, 3] + arms[b, 2]
+                rad[b] = max(rad[b], math.sqrt(ox * ox + oy * oy + oz * oz) + rows[k, 17])
+        d, ia, ib = _clearance_at(w, _W_Y, _W_ATY, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit)
+        clr[L.C_EVALS] = 1.0
+        clr[L.C_INITIAL] = d
+        _clearance_keep(clr, d, 0.0, ia, ib, wit, w, _W_Y)
+        for i in range(24):
+            y_km1[i] = y[i]
+            y_k[i] = y[i]
+        cand = True
+        rate_prev = _rate_bound_w(w, _W_Y, _W_ATY, rad)
+    if hist_clr.shape[0] > 0:
+        hist_clr[0] = clr[L.C_MIN]
     for kk in range(npts):
         d = _pair_distance_w(w, _W_Y, _W_ATY, pt_arms, kk)
         pair_out[kk, 0] = d
@@ -116,6 +306,10 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
             h_try = min(h, t_final - t)
         if h_try <= 0.0:
             h_try = h
+        if has_env:
+            for i in range(24):
+                y_start[i] = y[i]
+        t_start = t
         _rk4_w(t, h_try, w, cx, False)
         h_done = h_try
         _att(w, _W_YN, _W_ATN, cx)
@@ -206,6 +400,8 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
                     status = L.STATUS_EVENT
                     break
         t = t + h_done
+        if event:
+            regime_t = t
         # the Euler kinematics (eq 6) are singular at psi = +-90 deg: a step across it (cos psi
         # changing sign) integrated through the singularity, and its result is not to be trusted
         crossed = (w[_W_ATY + _AT_CP] * w[_W_ATN + _AT_CP] <= 0.0
@@ -224,6 +420,33 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
             for j in range(ns):
                 if spr[j, L.S_ENABLED] > 0.5 and g_new[j] > _TOGGLE_TOL_M:
                     recontact = 1
+        clr_now = np.nan
+        if has_env:
+            rate = _rate_bound_w(w, _W_Y, _W_ATY, rad)
+            slack -= CLEARANCE_RATE_MARGIN * max(rate, rate_prev) * h_done
+            rate_prev = rate
+            if slack <= 0.0 or cand or cap > 0:
+                clr[L.C_EVALS] += 1.0
+                d, ia, ib = _clearance_at(w, _W_Y, _W_ATY, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit)
+                clr_now = d
+                if d < clr[L.C_MIN]:
+                    _clearance_keep(clr, d, t, ia, ib, wit, w, _W_Y)
+                    for i in range(24):
+                        y_km1[i] = y_start[i]
+                        y_k[i] = y[i]
+                    t_km1 = t_start
+                    t_k = t
+                    cand = True
+                elif cand:
+                    # sample k is a minimum of the samples: search [t_(k-1), t_(k+1)]
+                    cand = False
+                    if regime_t <= t_km1:
+                        _clearance_refine(t_km1, t_km1, y_km1, t_k, y_k, t, h, w, cx, arms, env_a, va, env_b, vb,
+                                          ra, pa, rb, pb, wit, clr, save)
+                    elif regime_t <= t_k:
+                        _clearance_refine(t_k, t_k, y_k, t_k, y_k, t, h, w, cx, arms, env_a, va, env_b, vb,
+                                          ra, pa, rb, pb, wit, clr, save)
+                slack = d - clr[L.C_MIN]
         for kk in range(npts):
             d = _pair_distance_w(w, _W_Y, _W_ATY, pt_arms, kk)
             if d < pair_out[kk, 2]:
@@ -250,6 +473,7 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
             if just_released:
                 released = True
                 t_release = t
+                regime_t = t
                 t_final = t + coast
                 cx[_CX_SC + _SC_PHASE] = 1.0
                 for i in range(24):
@@ -276,9 +500,15 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
             hist[nh, 0] = t
             for i in range(24):
                 hist[nh, 1 + i] = y[i]
+            if hist_clr.shape[0] > 0:
+                hist_clr[nh] = clr_now
             nh += 1
         if done:
             break
+    if has_env and cand and status == L.STATUS_OK and t_k > 0.0 and regime_t <= t_km1:
+        # the running minimum is the last sample: search the last step
+        _clearance_refine(t_km1, t_km1, y_km1, t_k, y_k, t_k, h, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb,
+                          pb, wit, clr, save)
     for i in range(24):
         y_fin[i] = y[i]
     t_out[0] = tq
@@ -297,22 +527,22 @@ def _run_case(p, spr, pts, step, output_every, y0_out, y_rel, y_fin, t_out, stat
 
 
 @njit(parallel=True, cache=True)
-def _run_batch(params, springs, points, step, output_every, y0, y_rel, y_fin, times, status, pairs, gaps,
-               flags, hist, hist_n) -> None:
+def _run_batch(params, springs, points, env_a, va, env_b, vb, step, output_every, y0, y_rel, y_fin, times, status,
+               pairs, gaps, flags, hist, hist_n, clr, hist_clr) -> None:
     n = params.shape[0]
     for i in prange(n):
-        _run_case(params[i], springs[i], points[i], step, output_every, y0[i], y_rel[i], y_fin[i], times[i],
-                  status[i], pairs[i], gaps[i], flags[i], hist[i], hist_n[i])
+        _run_case(params[i], springs[i], points[i], env_a, va, env_b, vb, step, output_every, y0[i], y_rel[i],
+                  y_fin[i], times[i], status[i], pairs[i], gaps[i], flags[i], hist[i], hist_n[i], clr[i], hist_clr[i])
 
 
 @njit(cache=True)
-def _run_batch_serial(params, springs, points, step, output_every, y0, y_rel, y_fin, times, status, pairs, gaps,
-                      flags, hist, hist_n) -> None:
+def _run_batch_serial(params, springs, points, env_a, va, env_b, vb, step, output_every, y0, y_rel, y_fin, times,
+                      status, pairs, gaps, flags, hist, hist_n, clr, hist_clr) -> None:
     """_run_batch on the calling thread: for a handful of cases, waking the worker threads costs
     more than it saves (on a busy machine, milliseconds per call)."""
     for i in range(params.shape[0]):
-        _run_case(params[i], springs[i], points[i], step, output_every, y0[i], y_rel[i], y_fin[i], times[i],
-                  status[i], pairs[i], gaps[i], flags[i], hist[i], hist_n[i])
+        _run_case(params[i], springs[i], points[i], env_a, va, env_b, vb, step, output_every, y0[i], y_rel[i],
+                  y_fin[i], times[i], status[i], pairs[i], gaps[i], flags[i], hist[i], hist_n[i], clr[i], hist_clr[i])
 
 
 
