@@ -70,11 +70,14 @@ def _f(x: Any) -> float | None:
 
 def output_names(case: SeparationCase) -> list[str]:
     """The outputs the statistics cover: the 12 dof of each body, |omega| per body (eq 18), v_R
-    (eq 19), d_R (eq 20), the separation gap and the minimum clearance of each critical pair."""
+    (eq 19), d_R (eq 20), the separation gap, the minimum clearance of each critical pair and, with
+    envelopes on both bodies, the minimum clearance between the envelopes (``min_clearance_m``)."""
     names = [f"{b}.{d}" for b in L.BODY_NAMES for d in L.DOF_NAMES]
     names += [f"body_rate_deg_s.{b}" for b in L.BODY_NAMES]
     names += ["relative_velocity_m_s", "relative_distance_m", "gap_m"]
     names += [f"clearance.{p.name}.min_m" for p in case.critical_pairs]
+    if case.has_envelopes:
+        names += ["min_clearance_m"]  # between the bodies' envelopes (issue 15)
     return names
 
 
@@ -177,7 +180,7 @@ def engine_outputs(case: SeparationCase, params: Sequence[Parameter], values: np
     base = batch.pack(case) if base is None else base
     arrays = dispersion.apply(base, params, values)
     assert case.integration.step is not None  # SeparationCase fills the model's default step
-    res = simulate(arrays.params, arrays.springs, arrays.points, case.integration.step)
+    res = simulate(arrays.params, arrays.springs, arrays.points, case.integration.step, envelopes=arrays.envelopes)
     out = outputs(arrays.params, res, [p.name for p in case.critical_pairs])
     return np.stack([out[n] for n in names], axis=1), res.status
 

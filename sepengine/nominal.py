@@ -13,7 +13,7 @@ from . import layout as L
 from .batch import pack
 from .case import SeparationCase
 from .frames import position_geodesy
-from .results import history_table, outputs, release_outputs
+from .results import history_table, outputs, release_outputs, to_body_point
 from .separation import history_capacity, simulate
 from .springs import quarter_period_s, reduced_mass_kg
 
@@ -50,7 +50,8 @@ def run_nominal(case: SeparationCase, *, history: bool = True) -> dict[str, Any]
                 f"integration.output_every: the time history would hold {rows} rows (limit {MAX_HISTORY_ROWS}); "
                 "raise output_every or shorten the coast"
             )
-    res = simulate(arrays.params, arrays.springs, arrays.points, integ.step, integ.output_every, rows)
+    res = simulate(arrays.params, arrays.springs, arrays.points, integ.step, integ.output_every, rows,
+                   envelopes=arrays.envelopes)
     code = int(res.status[0])
     out = outputs(arrays.params, res, names)
     rel = release_outputs(arrays.params, res)
@@ -91,6 +92,9 @@ def run_nominal(case: SeparationCase, *, history: bool = True) -> dict[str, Any]
             "earth_longitude_deg": _f(geo["earth_longitude_rad"][0] * _DEG),
         },
     }
+    if res.clearance is not None:
+        metrics["envelope"] = envelope_metrics(case, arrays.params, res.clearance, code == L.STATUS_OK)
+        metrics["recontact"] = bool(metrics["recontact"] or metrics["envelope"]["recontact"])
     report: dict[str, Any] = {
         "case": case.name,
         "method": "nominal",
@@ -111,3 +115,37 @@ def run_nominal(case: SeparationCase, *, history: bool = True) -> dict[str, Any]
         table = history_table(arrays.params, res, 0, arrays.points, names)
         report["timeseries"] = {k: [float(x) for x in v] for k, v in table.items()}
     return report
+
+
+def _point(v: np.ndarray) -> dict[str, float | None]:
+    return {"x_m": _f(v[0]), "y_m": _f(v[1]), "station_m": _f(v[2])}
+
+
+def envelope_metrics(case: SeparationCase, params: np.ndarray, clr: np.ndarray, ok: bool) -> dict[str, Any]:
+    """The envelope clearance of a nominal run (issue 15): the minimum over the stroke and coast,
+    its time, the shapes that come closest, the witness points (CBI, and in the spent body's frame
+    in the case's conventions: x, y from the geometric axis, station), the margin and whether the
+    minimum is at or below it (a recontact)."""
+    c = clr[0]
+    margin = case.clearance_margin_m
+    d = float(c[L.C_MIN]) if ok else math.nan
+    out: dict[str, Any] = {
+        "min_clearance_m": _f(d), "min_clearance_time_s": _f(c[L.C_TIME]) if ok else None,
+        "initial_clearance_m": _f(c[L.C_INITIAL]) if ok else None, "margin_m": margin,
+        "recontact": bool(ok and d <= margin), "evaluations": int(c[L.C_EVALS]) if math.isfinite(c[L.C_EVALS]) else 0,
+        "shapes": None, "witness_cbi_m": None, "witness_spent_frame_m": None,
+    }
+    if not (ok and math.isfinite(d)):
+        return out
+    names = (case.bodies.ongoing.envelope, case.bodies.spent.envelope)
+    out["shapes"] = {"ongoing": names[0][int(c[L.C_SHAPE_ONGOING])].name, "spent": names[1][int(c[L.C_SHAPE_SPENT])].name}
+    wa = c[L.C_WITNESS_ONGOING:L.C_WITNESS_ONGOING + 3]
+    wb = c[L.C_WITNESS_SPENT:L.C_WITNESS_SPENT + 3]
+    out["witness_cbi_m"] = {"ongoing": [float(x) for x in wa], "spent": [float(x) for x in wb]}
+    y = c[None, L.C_STATE:L.C_STATE + L.N_STATE]
+    out["witness_spent_frame_m"] = {
+        "ongoing": _point(to_body_point(wa[None, :], y, params, L.SPENT)[0]),
+        "spent": _point(to_body_point(wb[None, :], y, params, L.SPENT)[0]),
+    }
+    out["state_at_min"] = [float(x) for x in c[L.C_STATE:L.C_STATE + L.N_STATE]]
+    return out

@@ -12,7 +12,10 @@ the statistics and the comparisons:
   ``quarter_period_s``, ``release_time_s``;
 * ``clearance.<pair>.min_m`` / ``.min_time_s`` / ``.release_m`` / ``.initial_m`` for each critical pair,
   and ``.min_after_release_m`` / ``.min_after_release_time_s``: the smallest clearance from spring
-  release on (through the coast), where a shrinking clearance means a recontact hazard.
+  release on (through the coast), where a shrinking clearance means a recontact hazard;
+* with envelopes on both bodies (issue 15): ``min_clearance_m``, the smallest signed distance
+  between the two envelopes over the stroke and the coast (negative: interpenetration), its time
+  ``min_clearance_time_s`` and the distance at t = 0 ``initial_clearance_m``.
 """
 
 from __future__ import annotations
@@ -73,6 +76,10 @@ def outputs(params: np.ndarray, result: BatchResult, pair_names: list[str] | tup
     out["quarter_period_s"] = result.quarter_period_s
     out["release_time_s"] = result.release_time_s
     out["end_time_s"] = result.final_time_s
+    if result.clearance is not None:
+        out["min_clearance_m"] = result.clearance[:, L.C_MIN].copy()
+        out["min_clearance_time_s"] = result.clearance[:, L.C_TIME].copy()
+        out["initial_clearance_m"] = result.clearance[:, L.C_INITIAL].copy()
     for k, name in enumerate(pair_names):
         out[f"clearance.{name}.initial_m"] = result.pairs[:, k, 0]
         out[f"clearance.{name}.release_m"] = result.pairs[:, k, 1]
@@ -134,8 +141,33 @@ def history_table(params: np.ndarray, result: BatchResult, i: int, points: np.nd
     for b, body in enumerate(L.BODY_NAMES):
         o = 12 * b
         table[f"body_rate_deg_s.{body}"] = np.linalg.norm(y[:, o + L.R:o + L.P + 1], axis=1) * _DEG
+    if result.history_clearance is not None:
+        table["envelope_clearance_m"] = result.history_clearance[i, :n].copy()
     if points is not None and len(pair_names):
         d = point_distance_m(y, pr, np.repeat(points[i:i + 1], n, axis=0))
         for k, name in enumerate(pair_names):
             table[f"clearance.{name}_m"] = d[:, k]
     return table
+
+
+def body_poses(y: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R, p) per body of states (B, 24): R (B, 2, 3, 3) body -> CBI rotations and p (B, 2, 3) the
+    CG positions in CBI, m (the poses ``geometry.envelope_distance`` takes)."""
+    rs, ps = [], []
+    for b in range(2):
+        o = 12 * b
+        t = t_cbi_to_body(y[:, o + L.PSI], y[:, o + L.THETA], y[:, o + L.PHI],
+                          params[:, L.PSI0], params[:, L.THETA0], params[:, L.PHI0])
+        rs.append(np.transpose(t, (0, 2, 1)))
+        ps.append(y[:, o + L.X:o + L.Z + 1])
+    return np.stack(rs, axis=1), np.stack(ps, axis=1)
+
+
+def to_body_point(point_cbi: np.ndarray, y: np.ndarray, params: np.ndarray, body: int) -> np.ndarray:
+    """CBI points (B, 3) in a body's frame in the case's conventions (x_m, y_m, station_m): body
+    axes about the CG, then x + cg_x, y + cg_y, station = cg_z - z (case.py)."""
+    r, p = body_poses(y, params)
+    v = np.einsum("bji,bj->bi", r[:, body], point_cbi - p[:, body])
+    o = L.BODY0 + body * L.N_BODY_PARAMS
+    return np.stack([v[:, 0] + params[:, o + L.B_CGX], v[:, 1] + params[:, o + L.B_CGY],
+                     params[:, o + L.B_CGZ] - v[:, 2]], axis=1)

@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit, prange
 
 from .. import layout as L
-from ..geometry import envelope_distance
+from ..geometry import envelope_distance_ws
 from .packing import (
     _AT_CB,
     _AT_CP,
@@ -129,9 +129,15 @@ def _rate_bound_w(w, yo, ao, rad) -> float:
 
 
 @njit(cache=True, error_model='numpy')
-def _clearance_at(w, yo, ao, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit) -> tuple[float, int, int]:
+def _clearance_at(w, yo, ao, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws) -> tuple[float, int, int]:
     _poses_w(w, yo, ao, arms, ra, pa, rb, pb)
-    return envelope_distance(env_a, va, ra, pa, env_b, vb, rb, pb, wit)
+    return envelope_distance_ws(env_a, va, ra, pa, env_b, vb, rb, pb, wit, ws)
+
+
+@njit(cache=True)
+def _workspace_size(n_a: int, n_b: int) -> int:
+    """geometry.workspace_size (a plain function there; tests/engine/test_clearance.py keeps the two equal)."""
+    return 12 * (n_a + n_b) + 2 * n_a * n_b + 36 + 4 + 6 + 6
 
 
 @njit(cache=True, error_model='numpy')
@@ -149,7 +155,7 @@ def _clearance_keep(clr, d, t, ia, ib, wit, w, yo) -> None:
 
 
 @njit(cache=True, error_model='numpy')
-def _clearance_probe(tau, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit,
+def _clearance_probe(tau, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws,
                      clr) -> float:
     """The clearance at time tau by one RK4 sub-step from (t_a, y_a) (tau <= t_b) or from
     (t_b, y_b); a new minimum is recorded.  Uses w's state slots (the caller restores them)."""
@@ -169,14 +175,14 @@ def _clearance_probe(tau, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb,
         _att(w, _W_YN, _W_ATN, cx)
         yo, ao = _W_YN, _W_ATN
     clr[L.C_EVALS] += 1.0
-    d, ia, ib = _clearance_at(w, yo, ao, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit)
+    d, ia, ib = _clearance_at(w, yo, ao, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws)
     if d < clr[L.C_MIN]:
         _clearance_keep(clr, d, tau, ia, ib, wit, w, yo)
     return d
 
 
 @njit(cache=True, error_model='numpy')
-def _clearance_refine(lo, t_a, y_a, t_b, y_b, hi, h, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit,
+def _clearance_refine(lo, t_a, y_a, t_b, y_b, hi, h, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws,
                       clr, save) -> None:
     """Golden-section search for the minimum over [lo, hi] (module comment); w's state and
     attitude slots are saved in ``save`` and restored."""
@@ -188,8 +194,8 @@ def _clearance_refine(lo, t_a, y_a, t_b, y_b, hi, h, w, cx, arms, env_a, va, env
     a, b = lo, hi
     c = a + _GOLD * (b - a)
     e = b - _GOLD * (b - a)
-    fc = _clearance_probe(c, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, clr)
-    fe = _clearance_probe(e, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, clr)
+    fc = _clearance_probe(c, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws, clr)
+    fe = _clearance_probe(e, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws, clr)
     tol = CLEARANCE_TIME_TOL * h
     it = 0
     while b - a > tol and it < 80:
@@ -197,11 +203,11 @@ def _clearance_refine(lo, t_a, y_a, t_b, y_b, hi, h, w, cx, arms, env_a, va, env
         if fc <= fe:
             b, e, fe = e, c, fc
             c = a + _GOLD * (b - a)
-            fc = _clearance_probe(c, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, clr)
+            fc = _clearance_probe(c, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws, clr)
         else:
             a, c, fc = c, e, fe
             e = b - _GOLD * (b - a)
-            fe = _clearance_probe(e, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, clr)
+            fe = _clearance_probe(e, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws, clr)
     for i in range(24):
         w[_W_Y + i] = save[i]
     for i in range(n_at):
@@ -248,6 +254,7 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, step, output_every, y0_out, y_r
     pa = np.empty(3)
     pb = np.empty(3)
     wit = np.empty((2, 3))
+    ws = np.empty(_workspace_size(env_a.shape[0], env_b.shape[0]))
     y_start = np.empty(24)  # the state at the start of the step being taken
     y_km1 = np.empty(24)  # the states at t_(k-1) and t_k around the running minimum's sample k
     y_k = np.empty(24)
@@ -272,7 +279,7 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, step, output_every, y0_out, y_r
                 oy = rows[k, 2] + arms[b, 1]
                 oz = rows[k, 3] + arms[b, 2]
                 rad[b] = max(rad[b], math.sqrt(ox * ox + oy * oy + oz * oz) + rows[k, 17])
-        d, ia, ib = _clearance_at(w, _W_Y, _W_ATY, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit)
+        d, ia, ib = _clearance_at(w, _W_Y, _W_ATY, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws)
         clr[L.C_EVALS] = 1.0
         clr[L.C_INITIAL] = d
         _clearance_keep(clr, d, 0.0, ia, ib, wit, w, _W_Y)
@@ -427,7 +434,7 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, step, output_every, y0_out, y_r
             rate_prev = rate
             if slack <= 0.0 or cand or cap > 0:
                 clr[L.C_EVALS] += 1.0
-                d, ia, ib = _clearance_at(w, _W_Y, _W_ATY, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit)
+                d, ia, ib = _clearance_at(w, _W_Y, _W_ATY, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws)
                 clr_now = d
                 if d < clr[L.C_MIN]:
                     _clearance_keep(clr, d, t, ia, ib, wit, w, _W_Y)
@@ -442,10 +449,10 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, step, output_every, y0_out, y_r
                     cand = False
                     if regime_t <= t_km1:
                         _clearance_refine(t_km1, t_km1, y_km1, t_k, y_k, t, h, w, cx, arms, env_a, va, env_b, vb,
-                                          ra, pa, rb, pb, wit, clr, save)
+                                          ra, pa, rb, pb, wit, ws, clr, save)
                     elif regime_t <= t_k:
                         _clearance_refine(t_k, t_k, y_k, t_k, y_k, t, h, w, cx, arms, env_a, va, env_b, vb,
-                                          ra, pa, rb, pb, wit, clr, save)
+                                          ra, pa, rb, pb, wit, ws, clr, save)
                 slack = d - clr[L.C_MIN]
         for kk in range(npts):
             d = _pair_distance_w(w, _W_Y, _W_ATY, pt_arms, kk)
@@ -508,7 +515,7 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, step, output_every, y0_out, y_r
     if has_env and cand and status == L.STATUS_OK and t_k > 0.0 and regime_t <= t_km1:
         # the running minimum is the last sample: search the last step
         _clearance_refine(t_km1, t_km1, y_km1, t_k, y_k, t_k, h, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb,
-                          pb, wit, clr, save)
+                          pb, wit, ws, clr, save)
     for i in range(24):
         y_fin[i] = y[i]
     t_out[0] = tq
