@@ -9,6 +9,10 @@ through the CG offsets' moment arms, which do not depend on them (eq 15 with a f
 ``smallsat_ring`` is illustrative, not a flight case: a small satellite pushed off an upper stage by
 six guided plunger springs with a measured-style force-stroke curve (the plunger model), the kind of
 case a ring-separation study disperses.
+
+``jeyakumar2006_envelopes`` is illustrative too: the paper's case with envelopes (an adapter cone and
+stage cylinder on the stage, a bus cylinder with an antenna box on the satellite) and a 10 mm
+clearance margin, for the envelope clearance (docs/validation.md, clearance).
 """
 
 from __future__ import annotations
@@ -163,4 +167,38 @@ def smallsat_ring() -> SeparationCase:
     })
 
 
-EXAMPLES = {"jeyakumar2006": jeyakumar2006, "smallsat_ring": smallsat_ring}
+JEYAKUMAR2006_ENVELOPES_DESCRIPTION = (
+    "Illustrative (not from the paper): the jeyakumar2006 case with geometric envelopes, for the clearance "
+    "check of issue 15. Satellite (ongoing): a bus cylinder of radius 0.64 m from station 4.6 to 7.0 m and "
+    "an antenna box (0.2 x 0.1 x 0.45 m) on a stand-off on the -Y side, its inner face 0.6395 m from the "
+    "axis, hanging from station 6.8 to 7.25 m, past the separation plane into the adapter's bay. Stage "
+    "(spent): an adapter cone frustum from radius 0.55 m at station 7.1 m to 1.0 m at 8.0 m and a stage "
+    "cylinder of radius 1.0 m from 8.0 to 16.0 m. The antenna's lower inner edge starts 13 mm from the "
+    "cone; the separation-system disturbance (0 +- 2 deg/s about the yaw axis) tips it toward the cone "
+    "early in the stroke. Clearance margin 10 mm; coast 1 s."
+)
+
+
+def jeyakumar2006_envelopes() -> SeparationCase:
+    """Illustrative: the paper's case with a cylinder-cone adapter envelope on the stage and a cylinder
+    with a protruding antenna box on the satellite (issue 15's done-when case)."""
+    d = jeyakumar2006().model_dump(mode="json")
+    d["name"] = "jeyakumar2006_envelopes"
+    d["description"] = JEYAKUMAR2006_ENVELOPES_DESCRIPTION
+    d["bodies"]["ongoing"]["envelope"] = [
+        {"kind": "cylinder", "name": "bus", "station_from_m": 4.6, "station_to_m": 7.0, "radius_m": 0.64},
+        {"kind": "box", "name": "antenna", "x_m": 0.0, "y_m": -0.6895, "station_m": 7.025,
+         "size_m": [0.2, 0.1, 0.45]},
+    ]
+    d["bodies"]["spent"]["envelope"] = [
+        {"kind": "frustum", "name": "adapter_cone", "station_from_m": 7.1, "station_to_m": 8.0,
+         "radius_from_m": 0.55, "radius_to_m": 1.0},
+        {"kind": "cylinder", "name": "stage", "station_from_m": 8.0, "station_to_m": 16.0, "radius_m": 1.0},
+    ]
+    d["clearance_margin_m"] = 0.010
+    d["integration"]["coast_duration_s"] = 1.0
+    return SeparationCase.model_validate(d)
+
+
+EXAMPLES = {"jeyakumar2006": jeyakumar2006, "smallsat_ring": smallsat_ring,
+            "jeyakumar2006_envelopes": jeyakumar2006_envelopes}

@@ -22,11 +22,12 @@ SEPARATION = "separation"
 ONGOING = "ongoing body"
 SPENT = "spent body"
 CRITICAL = "critical points"
+CLEARANCE = "envelope clearance"
 RELEASE = "at spring release"
 TIMING = "timing"
 SITE = "separation point"
 OTHER = "other"
-GROUPS: tuple[str, ...] = (SEPARATION, ONGOING, SPENT, CRITICAL, RELEASE, TIMING, SITE, OTHER)
+GROUPS: tuple[str, ...] = (SEPARATION, ONGOING, SPENT, CRITICAL, CLEARANCE, RELEASE, TIMING, SITE, OTHER)
 _BODY_GROUP = {"ongoing": ONGOING, "spent": SPENT}
 
 
@@ -87,6 +88,21 @@ _SCALARS: dict[str, Label] = {
     "release_time_s": Label("spring release time", "s", TIMING, True),
     "end_time_s": Label("end time", "s", TIMING, True),
     "t_s": Label("time since separation", "s", TIMING, True, "t"),
+    # the envelope clearance (issue 15): outputs, the time-history column, the nominal metrics
+    "min_clearance_m": Label("minimum envelope clearance", "m", CLEARANCE, symbol="d_min"),
+    "min_clearance_time_s": Label("time of minimum envelope clearance", "s", CLEARANCE, True),
+    "initial_clearance_m": Label("envelope clearance at t = 0", "m", CLEARANCE),
+    "envelope_clearance_m": Label("envelope clearance", "m", CLEARANCE, symbol="d"),
+    "envelope.min_clearance_m": Label("minimum envelope clearance", "m", CLEARANCE, symbol="d_min"),
+    "envelope.min_clearance_time_s": Label("time of minimum envelope clearance", "s", CLEARANCE, True),
+    "envelope.initial_clearance_m": Label("envelope clearance at t = 0", "m", CLEARANCE),
+    "envelope.margin_m": Label("clearance margin", "m", CLEARANCE, True),
+    "envelope.recontact": Label("envelope recontact (clearance at or below the margin)", "", CLEARANCE),
+    "envelope.evaluations": Label("envelope distance evaluations", "", CLEARANCE, True),
+    "envelope.shapes.ongoing": Label("closest shape, ongoing body", "", CLEARANCE),
+    "envelope.shapes.spent": Label("closest shape, spent body", "", CLEARANCE),
+    "clearance_probability.probability": Label("P(envelope clearance <= margin)", "", CLEARANCE, True),
+    "clearance_probability.upper": Label("P(envelope clearance <= margin), 95 % upper bound", "", CLEARANCE, True),
     "separation_point.altitude_m": Label("altitude", "m", SITE),
     "separation_point.geodetic_latitude_deg": Label("geodetic latitude", "deg", SITE),
     "separation_point.earth_longitude_deg": Label("longitude (Earth-fixed)", "deg", SITE),
@@ -102,6 +118,13 @@ _PAIR: dict[str, tuple[str, str, bool]] = {
     "min_after_release_m": ("minimum clearance after release", "m", True),
     "min_after_release_time_s": ("time of minimum clearance after release", "s", True),
 }
+
+for _b in ("ongoing", "spent"):
+    _SCALARS[f"envelope.witness_cbi_m.{_b}"] = Label(f"closest point on the {_b} body (CBI x, y, z)", "m", CLEARANCE)
+    for _c, _n in (("x_m", "x"), ("y_m", "y"), ("station_m", "station")):
+        _SCALARS[f"envelope.witness_spent_frame_m.{_b}.{_c}"] = Label(
+            f"closest point on the {_b} body, {_n} in the spent body's frame", "m", CLEARANCE)
+_SCALARS["envelope.state_at_min"] = Label("states at the minimum envelope clearance (SI, layout order)", "", CLEARANCE)
 
 _PAIR_KEY = re.compile(r"^(?:clearance|critical_points)\.(?P<pair>.+)\.(?P<what>[a-z_]+)$")
 _PAIR_COLUMN = re.compile(r"^clearance\.(?P<pair>.+)_m$")  # a time-history column

@@ -115,7 +115,9 @@ class Partial:
     ``tail`` smallest / largest values per output (K, tail), padded with +inf / -inf;
     ``hist`` = counts (K, HIST_BINS + 2): underflow, bins, overflow; ``invalid`` = rejected
     samples per reason; ``failed`` = integrated samples per failing kernel status;
-    ``violations`` = (R, 2) int64 [finite values, violations] per requirement of the plan."""
+    ``violations`` = (R, 2) int64 [finite values, violations] per requirement of the plan;
+    ``below_margin`` = (2,) int64 [finite min_clearance_m values, those <= the case's
+    clearance_margin_m] (cases with envelopes; zeros otherwise)."""
 
     moments: dict[int, np.ndarray]
     low: np.ndarray
@@ -124,6 +126,25 @@ class Partial:
     invalid: dict[str, int]
     failed: dict[str, int]
     violations: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
+    below_margin: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=np.int64))
+
+
+#: The envelope clearance output whose probability of lying at or below the margin a run counts.
+CLEARANCE_OUTPUT = "min_clearance_m"
+#: Confidence of each one-sided Clopper-Pearson bound on that probability.
+CLEARANCE_CONFIDENCE = 0.95
+
+
+def clearance_probability(margin_m: float, n: int, below: int) -> dict[str, Any]:
+    """P(min_clearance_m <= margin) from ``below`` of ``n`` samples, with its one-sided 95 %
+    Clopper-Pearson bounds (``requirements.clopper_pearson``; docs/statistics.md): ``upper`` is
+    the number to quote ("below the margin with probability at most ..., 95 % confidence")."""
+    if n == 0:
+        return {"margin_m": margin_m, "n": 0, "below": 0, "probability": None, "lower": None, "upper": None,
+                "confidence": CLEARANCE_CONFIDENCE}
+    lo, hi = req.clopper_pearson(below, n, CLEARANCE_CONFIDENCE)
+    return {"margin_m": margin_m, "n": n, "below": below, "probability": below / n, "lower": lo, "upper": hi,
+            "confidence": CLEARANCE_CONFIDENCE}
 
 
 def _histogram_edges(f: EngineFosm) -> np.ndarray:
@@ -232,6 +253,11 @@ def reduce_block(plan: MonteCarloPlan, k: int, psi: np.ndarray, status: np.ndarr
     acc.moments[k] = mom
     if plan.requirements:
         acc.violations = acc.violations + req.count_violations(psi, *plan.bounds)
+    if CLEARANCE_OUTPUT in plan.names:  # integer counts: sharded runs stay exact
+        v = psi[:, plan.names.index(CLEARANCE_OUTPUT)]
+        v = v[np.isfinite(v)]
+        acc.below_margin = acc.below_margin + np.array(
+            [v.shape[0], np.count_nonzero(v <= plan.case.clearance_margin_m)], dtype=np.int64)
     acc.low = np.sort(np.concatenate([acc.low, low], axis=1), axis=1)[:, :tail]
     acc.high = -np.sort(-np.concatenate([acc.high, high], axis=1), axis=1)[:, :tail]
 
@@ -312,6 +338,7 @@ def merge(plan: MonteCarloPlan, partials: Sequence[Partial]) -> Partial:
             raise ValueError(f"a partial counts {p.violations.shape[0]} requirements, the plan has "
                              f"{acc.violations.shape[0]}")
         acc.violations = acc.violations + p.violations
+        acc.below_margin = acc.below_margin + p.below_margin
     return acc
 
 
@@ -337,7 +364,8 @@ def partial_to_json(p: Partial) -> dict[str, Any]:
     moments = np.stack([p.moments[k] for k in blocks]) if blocks else np.zeros((0, 5, p.low.shape[0]))
     return {"blocks": blocks, "moments": array_to_json(moments), "low": array_to_json(p.low),
             "high": array_to_json(p.high), "hist": array_to_json(p.hist),
-            "invalid": dict(p.invalid), "failed": dict(p.failed), "violations": array_to_json(p.violations)}
+            "invalid": dict(p.invalid), "failed": dict(p.failed), "violations": array_to_json(p.violations),
+            "below_margin": [int(x) for x in p.below_margin]}
 
 
 def partial_from_json(d: dict[str, Any]) -> Partial:
@@ -345,10 +373,11 @@ def partial_from_json(d: dict[str, Any]) -> Partial:
     moments = array_from_json(d["moments"])
     # a partial stored before requirements existed counts none (its run had none)
     violations = array_from_json(d["violations"]) if "violations" in d else np.zeros((0, 2), dtype=np.int64)
+    below = np.array(d.get("below_margin", [0, 0]), dtype=np.int64)  # none before envelopes existed
     return Partial({int(k): moments[i] for i, k in enumerate(d["blocks"])}, array_from_json(d["low"]),
                    array_from_json(d["high"]), array_from_json(d["hist"]),
                    {str(k): int(v) for k, v in d["invalid"].items()}, {str(k): int(v) for k, v in d["failed"].items()},
-                   violations)
+                   violations, below)
 
 
 def restore_plan(case: SeparationCase, samples: int, seed: int, sampling: str, edges: np.ndarray,
@@ -450,6 +479,9 @@ def finalize(plan: MonteCarloPlan, part: Partial) -> dict[str, Any]:
         "requirement_counts": [{"requirement": r.model_dump(mode="json"), "n": int(c[0]), "violations": int(c[1])}
                                for r, c in zip(plan.requirements, part.violations, strict=True)],
         "statistics": stats,
+        **({"clearance_probability": clearance_probability(plan.case.clearance_margin_m, int(part.below_margin[0]),
+                                                           int(part.below_margin[1]))}
+           if CLEARANCE_OUTPUT in plan.names else {}),
         "histograms": {
             name: {"edges": [float(e) for e in plan.edges[j]],
                    "counts": [int(c) for c in part.hist[j, 1:-1]],

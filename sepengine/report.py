@@ -98,6 +98,44 @@ class SeparationPoint(_Part):
     earth_longitude_deg: Num = None
 
 
+class SpentFramePoint(_Part):
+    """A point in the spent body's frame, case conventions (lateral from the geometric axis, station aft)."""
+
+    x_m: Num = None
+    y_m: Num = None
+    station_m: Num = None
+
+
+class EnvelopeClearance(_Part):
+    """The minimum distance between the two bodies' envelopes over the stroke and the coast
+    (issue 15; docs/validation.md, clearance)."""
+
+    min_clearance_m: Num = Field(None, description="smallest signed distance between the envelopes (negative: "
+                                 "interpenetration), refined between steps")
+    min_clearance_time_s: Num = None
+    initial_clearance_m: Num = None
+    margin_m: Num = Field(None, description="the case's clearance_margin_m")
+    recontact: bool | None = Field(None, description="the minimum is at or below the margin")
+    evaluations: int | None = Field(None, description="envelope distance evaluations made")
+    shapes: dict[str, str] | None = Field(None, description="the shape of each body that comes closest")
+    witness_cbi_m: dict[str, list[float]] | None = Field(None, description="closest points on each body, CBI, m")
+    witness_spent_frame_m: dict[str, SpentFramePoint] | None = Field(
+        None, description="the same points in the spent body's frame (x_m, y_m, station_m)")
+    state_at_min: list[float] | None = Field(None, description="the 24 states at the minimum (layout.py order, SI)")
+
+
+class ClearanceProbability(_Part):
+    """P(min_clearance_m <= margin) of a Monte Carlo run with its one-sided Clopper-Pearson bounds."""
+
+    margin_m: Num = None
+    n: int | None = None
+    below: int | None = None
+    probability: Num = None
+    lower: Num = None
+    upper: Num = Field(None, description="upper bound at `confidence`: the probability is at most this")
+    confidence: Num = None
+
+
 class Metrics(_Part):
     """The nominal case's separation metrics (eqs 18-20 and the clearance of critical pairs)."""
 
@@ -114,6 +152,7 @@ class Metrics(_Part):
     recontact: bool | None = None
     critical_points: dict[str, PairClearance] | None = None
     separation_point: SeparationPoint | None = None
+    envelope: EnvelopeClearance | None = None
 
 
 class EngineInfo(_Part):
@@ -314,6 +353,7 @@ class MonteCarloReport(_StatisticalBase):
     rejected: RejectedSamples | None = None
     failed_samples: dict[str, int] | None = None
     histograms: dict[str, Histogram] | None = None
+    clearance_probability: ClearanceProbability | None = None
     statistics: dict[str, MonteCarloStatistics] | None = None
     fosm: FosmPart | None = None
     comparison: dict[str, ComparisonRow] | None = None

@@ -254,6 +254,8 @@ def montecarlo_result(head: dict[str, Any], fosm_ok: bool, mc: dict[str, Any]) -
     out = {k: v for k, v in head.items() if k != "fosm"}
     out.update({k: mc[k] for k in ("seed", "samples", "sampling", "block_size", "valid_samples", "invalid_samples",
                                    "invalid_reasons", "rejected", "failed_samples", "histograms")})
+    if "clearance_probability" in mc:
+        out["clearance_probability"] = mc["clearance_probability"]
     out["statistics"] = mc["statistics"]
     out["comparison"] = compare(fosm_part["statistics"], mc["statistics"]) if fosm_ok else None
     out["fosm"] = {**fosm_part, "statistics": flag_from_comparison(fosm_part["statistics"], out["comparison"] or {})}
