@@ -362,3 +362,207 @@ COMPARE_PLOTS: dict[str, Callable[[list[tuple[str, Report]]], Figure]] = {
     "body_rates": compare_body_rates,
     "clearance": compare_clearance,
 }
+
+
+# -- envelope clearance (issue 15) -----------------------------------------------------------------
+
+_ENVELOPE_MM = "clearance between the envelopes (mm)"
+
+
+def envelope_clearance(report: Report, run_label: str | None = None) -> Figure:
+    """The distance between the two bodies' envelopes against time (the history's
+    ``envelope_clearance_m``), the refined minimum marked and the margin drawn."""
+    ts = report["timeseries"]
+    env = report["metrics"]["envelope"]
+    fig = Figure(figsize=(7, 4.2), layout="constrained")
+    ax = fig.add_subplot()
+    ax.plot(ts["t_s"], [1e3 * v if v is not None else float("nan") for v in ts["envelope_clearance_m"]],
+            label="envelope clearance")
+    if env.get("min_clearance_m") is not None:
+        shapes = env.get("shapes") or {}
+        ax.plot([env["min_clearance_time_s"]], [1e3 * env["min_clearance_m"]], "v", color="tab:red", markersize=8,
+                label=f"minimum {1e3 * env['min_clearance_m']:.2f} mm at t = {env['min_clearance_time_s']:.4f} s "
+                      f"({shapes.get('ongoing', '?')} / {shapes.get('spent', '?')})")
+    if env.get("margin_m") is not None:
+        ax.axhline(1e3 * env["margin_m"], color="tab:red", linestyle="--", linewidth=1,
+                   label=f"margin {1e3 * env['margin_m']:g} mm")
+    ax.axhline(0.0, color="0.3", linewidth=0.8)
+    _release_line(ax, report)
+    ax.set_xlabel(_TIME)
+    ax.set_ylabel(_ENVELOPE_MM)
+    _set_title(fig, ax, _title(report, "clearance between the envelopes (minimum marked)", run_label))
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    _plain_ticks(fig)
+    return fig
+
+
+def _shape_points(row, verts, n: int = 48):
+    """Points (k, 3) in the shape's body frame (about the reference point) whose convex hull is the
+    shape (curved ones sampled): its outline in any projection is the hull of their projection."""
+    import numpy as np
+
+    from . import geometry as g
+
+    kind = int(row[0])
+    a, b, c = row[13], row[14], row[15]
+    th = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    ring = np.stack([np.cos(th), np.sin(th), np.zeros(n)], axis=1)
+    if kind in (g.CYLINDER, g.FRUSTUM):
+        top = c if kind == g.FRUSTUM else a
+        local = np.concatenate([ring * a + [0.0, 0.0, -b], ring * top + [0.0, 0.0, b]])
+    elif kind in (g.SPHERE, g.CAPSULE):
+        u = np.linspace(0.0, np.pi, n // 2)
+        sph = np.stack([np.outer(np.sin(u), np.cos(th)).ravel(), np.outer(np.sin(u), np.sin(th)).ravel(),
+                        np.outer(np.cos(u), np.ones(n)).ravel()], axis=1) * a
+        half = b if kind == g.CAPSULE else 0.0
+        local = np.concatenate([sph + [0.0, 0.0, -half], sph + [0.0, 0.0, half]])
+    elif kind == g.BOX:
+        local = np.array([[sx * a, sy * b, sz * c] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    else:
+        local = verts[int(a):int(a) + int(b)]
+    rot = np.asarray(row[4:13]).reshape(3, 3)
+    return local @ rot.T + np.asarray(row[1:4])
+
+
+def _outline(ax, pts2, color, label=None) -> None:
+    """The convex hull of projected points as a filled polygon."""
+    from matplotlib.patches import Polygon
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = pts2[ConvexHull(pts2).vertices]
+    except QhullError:  # a flat projection (a box seen edge-on along an axis is still 2-D; a disc is not)
+        hull = pts2
+    ax.add_patch(Polygon(hull, closed=True, facecolor=color, edgecolor=color, alpha=0.35, linewidth=1.2,
+                         label=label))
+
+
+def envelope_view(report: Report, case: Any, view: str = "side", run_label: str | None = None) -> Figure:
+    """Both bodies' envelopes at the moment of minimum clearance, in the spent body's frame (case
+    conventions: stations, lateral offsets from the geometric axis): ``side`` projects onto the
+    plane of the roll axis and the witness points' lateral direction (station across, that lateral
+    coordinate up); ``end`` looks along the roll axis (x across, y up).  Each shape is drawn as its
+    projected outline (the hull of its projected rims / corners / vertices), the witness points
+    joined and the distance labelled."""
+    import numpy as np
+
+    from . import batch
+    from . import layout as L
+    from .results import body_poses
+
+    env = report["metrics"]["envelope"]
+    arrays = batch.pack(case)
+    ea = arrays.envelopes
+    params = arrays.params
+    y = np.asarray(env["state_at_min"], dtype=float)[None, :]
+    rot, pos = body_poses(y, params)
+    o_s = L.BODY0 + L.SPENT * L.N_BODY_PARAMS
+    cg_s = params[0, [o_s + L.B_CGX, o_s + L.B_CGY, o_s + L.B_CGZ]]
+
+    def spent_coords(x_cbi):  # (k, 3) CBI -> (x, y, station) in the spent frame
+        v = (x_cbi - pos[0, L.SPENT]) @ rot[0, L.SPENT]
+        return np.stack([v[:, 0] + cg_s[0], v[:, 1] + cg_s[1], cg_s[2] - v[:, 2]], axis=1)
+
+    wit = {b: spent_coords(np.asarray(env["witness_cbi_m"][b], dtype=float)[None, :])[0] for b in ("ongoing", "spent")}
+    mid = 0.5 * (wit["ongoing"][:2] + wit["spent"][:2])
+    u = mid / np.linalg.norm(mid) if np.linalg.norm(mid) > 1e-9 else np.array([1.0, 0.0])
+
+    def project(p3):
+        if view == "side":
+            return np.stack([p3[:, 2], p3[:, 0] * u[0] + p3[:, 1] * u[1]], axis=1)
+        return p3[:, :2]
+
+    fig = Figure(figsize=(7.5, 5.2) if view == "side" else (6.2, 6.0), layout="constrained")
+    ax = fig.add_subplot()
+    colors = {L.ONGOING: "tab:blue", L.SPENT: "tab:orange"}
+    for b, body in ((L.ONGOING, "ongoing"), (L.SPENT, "spent")):
+        o = L.BODY0 + b * L.N_BODY_PARAMS
+        arm = np.array([-params[0, o + L.B_CGX], -params[0, o + L.B_CGY], params[0, o + L.B_CGZ]])
+        for k, row in enumerate(ea.rows(b)):
+            local = _shape_points(row, ea.verts(b)) + arm  # about the CG
+            world = local @ rot[0, b].T + pos[0, b]
+            _outline(ax, project(spent_coords(world)), colors[b], f"{body} body" if k == 0 else None)
+            c2 = project(spent_coords((row[1:4] + arm)[None, :] @ rot[0, b].T + pos[0, b]))[0]
+            ax.annotate(ea.names(b)[k], c2, fontsize=7, ha="center", color=colors[b])
+    w2 = project(np.stack([wit["ongoing"], wit["spent"]]))
+    d_mm = 1e3 * env["min_clearance_m"]
+    ax.plot(w2[:, 0], w2[:, 1], "o-", color="tab:red", markersize=4, linewidth=1.5,
+            label=f"closest points: {d_mm:.2f} mm")
+    ax.annotate(f"{d_mm:.2f} mm", w2.mean(axis=0), xytext=(12, 12), textcoords="offset points", color="tab:red",
+                fontsize=9, arrowprops={"arrowstyle": "-", "color": "tab:red"})
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    if view == "side":
+        ax.set_xlabel("station in the spent body's frame (m)")
+        ax.set_ylabel(f"lateral offset toward azimuth {np.degrees(np.arctan2(u[1], u[0])):.1f} deg from +X (m)")
+        ax.invert_xaxis()  # forward (smaller stations) to the right, the satellite ahead
+    else:
+        ax.set_xlabel("x (yaw axis) in the spent body's frame (m)")
+        ax.set_ylabel("y (pitch axis) in the spent body's frame (m)")
+    what = "side view" if view == "side" else "end view (along the roll axis)"
+    _set_title(fig, ax, _title(report, f"envelopes at the minimum clearance, t = {env['min_clearance_time_s']:.4f} s: "
+                               f"{what}", run_label))
+    ax.legend(fontsize=8, loc="best")
+    ax.grid(alpha=0.3)
+    _plain_ticks(fig)
+    return fig
+
+
+def envelope_side(report: Report, case: Any, run_label: str | None = None) -> Figure:
+    return envelope_view(report, case, "side", run_label)
+
+
+def envelope_end(report: Report, case: Any, run_label: str | None = None) -> Figure:
+    return envelope_view(report, case, "end", run_label)
+
+
+#: Plots of a nominal run whose case has envelopes; each takes (report, case, run_label).
+ENVELOPE_PLOTS: dict[str, Callable[..., Figure]] = {
+    "envelope_clearance": lambda report, case, run_label=None: envelope_clearance(report, run_label),
+    "envelope_side": envelope_side,
+    "envelope_end": envelope_end,
+}
+
+
+def clearance_histogram(result: Report, run_label: str | None = None) -> Figure:
+    """Monte Carlo histogram of the minimum envelope clearance (mm) with the margin drawn, the
+    sample count and P(clearance <= margin) with its 95 % Clopper-Pearson upper bound stated."""
+    h = result["histograms"]["min_clearance_m"]
+    edges = [1e3 * e for e in h["edges"]]
+    counts = h["counts"]
+    cp = result.get("clearance_probability") or {}
+    fig = Figure(figsize=(7.5, 4.4), layout="constrained")
+    ax = fig.add_subplot()
+    widths = [b - a for a, b in itertools.pairwise(edges)]
+    n = cp.get("n", sum(counts))
+    ax.bar(edges[:-1], counts, width=widths, align="edge", color="0.75", edgecolor="0.45", linewidth=0.5,
+           label=f"Monte Carlo, n = {n} samples")
+    if cp.get("margin_m") is not None:
+        ax.axvline(1e3 * cp["margin_m"], color="tab:red", linestyle="--", linewidth=1.5,
+                   label=f"margin {1e3 * cp['margin_m']:g} mm")
+    ax.axvline(0.0, color="0.3", linewidth=0.8)
+    notes = []
+    if cp.get("probability") is not None:
+        notes.append(f"P(clearance <= margin) = {cp['below']}/{cp['n']} = {cp['probability']:.3g}; "
+                     f"95 % upper bound {cp['upper']:.3g} (Clopper-Pearson)")
+    outside = h.get("underflow", 0) + h.get("overflow", 0)
+    if outside:
+        notes.append(f"{outside} sample{'s' if outside != 1 else ''} outside the bins (not drawn)")
+    mc = (result.get("statistics") or {}).get("min_clearance_m") or {}
+    marks = [1e3 * x for x in (mc.get("lower"), mc.get("upper")) if x is not None]
+    if cp.get("margin_m") is not None:
+        marks.append(1e3 * cp["margin_m"])
+    lo, hi = _histogram_span(edges, counts, marks, [], False)
+    ax.set_xlim(lo, hi)
+    ax.set_ylim(0, 1.35 * max(max(counts, default=0), 1))
+    if notes:
+        ax.text(0.01, 0.97, "\n".join(notes), transform=ax.transAxes, va="top", fontsize=8,
+                bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "none"})
+    ax.set_xlabel("minimum clearance between the envelopes (mm)")
+    ax.set_ylabel("samples per bin")
+    _set_title(fig, ax, _title(result, "distribution of the minimum envelope clearance", run_label))
+    ax.legend(fontsize=8, loc="upper right")
+    ax.grid(alpha=0.3)
+    _plain_ticks(fig)
+    return fig
