@@ -38,6 +38,7 @@ Format = Literal["png", "svg"]
 #: Plot-name prefixes of statistical runs: ``sensitivity.<output>`` (FOSM and Monte Carlo, whose
 #: result carries the FOSM sensitivity too) and ``histogram.<output>`` (Monte Carlo only).
 SENSITIVITY, HISTOGRAM = "sensitivity.", "histogram."
+CLEARANCE_HISTOGRAM = "clearance_histogram"
 
 
 class PlotRenderer(Protocol):
@@ -194,6 +195,10 @@ RUN_PLOT_CAPTIONS = {
     "body_rates": "body rates r, q, p",
     "attitude": "attitude (Euler angles w.r.t. LPI)",
     "clearance": "critical-point clearance",
+    "envelope_clearance": "clearance between the envelopes against time (minimum marked)",
+    "envelope_side": "side view of the envelopes at the minimum clearance",
+    "envelope_end": "end view of the envelopes at the minimum clearance",
+    "clearance_histogram": "histogram of the minimum envelope clearance with the margin",
 }
 
 
@@ -222,10 +227,16 @@ class UiService:
             return []
         if run.method == "nominal":
             # the run plots need the time history, kept unless analysis.history was false
-            return list(plots.RUN_PLOTS) if run.analysis.history else []
-        names = [SENSITIVITY + o for o in plots.MAIN_OUTPUTS if (res.get("sensitivity") or {}).get(o)]
+            if not run.analysis.history:
+                return []
+            envelope = "min_clearance_state" in res
+            return list(plots.RUN_PLOTS) + (list(plots.ENVELOPE_PLOTS) if envelope else [])
+        outs = plots.MAIN_OUTPUTS + (("min_clearance_m",) if "min_clearance_m" in (res.get("statistics") or {}) else ())
+        names = [SENSITIVITY + o for o in outs if (res.get("sensitivity") or {}).get(o)]
         if run.method == "montecarlo":
             names += [HISTOGRAM + o for o in plots.MAIN_OUTPUTS if o in (res.get("histograms") or {})]
+            if "min_clearance_m" in (res.get("histograms") or {}):
+                names.append(CLEARANCE_HISTOGRAM)
         return names
 
     def _succeeded(self, run_id: str) -> RunOut:
@@ -245,7 +256,11 @@ class UiService:
         label = run_label(run)
         if run.method == "nominal":
             report = {**run.result, "timeseries": self.runs.timeseries(run.id)}
+            if name in plots.ENVELOPE_PLOTS:  # the envelopes are drawn from the run's case
+                return plots.ENVELOPE_PLOTS[name](report, self.cases.get(run.case_id).case, label)
             return plots.RUN_PLOTS[name](report, label)
+        if name == CLEARANCE_HISTOGRAM:
+            return plots.clearance_histogram(run.result, label)
         if name.startswith(SENSITIVITY):
             return plots.sensitivity(run.result, name[len(SENSITIVITY):], label)
         return plots.histogram(run.result, name[len(HISTOGRAM):], label)

@@ -47,12 +47,65 @@ def load_document(source: str) -> Any:
             raise BadInput(f"{source}: neither valid JSON nor YAML ({str(exc).splitlines()[0]})") from exc
 
 
+def read_mesh_file(path: Path) -> tuple[list[list[float]], list[list[int]]]:
+    """(vertices, faces) of an STL (ASCII or binary) or OBJ file, vertices deduplicated.  The file's
+    coordinates are the case's (x_m, y_m, station_m) in metres, like an inline mesh's."""
+    import struct
+
+    import numpy as np
+
+    data = path.read_bytes()
+    suffix = path.suffix.lower()
+    tris: list[list[float]] = []
+    if suffix == ".obj":
+        verts, faces = [], []
+        for line in data.decode("utf-8", "replace").splitlines():
+            parts = line.split()
+            if parts and parts[0] == "v":
+                verts.append([float(x) for x in parts[1:4]])
+            elif parts and parts[0] == "f":
+                idx = [int(p.split("/")[0]) for p in parts[1:]]
+                idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+                faces += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]  # fan
+        return verts, faces
+    if suffix != ".stl":
+        raise BadInput(f"{path}: a mesh file must be .stl or .obj")
+    if data[:5].lower() == b"solid" and b"facet" in data[:1024]:
+        vs = [[float(x) for x in line.split()[1:4]] for line in data.decode("ascii", "replace").splitlines()
+              if line.strip().startswith("vertex")]
+        tris = vs
+    else:
+        (n,) = struct.unpack_from("<I", data, 80)
+        if len(data) < 84 + 50 * n:
+            raise BadInput(f"{path}: a truncated binary STL ({n} triangles announced)")
+        for i in range(n):
+            f = struct.unpack_from("<12f", data, 84 + 50 * i)
+            tris += [list(f[3:6]), list(f[6:9]), list(f[9:12])]
+    pts = np.asarray(tris, dtype=float).reshape(-1, 3)
+    uniq, inverse = np.unique(pts, axis=0, return_inverse=True)
+    return uniq.tolist(), inverse.reshape(-1, 3).tolist()
+
+
+def _resolve_mesh_files(doc: dict, base: Path) -> None:
+    """Meshes given as ``{"kind": "mesh", "file": "x.stl"}``: read here, relative to the case file
+    (the engine and the service take inline meshes only)."""
+    for body in ((doc.get("bodies") or {}).values() if isinstance(doc.get("bodies"), dict) else ()):
+        for shape in (body.get("envelope") or []) if isinstance(body, dict) else []:
+            if isinstance(shape, dict) and shape.get("kind") == "mesh" and "file" in shape:
+                path = base / str(shape.pop("file"))
+                try:
+                    shape["vertices_m"], shape["faces"] = read_mesh_file(path)
+                except (OSError, ValueError, IndexError) as exc:
+                    raise BadInput(f"{path}: cannot read the mesh ({exc})") from exc
+
+
 def load_case(source: str):  # -> SeparationCase
     from .case import SeparationCase
 
     doc = load_document(source)
     if not isinstance(doc, dict):
         raise BadInput(f"{source}: a case must be a JSON/YAML object")
+    _resolve_mesh_files(doc, Path(source).parent if source != "-" else Path.cwd())
     try:
         return SeparationCase.model_validate(doc)
     except ValidationError as exc:
@@ -142,6 +195,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         out_dir.mkdir(parents=True, exist_ok=True)
         for name, make in RUN_PLOTS.items():
             (out_dir / f"{name}.png").write_bytes(render(make(report), "png"))
+        if "min_clearance_state" in report:
+            from .plots import ENVELOPE_PLOTS
+
+            for name, draw in ENVELOPE_PLOTS.items():
+                (out_dir / f"{name}.png").write_bytes(render(draw(report, case), "png"))
     ts = report.pop("timeseries", None)
     if args.timeseries and ts is not None:
         _write_timeseries(args.timeseries, ts)

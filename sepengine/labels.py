@@ -120,11 +120,12 @@ _PAIR: dict[str, tuple[str, str, bool]] = {
 }
 
 for _b in ("ongoing", "spent"):
-    _SCALARS[f"envelope.witness_cbi_m.{_b}"] = Label(f"closest point on the {_b} body (CBI x, y, z)", "m", CLEARANCE)
+    for _c in ("x", "y", "z"):
+        _SCALARS[f"envelope.witness_cbi_m.{_b}.{_c}_m"] = Label(f"closest point on the {_b} body, CBI {_c}", "m",
+                                                                CLEARANCE)
     for _c, _n in (("x_m", "x"), ("y_m", "y"), ("station_m", "station")):
         _SCALARS[f"envelope.witness_spent_frame_m.{_b}.{_c}"] = Label(
             f"closest point on the {_b} body, {_n} in the spent body's frame", "m", CLEARANCE)
-_SCALARS["envelope.state_at_min"] = Label("states at the minimum envelope clearance (SI, layout order)", "", CLEARANCE)
 
 _PAIR_KEY = re.compile(r"^(?:clearance|critical_points)\.(?P<pair>.+)\.(?P<what>[a-z_]+)$")
 _PAIR_COLUMN = re.compile(r"^clearance\.(?P<pair>.+)_m$")  # a time-history column

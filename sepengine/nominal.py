@@ -95,6 +95,7 @@ def run_nominal(case: SeparationCase, *, history: bool = True) -> dict[str, Any]
     if res.clearance is not None:
         metrics["envelope"] = envelope_metrics(case, arrays.params, res.clearance, code == L.STATUS_OK)
         metrics["recontact"] = bool(metrics["recontact"] or metrics["envelope"]["recontact"])
+        min_state = envelope_state(arrays.params, res.clearance) if code == L.STATUS_OK else None
     report: dict[str, Any] = {
         "case": case.name,
         "method": "nominal",
@@ -111,6 +112,8 @@ def run_nominal(case: SeparationCase, *, history: bool = True) -> dict[str, Any]
         "final_state": {b: _state(out, b) for b in L.BODY_NAMES},
         "release_state": {b: _state(rel, b) for b in L.BODY_NAMES},
     }
+    if res.clearance is not None and min_state is not None:
+        report["min_clearance_state"] = min_state
     if history and code == L.STATUS_OK:
         table = history_table(arrays.params, res, 0, arrays.points, names)
         report["timeseries"] = {k: [float(x) for x in v] for k, v in table.items()}
@@ -141,11 +144,19 @@ def envelope_metrics(case: SeparationCase, params: np.ndarray, clr: np.ndarray, 
     out["shapes"] = {"ongoing": names[0][int(c[L.C_SHAPE_ONGOING])].name, "spent": names[1][int(c[L.C_SHAPE_SPENT])].name}
     wa = c[L.C_WITNESS_ONGOING:L.C_WITNESS_ONGOING + 3]
     wb = c[L.C_WITNESS_SPENT:L.C_WITNESS_SPENT + 3]
-    out["witness_cbi_m"] = {"ongoing": [float(x) for x in wa], "spent": [float(x) for x in wb]}
+    out["witness_cbi_m"] = {"ongoing": dict(zip(("x_m", "y_m", "z_m"), (_f(x) for x in wa))),
+                            "spent": dict(zip(("x_m", "y_m", "z_m"), (_f(x) for x in wb)))}
     y = c[None, L.C_STATE:L.C_STATE + L.N_STATE]
     out["witness_spent_frame_m"] = {
         "ongoing": _point(to_body_point(wa[None, :], y, params, L.SPENT)[0]),
         "spent": _point(to_body_point(wb[None, :], y, params, L.SPENT)[0]),
     }
-    out["state_at_min"] = [float(x) for x in c[L.C_STATE:L.C_STATE + L.N_STATE]]
     return out
+
+
+def envelope_state(params: np.ndarray, clr: np.ndarray) -> dict[str, Any]:
+    """Both bodies' 12 dof (output units, like ``final_state``) at the minimum envelope clearance."""
+    from .results import dof
+
+    o = dof(clr[:, L.C_STATE:L.C_STATE + L.N_STATE], params)
+    return {b: _state(o, b) for b in L.BODY_NAMES}

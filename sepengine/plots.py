@@ -455,7 +455,13 @@ def envelope_view(report: Report, case: Any, view: str = "side", run_label: str 
     arrays = batch.pack(case)
     ea = arrays.envelopes
     params = arrays.params
-    y = np.asarray(env["state_at_min"], dtype=float)[None, :]
+    y = np.zeros((1, L.N_STATE))  # the pose part of the state at the minimum (positions, attitudes)
+    for b, body in enumerate(L.BODY_NAMES):
+        st = report["min_clearance_state"][body]
+        for i, k in ((L.X, "x_m"), (L.Y, "y_m"), (L.Z, "z_m")):
+            y[0, 12 * b + i] = st[k]
+        for i, k in ((L.PSI, "psi_deg"), (L.THETA, "theta_deg"), (L.PHI, "phi_deg")):
+            y[0, 12 * b + i] = np.radians(st[k])
     rot, pos = body_poses(y, params)
     o_s = L.BODY0 + L.SPENT * L.N_BODY_PARAMS
     cg_s = params[0, [o_s + L.B_CGX, o_s + L.B_CGY, o_s + L.B_CGZ]]
@@ -464,7 +470,8 @@ def envelope_view(report: Report, case: Any, view: str = "side", run_label: str 
         v = (x_cbi - pos[0, L.SPENT]) @ rot[0, L.SPENT]
         return np.stack([v[:, 0] + cg_s[0], v[:, 1] + cg_s[1], cg_s[2] - v[:, 2]], axis=1)
 
-    wit = {b: spent_coords(np.asarray(env["witness_cbi_m"][b], dtype=float)[None, :])[0] for b in ("ongoing", "spent")}
+    wit = {b: spent_coords(np.array([[env["witness_cbi_m"][b][k] for k in ("x_m", "y_m", "z_m")]]))[0]
+           for b in ("ongoing", "spent")}
     mid = 0.5 * (wit["ongoing"][:2] + wit["spent"][:2])
     u = mid / np.linalg.norm(mid) if np.linalg.norm(mid) > 1e-9 else np.array([1.0, 0.0])
 
@@ -476,23 +483,45 @@ def envelope_view(report: Report, case: Any, view: str = "side", run_label: str 
     fig = Figure(figsize=(7.5, 5.2) if view == "side" else (6.2, 6.0), layout="constrained")
     ax = fig.add_subplot()
     colors = {L.ONGOING: "tab:blue", L.SPENT: "tab:orange"}
-    for b, body in ((L.ONGOING, "ongoing"), (L.SPENT, "spent")):
-        o = L.BODY0 + b * L.N_BODY_PARAMS
-        arm = np.array([-params[0, o + L.B_CGX], -params[0, o + L.B_CGY], params[0, o + L.B_CGZ]])
-        for k, row in enumerate(ea.rows(b)):
-            local = _shape_points(row, ea.verts(b)) + arm  # about the CG
-            world = local @ rot[0, b].T + pos[0, b]
-            _outline(ax, project(spent_coords(world)), colors[b], f"{body} body" if k == 0 else None)
-            c2 = project(spent_coords((row[1:4] + arm)[None, :] @ rot[0, b].T + pos[0, b]))[0]
-            ax.annotate(ea.names(b)[k], c2, fontsize=7, ha="center", color=colors[b])
     w2 = project(np.stack([wit["ongoing"], wit["spent"]]))
     d_mm = 1e3 * env["min_clearance_m"]
-    ax.plot(w2[:, 0], w2[:, 1], "o-", color="tab:red", markersize=4, linewidth=1.5,
-            label=f"closest points: {d_mm:.2f} mm")
+
+    def draw(axis, names: bool) -> None:
+        for b, body in ((L.SPENT, "spent"), (L.ONGOING, "ongoing")):  # the satellite drawn over the stage
+            o = L.BODY0 + b * L.N_BODY_PARAMS
+            arm = np.array([-params[0, o + L.B_CGX], -params[0, o + L.B_CGY], params[0, o + L.B_CGZ]])
+            for k, row in enumerate(ea.rows(b)):
+                local = _shape_points(row, ea.verts(b)) + arm  # about the CG
+                world = local @ rot[0, b].T + pos[0, b]
+                _outline(axis, project(spent_coords(world)), colors[b], f"{body} body" if k == 0 and names else None)
+                if names:
+                    c2 = project(spent_coords((row[1:4] + arm)[None, :] @ rot[0, b].T + pos[0, b]))[0]
+                    axis.annotate(ea.names(b)[k], c2, fontsize=7, ha="center", color=colors[b], annotation_clip=True)
+        axis.plot(w2[:, 0], w2[:, 1], "o-", color="tab:red", markersize=4, linewidth=1.5,
+                  label=f"closest points: {d_mm:.2f} mm" if names else None)
+
+    draw(ax, True)
     ax.annotate(f"{d_mm:.2f} mm", w2.mean(axis=0), xytext=(12, 12), textcoords="offset points", color="tab:red",
                 fontsize=9, arrowprops={"arrowstyle": "-", "color": "tab:red"})
     ax.set_aspect("equal")
     ax.autoscale_view()
+    if view == "side":  # the region of the minimum: a metre or so about the closest points
+        cx_, cy_ = w2.mean(axis=0)
+        ax.set_xlim(cx_ - 1.5, cx_ + 1.5)
+        ax.set_ylim(min(cy_ - 1.0, -0.2), max(cy_ + 1.0, 0.2))
+    # a zoom on the closest points, so a gap of millimetres is seen
+    half = max(5.0 * abs(env["min_clearance_m"]), 0.01)
+    ins = ax.inset_axes((0.64, 0.04, 0.34, 0.34))
+    draw(ins, False)
+    c0 = w2.mean(axis=0)
+    ins.set_xlim(c0[0] - half, c0[0] + half)
+    ins.set_ylim(c0[1] - half, c0[1] + half)
+    ins.set_aspect("equal")
+    ins.set_xticks([])
+    ins.set_yticks([])
+    ins.set_title(f"zoom: {2e3 * half:.0f} mm across", fontsize=7)
+    if view == "side":
+        ins.invert_xaxis()
     if view == "side":
         ax.set_xlabel("station in the spent body's frame (m)")
         ax.set_ylabel(f"lateral offset toward azimuth {np.degrees(np.arctan2(u[1], u[0])):.1f} deg from +X (m)")
@@ -503,7 +532,7 @@ def envelope_view(report: Report, case: Any, view: str = "side", run_label: str 
     what = "side view" if view == "side" else "end view (along the roll axis)"
     _set_title(fig, ax, _title(report, f"envelopes at the minimum clearance, t = {env['min_clearance_time_s']:.4f} s: "
                                f"{what}", run_label))
-    ax.legend(fontsize=8, loc="best")
+    ax.legend(fontsize=8, loc="upper left")
     ax.grid(alpha=0.3)
     _plain_ticks(fig)
     return fig

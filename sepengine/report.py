@@ -118,10 +118,10 @@ class EnvelopeClearance(_Part):
     recontact: bool | None = Field(None, description="the minimum is at or below the margin")
     evaluations: int | None = Field(None, description="envelope distance evaluations made")
     shapes: dict[str, str] | None = Field(None, description="the shape of each body that comes closest")
-    witness_cbi_m: dict[str, list[float]] | None = Field(None, description="closest points on each body, CBI, m")
+    witness_cbi_m: dict[str, dict[str, Num]] | None = Field(None, description="closest points on each body, CBI "
+                                                            "(x_m, y_m, z_m)")
     witness_spent_frame_m: dict[str, SpentFramePoint] | None = Field(
         None, description="the same points in the spent body's frame (x_m, y_m, station_m)")
-    state_at_min: list[float] | None = Field(None, description="the 24 states at the minimum (layout.py order, SI)")
 
 
 class ClearanceProbability(_Part):
@@ -242,6 +242,8 @@ class NominalReport(_ReportBase):
     """A nominal run (``sepengine run --json``; the service keeps the time history apart)."""
 
     method: Literal["nominal"]
+    min_clearance_state: BodyStates | None = Field(None, description="both bodies' states at the minimum envelope "
+                                                   "clearance (cases with envelopes)")
 
 
 # ----------------------------------------------------------------------------- statistical parts
