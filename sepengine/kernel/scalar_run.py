@@ -78,17 +78,20 @@ def _accept(w: np.ndarray) -> None:
 # at CLEARANCE_RATE_MARGIN times the larger of L at the step's two ends.
 #
 # The minimum is refined between steps: when a sample is the running minimum and the next is not,
-# a golden-section search over [t_(k-1), t_(k+1)] evaluates the distance at states reached by one
-# RK4 sub-step from the stored state at t_(k-1) or t_k (the same integrator, a shorter step: its
-# local error is below that of the run's own steps), to CLEARANCE_TIME_TOL steps.  A bracket that
+# Brent's search (golden section with parabolic steps) over [t_(k-1), t_(k+1)], started from the
+# sample, evaluates the distance at states reached by one RK4 sub-step from the stored state at
+# t_(k-1) or t_k (the same integrator, a shorter step: its local error is below that of the run's
+# own steps), to CLEARANCE_TIME_TOL steps.  Near a smooth minimum d(t) ~ d_min + d'' dt^2 / 2, so
+# a time within 1e-4 steps (a few 1e-7 s here) puts d within ~1e-13 m of the minimum of the
+# integrated motion.  A bracket that
 # straddles a change of the equations (spring release, a contact event) is searched only on its
 # part after the change, or not at all (the sampled minimum stands).
 
 #: Factor on the distance-rate bound L within one step (L changes by the bodies' accelerations
 #: over a step: a fraction of a percent for the steps used; 1.25 is ample).
 CLEARANCE_RATE_MARGIN = 1.25
-#: Width, in steps, down to which the golden-section search narrows the time of the minimum.
-CLEARANCE_TIME_TOL = 1e-7
+#: Width, in steps, down to which the search narrows the time of the minimum.
+CLEARANCE_TIME_TOL = 1e-4
 _GOLD = 0.3819660112501051  # 2 - golden ratio
 
 
@@ -182,32 +185,69 @@ def _clearance_probe(tau, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb,
 
 
 @njit(cache=True, error_model='numpy')
-def _clearance_refine(lo, t_a, y_a, t_b, y_b, hi, h, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws,
-                      clr, save) -> None:
-    """Golden-section search for the minimum over [lo, hi] (module comment); w's state and
-    attitude slots are saved in ``save`` and restored."""
+def _clearance_refine(lo, t_a, y_a, t_b, y_b, hi, x0, f0, h, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit,
+                      ws, clr, save) -> None:
+    """Brent's minimisation (golden section with parabolic steps; Brent 1973, Numerical Recipes
+    10.3) of the clearance over [lo, hi] from the sample x0 (value f0, the bracket's lowest) to
+    CLEARANCE_TIME_TOL steps (module comment); w's state and attitude slots are saved in ``save``
+    and restored."""
     n_at = 2 * _N_ATT
     for i in range(24):
         save[i] = w[_W_Y + i]
     for i in range(n_at):
         save[24 + i] = w[_W_ATY + i]
     a, b = lo, hi
-    c = a + _GOLD * (b - a)
-    e = b - _GOLD * (b - a)
-    fc = _clearance_probe(c, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws, clr)
-    fe = _clearance_probe(e, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws, clr)
-    tol = CLEARANCE_TIME_TOL * h
-    it = 0
-    while b - a > tol and it < 80:
-        it += 1
-        if fc <= fe:
-            b, e, fe = e, c, fc
-            c = a + _GOLD * (b - a)
-            fc = _clearance_probe(c, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws, clr)
+    x = x0
+    fx = f0
+    wv, fw, v, fv = x, fx, x, fx
+    d = 0.0
+    e = 0.0
+    tol1 = CLEARANCE_TIME_TOL * h
+    for _ in range(60):
+        xm = 0.5 * (a + b)
+        tol2 = 2.0 * tol1
+        if abs(x - xm) <= tol2 - 0.5 * (b - a):
+            break
+        golden = True
+        if abs(e) > tol1:  # a parabola through x, w, v
+            r = (x - wv) * (fx - fv)
+            q = (x - v) * (fx - fw)
+            p_ = (x - v) * q - (x - wv) * r
+            q = 2.0 * (q - r)
+            if q > 0.0:
+                p_ = -p_
+            q = abs(q)
+            e_old = e
+            if not (abs(p_) >= abs(0.5 * q * e_old) or p_ <= q * (a - x) or p_ >= q * (b - x)):
+                e = d
+                d = p_ / q
+                u = x + d
+                if u - a < tol2 or b - u < tol2:
+                    d = tol1 if xm >= x else -tol1
+                golden = False
+        if golden:
+            e = (a - x) if x >= xm else (b - x)
+            d = _GOLD * e
+        u = x + d if abs(d) >= tol1 else x + (tol1 if d >= 0.0 else -tol1)
+        fu = _clearance_probe(u, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws, clr)
+        if fu <= fx:
+            if u >= x:
+                a = x
+            else:
+                b = x
+            v, fv = wv, fw
+            wv, fw = x, fx
+            x, fx = u, fu
         else:
-            a, c, fc = c, e, fe
-            e = b - _GOLD * (b - a)
-            fe = _clearance_probe(e, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws, clr)
+            if u < x:
+                a = u
+            else:
+                b = u
+            if fu <= fw or wv == x:
+                v, fv = wv, fw
+                wv, fw = u, fu
+            elif fu <= fv or v == x or v == wv:
+                v, fv = u, fu
     for i in range(24):
         w[_W_Y + i] = save[i]
     for i in range(n_at):
@@ -447,11 +487,12 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, step, output_every, y0_out, y_r
                 elif cand:
                     # sample k is a minimum of the samples: search [t_(k-1), t_(k+1)]
                     cand = False
+                    fk = clr[L.C_MIN]
                     if regime_t <= t_km1:
-                        _clearance_refine(t_km1, t_km1, y_km1, t_k, y_k, t, h, w, cx, arms, env_a, va, env_b, vb,
-                                          ra, pa, rb, pb, wit, ws, clr, save)
+                        _clearance_refine(t_km1, t_km1, y_km1, t_k, y_k, t, t_k, fk, h, w, cx, arms, env_a, va, env_b,
+                                          vb, ra, pa, rb, pb, wit, ws, clr, save)
                     elif regime_t <= t_k:
-                        _clearance_refine(t_k, t_k, y_k, t_k, y_k, t, h, w, cx, arms, env_a, va, env_b, vb,
+                        _clearance_refine(t_k, t_k, y_k, t_k, y_k, t, t_k, fk, h, w, cx, arms, env_a, va, env_b, vb,
                                           ra, pa, rb, pb, wit, ws, clr, save)
                 slack = d - clr[L.C_MIN]
         for kk in range(npts):
@@ -514,8 +555,8 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, step, output_every, y0_out, y_r
             break
     if has_env and cand and status == L.STATUS_OK and t_k > 0.0 and regime_t <= t_km1:
         # the running minimum is the last sample: search the last step
-        _clearance_refine(t_km1, t_km1, y_km1, t_k, y_k, t_k, h, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb,
-                          pb, wit, ws, clr, save)
+        _clearance_refine(t_km1, t_km1, y_km1, t_k, y_k, t_k, t_k, clr[L.C_MIN], h, w, cx, arms, env_a, va, env_b,
+                          vb, ra, pa, rb, pb, wit, ws, clr, save)
     for i in range(24):
         y_fin[i] = y[i]
     t_out[0] = tq

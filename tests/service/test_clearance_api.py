@@ -22,14 +22,16 @@ pytestmark = pytest.mark.timeout(1200)
 
 @pytest.fixture(scope="module")
 def expected() -> dict:
-    """The engine's own nominal result, first: it also fills Numba's cache for the workers."""
+    """The engine's own nominal result, first: it also fills Numba's cache for the workers (with a
+    small Monte Carlo, the parallel batch entry point too), so they load compiled kernels."""
+    run_analysis(jeyakumar2006_envelopes(), AnalysisSpec(method="montecarlo", samples=64, seed=1))
     return run_analysis(jeyakumar2006_envelopes(), AnalysisSpec())
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory, expected: dict) -> Iterator[Server]:
     tmp = tmp_path_factory.mktemp("clearance")
-    with running_server(f"sqlite:///{tmp / 'clearance.db'}", tmp, workers=1) as s:
+    with running_server(f"sqlite:///{tmp / 'clearance.db'}", tmp, workers=1, ready_timeout=900.0) as s:
         yield s
 
 
