@@ -695,7 +695,7 @@ class SeparationCase(_Model):
     @model_validator(mode="after")
     def _mesh_size(self) -> SeparationCase:
         meshes = [s for b in (self.bodies.ongoing, self.bodies.spent) for s in b.envelope if s.kind == "mesh"]
-        nv = sum(len(m.vertices_m) for m in meshes)  # type: ignore[union-attr]
+        nv = sum(len(m.vertices_m) for m in meshes)
         if nv > MAX_MESH_VERTICES:
             raise ValueError(f"bodies: the meshes of a case have at most {MAX_MESH_VERTICES} vertices together, got {nv}")
         return self

@@ -45,7 +45,9 @@ def _wait(c: httpx.Client, run_id: str, timeout: float = 600.0) -> dict:
 
 def test_envelope_case_over_http(server: Server, expected: dict) -> None:
     case = jeyakumar2006_envelopes().model_dump(mode="json")
-    with server.client() as c:
+    # the first plot starts the export pool's process (imports matplotlib and the engine): on a
+    # loaded machine that alone can pass the fixtures' 30 s client timeout
+    with httpx.Client(base_url=server.base_url, timeout=300.0) as c:
         stored = c.post("/v1/cases", json=case)
         assert stored.status_code == 201, stored.text
         case_id = stored.json()["id"]
