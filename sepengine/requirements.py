@@ -126,7 +126,7 @@ def check_outputs(names: Iterable[str], requirements: Sequence[Requirement]) -> 
             pairs = sorted(n.split(".")[1] for n in have if n.startswith("clearance."))
             hint = (f"; the case's critical pairs are {', '.join(pairs) or 'none'}" if r.output.startswith("clearance.")
                     else "; outputs are <body>.<dof>, body_rate_deg_s.<body>, relative_velocity_m_s, "
-                    "relative_distance_m, gap_m, clearance.<pair>.min_m")
+                    "relative_distance_m, gap_m, clearance.<pair>.min_m, min_clearance_m (envelopes on both bodies)")
             bad.append((i, f"no output {r.output!r} for this case{hint}"))
     return bad
 
@@ -192,6 +192,8 @@ def nominal_value(result: dict[str, Any], output: str) -> float | None:
     if head == "clearance":
         pair, _, key = rest.rpartition(".")
         return ((m.get("critical_points") or {}).get(pair) or {}).get(key)
+    if output == "min_clearance_m":  # the envelopes' minimum (issue 15)
+        return (m.get("envelope") or {}).get(output)
     return m.get(output)
 
 

@@ -205,3 +205,21 @@ def test_montecarlo_probability_below_margin_is_exact_under_sharding() -> None:
     if k == 0:
         assert cp["upper"] == pytest.approx(1.0 - 0.05 ** (1.0 / cp["n"]))
     assert math.isfinite(out["statistics"]["min_clearance_m"]["lower"])
+
+
+def test_requirements_name_the_minimum_clearance() -> None:
+    """A requirement on min_clearance_m is judged like any output: a nominal run by its value, a
+    Monte Carlo run by the Clopper-Pearson bounds of its violations."""
+    from sepengine.analysis import run_analysis
+    from sepengine.case import AnalysisSpec, Requirement
+
+    case = jeyakumar2006_envelopes()
+    req = [Requirement(output="min_clearance_m", min=0.010, probability=0.9)]
+    nom = run_analysis(case, AnalysisSpec(method="nominal", history=False, requirements=req))
+    assert nom["requirements"][0]["verdict"] == "met"
+    strict = [Requirement(output="min_clearance_m", min=0.013)]
+    assert run_analysis(case, AnalysisSpec(method="nominal", history=False,
+                                           requirements=strict))["requirements"][0]["verdict"] == "not met"
+    mc = run_analysis(case, AnalysisSpec(method="montecarlo", samples=200, seed=5, requirements=req))
+    v = mc["requirements"][0]
+    assert v["montecarlo"]["violations"] == mc["clearance_probability"]["below"]
