@@ -81,7 +81,8 @@ def _accept(w: np.ndarray) -> None:
 # Brent's search (golden section with parabolic steps) over [t_(k-1), t_(k+1)], started from the
 # sample, evaluates the distance at states reached by one RK4 sub-step from the stored state at
 # t_(k-1) or t_k (the same integrator, a shorter step: its local error is below that of the run's
-# own steps), to CLEARANCE_TIME_TOL steps.  Near a smooth minimum d(t) ~ d_min + d'' dt^2 / 2, so
+# own steps), to CLEARANCE_TIME_TOL steps.  A sample at an end of its bracket (t = 0, the last
+# step) is searched only if a probe just inside it is lower.  Near a smooth minimum d(t) ~ d_min + d'' dt^2 / 2, so
 # a time within 1e-4 steps (a few 1e-7 s here) puts d within ~1e-13 m of the minimum of the
 # integrated motion.  A bracket that
 # straddles a change of the equations (spring release, a contact event) is searched only on its
@@ -203,7 +204,15 @@ def _clearance_refine(lo, t_a, y_a, t_b, y_b, hi, x0, f0, h, w, cx, arms, env_a,
     d = 0.0
     e = 0.0
     tol1 = CLEARANCE_TIME_TOL * h
-    for _ in range(60):
+    if x == a or x == b:
+        # the sample is an end of the bracket (t = 0, the last step, or the first step after a
+        # change of the equations): the distance leaves it rising unless a probe just inside is
+        # lower, and rising from both samples of one step it has no minimum between them
+        u = x + tol1 if x == a else x - tol1
+        fu = _clearance_probe(u, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws, clr)
+        if fu >= fx:
+            b = a  # done: skip the search
+    for _ in range(60 if b > a else 0):
         xm = 0.5 * (a + b)
         tol2 = 2.0 * tol1
         if abs(x - xm) <= tol2 - 0.5 * (b - a):
