@@ -223,3 +223,35 @@ def test_requirements_name_the_minimum_clearance() -> None:
     mc = run_analysis(case, AnalysisSpec(method="montecarlo", samples=200, seed=5, requirements=req))
     v = mc["requirements"][0]
     assert v["montecarlo"]["violations"] == mc["clearance_probability"]["below"]
+
+
+def test_cli_run_writes_the_envelope_plots(tmp_path, capsys) -> None:
+    """``sepengine run --plots DIR`` writes the envelope plots beside the others (PNG), and
+    ``sepengine example --list`` names the example."""
+    import json
+
+    from sepengine.cli import main
+
+    case = _tipoff(3.0).model_dump(mode="json")
+    path = tmp_path / "case.json"
+    path.write_text(json.dumps(case))
+    assert main(["run", str(path), "--plots", str(tmp_path / "plots"), "--json"]) == 0
+    for name in ("envelope_clearance", "envelope_side", "envelope_end", "distance"):
+        png = (tmp_path / "plots" / f"{name}.png").read_bytes()
+        assert png.startswith(b"\x89PNG") and len(png) > 10_000, name
+    capsys.readouterr()
+    assert main(["example", "--list"]) == 0
+    assert "jeyakumar2006_envelopes" in capsys.readouterr().out
+
+
+def test_clearance_histogram_draws_the_margin_and_the_count() -> None:
+    from sepengine import plots
+    from sepengine.analysis import run_analysis
+    from sepengine.case import AnalysisSpec
+
+    mc = run_analysis(jeyakumar2006_envelopes(), AnalysisSpec(method="montecarlo", samples=100, seed=2))
+    fig = plots.clearance_histogram(mc, "t")
+    texts = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert any("margin 10 mm" in t for t in texts)
+    assert any(f"n = {mc['clearance_probability']['n']} samples" in t for t in texts)
+    assert plots.render(fig, "svg").startswith(b"<?xml")
