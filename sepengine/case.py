@@ -266,36 +266,22 @@ class MeshShape(_Shape):
 
 
 def check_mesh(m: MeshShape) -> str | None:
-    """The first problem of an inline mesh as ``field: reason`` (validation_problems joins the field
-    to the shape's location), None if it can be measured: degenerate (zero-area) faces, a flat or
-    degenerate vertex set (no volume: no hull), and ``geometry.mesh_checks``'s findings."""
-    v = np.asarray(m.vertices_m, dtype=float) * np.array([1.0, 1.0, -1.0])  # body axes (x, y, -station)
-    f = np.asarray(m.faces, dtype=np.int64)
-    area2 = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
-    scale = float(np.max(np.ptp(v, axis=0))) if len(v) else 0.0
-    bad = np.flatnonzero(area2 <= 1e-12 * max(scale, 1e-300) ** 2)
-    if bad.size:
-        return f"faces: face {int(bad[0])} is degenerate (zero area); {bad.size} such face(s)"
-    try:
-        from scipy.spatial import ConvexHull, QhullError
-
-        try:
-            ConvexHull(v)
-        except QhullError:
-            return "vertices_m: the vertices span no volume (flat or degenerate mesh)"
-    except ImportError:  # pragma: no cover - scipy is a core dependency
-        pass
+    """The first problem of an inline mesh as ``field: reason`` (validation_problems joins the
+    field to the shape's location), None if it can be measured: ``geometry.mesh_checks``
+    (finite coordinates, indices in range, degenerate faces, no volume, size limits; an open
+    mesh is accepted, its hull and distance are still defined)."""
     from . import geometry
 
-    checks = getattr(geometry, "mesh_checks", None)
-    if checks is not None:
-        problems = checks(v, f)
-        if isinstance(problems, dict):
-            problems = [f"{k}: {r}" for k, r in problems.items()] if problems else []
-        if problems:
-            text = str(problems[0])
-            return text if ": " in text.split(" ")[0] + " " else f"faces: {text}"
-    return None
+    v = np.asarray(m.vertices_m, dtype=float) * np.array([1.0, 1.0, -1.0])  # body axes (x, y, -station)
+    problems = geometry.mesh_checks(v, np.asarray(m.faces, dtype=np.int64))
+    if not problems:
+        return None
+    head, _, rest = str(problems[0]).partition(": ")
+    name, _, index = head.partition("[")
+    field = "vertices_m" if name == "vertices" else "faces"
+    item = "vertex" if field == "vertices_m" else "face"
+    more = f" ({len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
+    return f"{field}: " + (f"{item} {index.rstrip(']')}: " if index else "") + rest + more
 
 
 Shape = Annotated[CylinderShape | CapsuleShape | FrustumShape | BoxShape | SphereShape | MeshShape,

@@ -88,10 +88,10 @@ def mesh_body_vertices(m: MeshShape) -> np.ndarray:
 
 
 def _hull(points: np.ndarray) -> np.ndarray:
-    """The convex hull's vertices of a point set (scipy's Qhull)."""
-    from scipy.spatial import ConvexHull
+    """The convex hull's vertices of a point set (``geometry.mesh_hull_vertices``: scipy's Qhull)."""
+    from .geometry import mesh_hull_vertices
 
-    return points[ConvexHull(points).vertices]
+    return mesh_hull_vertices(points)
 
 
 def shape_rows(shapes: list, verts: list[np.ndarray], start: int) -> list[np.ndarray]:

@@ -118,13 +118,17 @@ _NO_ROWS = np.zeros((0, 20))
 _NO_VERTS = np.zeros((0, 3))
 
 
-def _envelope_args(envelopes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The kernel's envelope arrays (``envelopes.EnvelopeArrays`` or None: no envelopes)."""
+def _envelope_args(envelopes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """The kernel's envelope arrays and distance workspace size (``envelopes.EnvelopeArrays`` or
+    None: no envelopes)."""
     if envelopes is None:
-        return _NO_ROWS, _NO_VERTS, _NO_ROWS, _NO_VERTS
+        return _NO_ROWS, _NO_VERTS, _NO_ROWS, _NO_VERTS, 0
+    from .geometry import workspace_size
+
     c = np.ascontiguousarray
     return (c(envelopes.rows_ongoing, np.float64), c(envelopes.verts_ongoing, np.float64),
-            c(envelopes.rows_spent, np.float64), c(envelopes.verts_spent, np.float64))
+            c(envelopes.rows_spent, np.float64), c(envelopes.verts_spent, np.float64),
+            int(workspace_size(envelopes.rows_ongoing.shape[0], envelopes.rows_spent.shape[0])))
 
 
 #: Which kernel runs a case: "auto" sends every case of a call without time histories whose spring

@@ -138,11 +138,6 @@ def _clearance_at(w, yo, ao, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws
     return envelope_distance_ws(env_a, va, ra, pa, env_b, vb, rb, pb, wit, ws)
 
 
-@njit(cache=True)
-def _workspace_size(n_a: int, n_b: int) -> int:
-    """geometry.workspace_size (a plain function there; tests/engine/test_clearance.py keeps the two equal)."""
-    return 12 * (n_a + n_b) + 2 * n_a * n_b + 36 + 4 + 6 + 6
-
 
 @njit(cache=True, error_model='numpy')
 def _clearance_keep(clr, d, t, ia, ib, wit, w, yo) -> None:
@@ -264,7 +259,7 @@ def _clearance_refine(lo, t_a, y_a, t_b, y_b, hi, x0, f0, h, w, cx, arms, env_a,
 
 
 @njit(cache=True, error_model='numpy')
-def _run_case(p, spr, pts, env_a, va, env_b, vb, step, output_every, y0_out, y_rel, y_fin, t_out, status_out,
+def _run_case(p, spr, pts, env_a, va, env_b, vb, ws_n, step, output_every, y0_out, y_rel, y_fin, t_out, status_out,
               pair_out, gap_out, flags_out, hist, hist_n, clr, hist_clr) -> None:
     ns = spr.shape[0]
     npts = pts.shape[0]
@@ -303,7 +298,7 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, step, output_every, y0_out, y_r
     pa = np.empty(3)
     pb = np.empty(3)
     wit = np.empty((2, 3))
-    ws = np.empty(_workspace_size(env_a.shape[0], env_b.shape[0]))
+    ws = np.empty(ws_n)  # geometry.workspace_size of the two envelopes
     y_start = np.empty(24)  # the state at the start of the step being taken
     y_km1 = np.empty(24)  # the states at t_(k-1) and t_k around the running minimum's sample k
     y_k = np.empty(24)
@@ -584,21 +579,21 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, step, output_every, y0_out, y_r
 
 
 @njit(parallel=True, cache=True)
-def _run_batch(params, springs, points, env_a, va, env_b, vb, step, output_every, y0, y_rel, y_fin, times, status,
+def _run_batch(params, springs, points, env_a, va, env_b, vb, ws_n, step, output_every, y0, y_rel, y_fin, times, status,
                pairs, gaps, flags, hist, hist_n, clr, hist_clr) -> None:
     n = params.shape[0]
     for i in prange(n):
-        _run_case(params[i], springs[i], points[i], env_a, va, env_b, vb, step, output_every, y0[i], y_rel[i],
+        _run_case(params[i], springs[i], points[i], env_a, va, env_b, vb, ws_n, step, output_every, y0[i], y_rel[i],
                   y_fin[i], times[i], status[i], pairs[i], gaps[i], flags[i], hist[i], hist_n[i], clr[i], hist_clr[i])
 
 
 @njit(cache=True)
-def _run_batch_serial(params, springs, points, env_a, va, env_b, vb, step, output_every, y0, y_rel, y_fin, times,
+def _run_batch_serial(params, springs, points, env_a, va, env_b, vb, ws_n, step, output_every, y0, y_rel, y_fin, times,
                       status, pairs, gaps, flags, hist, hist_n, clr, hist_clr) -> None:
     """_run_batch on the calling thread: for a handful of cases, waking the worker threads costs
     more than it saves (on a busy machine, milliseconds per call)."""
     for i in range(params.shape[0]):
-        _run_case(params[i], springs[i], points[i], env_a, va, env_b, vb, step, output_every, y0[i], y_rel[i],
+        _run_case(params[i], springs[i], points[i], env_a, va, env_b, vb, ws_n, step, output_every, y0[i], y_rel[i],
                   y_fin[i], times[i], status[i], pairs[i], gaps[i], flags[i], hist[i], hist_n[i], clr[i], hist_clr[i])
 
 

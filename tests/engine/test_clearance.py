@@ -10,11 +10,10 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from sepengine import batch, geometry, labels, montecarlo
+from sepengine import batch, labels, montecarlo
 from sepengine import layout as L
 from sepengine.case import SeparationCase, validation_problems
 from sepengine.examples import jeyakumar2006, jeyakumar2006_envelopes
-from sepengine.kernel.scalar_run import _workspace_size
 from sepengine.nominal import run_nominal
 from sepengine.separation import simulate
 
@@ -43,11 +42,6 @@ def _no_rotation_case(gap_m: float) -> SeparationCase:
          "radius_from_m": 0.5, "radius_to_m": 1.0},
         {"kind": "cylinder", "name": "stage", "station_from_m": 8.0, "station_to_m": 12.0, "radius_m": 1.0}]
     return _case(d)
-
-
-def test_workspace_size_is_the_geometry_modules() -> None:
-    for na, nb in ((1, 1), (3, 5), (16, 16)):
-        assert _workspace_size(na, nb) == geometry.workspace_size(na, nb)
 
 
 def test_straight_separation_minimum_is_the_initial_gap() -> None:
@@ -154,7 +148,8 @@ def test_schema_refuses_bad_envelopes() -> None:
     with pytest.raises(ValidationError) as e:
         _case(d)
     p = validation_problems(e.value)[0]
-    assert p["field"].endswith("faces") and "degenerate" in p["reason"]
+    assert p["field"] == "bodies.spent.envelope.2.mesh.faces" and "face 3" in p["reason"], p
+    assert "degenerate" in p["reason"]
 
 
 def test_an_inline_mesh_is_measured_by_its_hull() -> None:
