@@ -66,8 +66,6 @@ class Step:
     #: Seconds its compilation took on a quiet 2-core machine, for the first log line (before a
     #: compilation here has been measured).
     typical_s: float
-    #: The built-in example the step runs (``sepengine.examples``), None for the paper's case.
-    example: str | None = None
 
 
 #: The specialisations a run may use: a lone case without a history (the lane kernel on the
@@ -82,21 +80,7 @@ STEPS = (
     Step("history", "case with a time history (scalar kernel)", {"history": True}, None, 25.0),
     Step("montecarlo", "Monte Carlo (lane kernel on threads)", {"method": "montecarlo", "samples": 40, "seed": 0},
          "lone", 8.0),
-    # cases with envelopes run on the scalar kernel, a Monte Carlo of them on numba's threads
-    Step("envelopes", "Monte Carlo with envelopes (scalar kernel on threads)",
-         {"method": "montecarlo", "samples": 40, "seed": 0}, "history", 60.0, "jeyakumar2006_envelopes"),
 )
-
-
-def _step_case(step: Step, case: Any) -> Any:
-    """The case a step runs: ``case`` (the paper's, coarse step) or its example at the same step."""
-    if step.example is None:
-        return case
-    from sepengine import examples
-
-    other = examples.EXAMPLES[step.example]().model_copy(deep=True)
-    other.integration.step = case.integration.step
-    return other
 
 
 class Interrupted(BaseException):
@@ -223,7 +207,7 @@ def _run_step(d: Path, step: Step, key: str, analyze: Analyze, case: Any) -> Non
                                "expected_s": expect})
     t0 = time.monotonic()
     try:
-        analyze(_step_case(step, case), AnalysisSpec(**step.spec))
+        analyze(case, AnalysisSpec(**step.spec))
     except BaseException:
         if will_compile:
             _write_state(d, step, before)
@@ -258,7 +242,7 @@ def warm_up(analyze: Analyze | None = None) -> dict[str, float]:
     try:
         if not real:
             for step in STEPS:
-                analyze(_step_case(step, case), AnalysisSpec(**step.spec))
+                analyze(case, AnalysisSpec(**step.spec))
         else:
             took = warm_up_steps(analyze, case, cache_dir(), kernel_key())
     finally:
