@@ -21,6 +21,7 @@ from .exports import export_pool
 from .health_service import HealthService
 from .services import CaseService, RunService
 from .settings import Settings
+from .study_service import StudyService
 from .ui_service import UiService, ui_service
 
 
@@ -32,6 +33,7 @@ class Services:
     runs: RunService
     health: HealthService
     keys: KeyService
+    studies: StudyService
 
 
 # The dependencies below do no I/O, so they are coroutines: FastAPI runs a plain ``def``
@@ -44,7 +46,8 @@ async def app_services(request: Request) -> Services:
 
 async def services(svc: Annotated[Services, Depends(app_services)], viewer: Caller) -> Services:
     """The app's services acting for the caller (401 without a valid key when one is required)."""
-    return dataclasses.replace(svc, cases=svc.cases.as_viewer(viewer), runs=svc.runs.as_viewer(viewer))
+    return dataclasses.replace(svc, cases=svc.cases.as_viewer(viewer), runs=svc.runs.as_viewer(viewer),
+                               studies=svc.studies.as_viewer(viewer))
 
 
 async def caller_ui(request: Request, viewer: Caller) -> UiService:

@@ -18,9 +18,10 @@ from .db import Database
 from .dependencies import Services
 from .health_service import HealthService
 from .middleware import BodySizeLimit, SecurityHeaders
-from .routers import cases, health, plots, reports, runs
+from .routers import cases, health, plots, reports, runs, studies
 from .services import CaseService, RunService
 from .settings import Settings
+from .study_service import StudyService
 from .ui_service import ui_service
 
 DESCRIPTION = """Separation-dynamics analyses (Jeyakumar & Nageswara Rao 2006) as a service.
@@ -53,12 +54,13 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     api_docs.install(app)
     app.state.services = Services(settings=settings, db=db, cases=CaseService(db), runs=RunService(db, settings),
                                   health=HealthService(db, settings),
-                                  keys=KeyService(db, allow_keyless=settings.allow_keyless))
+                                  keys=KeyService(db, allow_keyless=settings.allow_keyless),
+                                  studies=StudyService(db, settings))
     log_keyless_setting(settings.allow_keyless)
     problems.install(app)
     app.include_router(health.router)  # probes stay open: orchestrators call them without a key
     # Every other router authenticates even where a route forgets to ask for the caller.
-    authenticated = (cases.router, runs.router, plots.router, reports.router, ui.router)
+    authenticated = (cases.router, runs.router, studies.router, plots.router, reports.router, ui.router)
     _refuse_unscoped(authenticated)
     for router in authenticated:
         # Each of their operations reads the database (authentication does), so each may answer 503.

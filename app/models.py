@@ -36,6 +36,8 @@ NAMING = {
 
 RUN_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
 TERMINAL_STATUSES = ("succeeded", "failed", "cancelled")
+STUDY_STATUSES = ("queued", "running", "succeeded", "failed", "partial", "cancelled")
+STUDY_TERMINAL_STATUSES = ("succeeded", "failed", "partial", "cancelled")
 
 
 class UTCDateTime(TypeDecorator[dt.datetime]):
@@ -139,10 +141,53 @@ class Run(Base):
     labels: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     #: Where the completion webhook is POSTed when the run ends (``webhook_outbox``); NULL: none.
     callback_url: Mapped[str | None] = mapped_column(String(2000))
+    #: The study this run is a point of (``studies``), and which point; NULL for a single run.
+    study_id: Mapped[str | None] = mapped_column(ForeignKey("studies.id"), index=True)
+    point_index: Mapped[int | None] = mapped_column(Integer)
+    #: The claim order's first key (``app.queue.rules.queue_rank``): 0 for a single run, the point
+    #: index for a study's point, so a single run or another study never waits for a whole study.
+    queue_rank: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
 
     __table_args__ = (
         Index("ix_runs_status_created_at", "status", "created_at"),
         Index("ix_runs_created_at_id", "created_at", "id"),
+        Index("ix_runs_status_queue_rank_created_at_id", "status", "queue_rank", "created_at", "id"),
+        UniqueConstraint("idempotency_scope", "idempotency_key"),
+    )
+
+
+class Study(Base):
+    """A parameter study of one case (issue 16 item 2): its spec (``sepengine.study.StudySpec``)
+    and its points, each a run of a child case version (``runs.study_id``, ``runs.point_index``).
+    ``status`` is ``queued`` until its first point ends, then ``running``, and it takes its
+    terminal status (``app.study_rules.study_outcome``) in the transaction that ends its last point
+    (``study_repository.point_ended``), which also writes its webhook's intent."""
+
+    __tablename__ = "studies"
+
+    id: Mapped[str] = mapped_column(String(36), primary_key=True)
+    case_id: Mapped[str] = mapped_column(ForeignKey("cases.id"), index=True)
+    name: Mapped[str] = mapped_column(String(200))
+    spec: Mapped[dict[str, Any]]
+    #: The design points as computed at creation, ``[[x_0, ..., x_k-1], ...]`` in the variables'
+    #: order and units (kept, not recomputed: another scipy could scramble differently).
+    design: Mapped[list[list[float]]] = mapped_column(JSON)
+    status: Mapped[str] = mapped_column(String(16))
+    points: Mapped[int] = mapped_column(Integer)
+    #: Points whose run has a terminal status (progress = finished_points / points).
+    finished_points: Mapped[int] = mapped_column(Integer, default=0)
+    cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[dt.datetime]
+    finished_at: Mapped[dt.datetime | None]
+    owner_id: Mapped[str | None] = mapped_column(ForeignKey("api_keys.id"), index=True)
+    idempotency_key: Mapped[str | None] = mapped_column(String(200))
+    request_hash: Mapped[str | None] = mapped_column(String(64))
+    idempotency_scope: Mapped[str] = mapped_column(String(36), default="", server_default="")
+    labels: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    callback_url: Mapped[str | None] = mapped_column(String(2000))
+
+    __table_args__ = (
+        Index("ix_studies_created_at_id", "created_at", "id"),
         UniqueConstraint("idempotency_scope", "idempotency_key"),
     )
 
@@ -237,7 +282,7 @@ class McShard(Base):
 
 
 class Label(Base):
-    """One label of a case or a run (``subject``: case | run, and study when studies exist): the
+    """One label of a case, a run or a study (``subject``: case | run | study): the
     indexed copy of the ``labels`` column that list filters read.  A JSON column alone would be
     filtered with ``json_extract`` (SQLite) or ``->>`` (PostgreSQL) on every row of the list,
     without an index on either (PostgreSQL's ``json``, unlike ``jsonb``, has no GIN index); a
@@ -257,14 +302,16 @@ class Label(Base):
 
 
 class WebhookOutbox(Base):
-    """The intent to deliver a run's completion webhook, written in the transaction that ends the
-    run (so a crash can neither lose it nor, with the unique run id, write it twice) and claimed
-    by a worker's sender thread under a lease, like a job (``app.webhooks``)."""
+    """The intent to deliver a run's (or a study's) completion webhook, written in the transaction
+    that ends the run or study (so a crash can neither lose it nor, with the unique subject id,
+    write it twice) and claimed by a worker's sender thread under a lease, like a job
+    (``app.webhooks``).  Exactly one of ``run_id`` and ``study_id`` is set."""
 
     __tablename__ = "webhook_outbox"
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
-    run_id: Mapped[str] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), unique=True)
+    run_id: Mapped[str | None] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), unique=True)
+    study_id: Mapped[str | None] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"), unique=True)
     # pending | delivered | failed (out of attempts)
     state: Mapped[str] = mapped_column(String(16))
     attempts: Mapped[int] = mapped_column(Integer, default=0)
@@ -283,7 +330,8 @@ class WebhookDelivery(Base):
     __tablename__ = "webhook_deliveries"
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
-    run_id: Mapped[str] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    run_id: Mapped[str | None] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    study_id: Mapped[str | None] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"), index=True)
     attempt: Mapped[int] = mapped_column(Integer)
     attempted_at: Mapped[dt.datetime]
     #: The HTTP status the receiver answered; NULL when no answer came (``error`` says why).

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import datetime as dt
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints
 
 from .params import FiniteFloat
-from .schemas import MAX_LABEL_VALUE, MAX_LABELS, Method, RunStatus
+from .schemas import MAX_LABEL_VALUE, MAX_LABELS, Method, RunStatus, StudyStatus
 
 MAX_PAGE = 100
 MAX_COMPARE = 20
@@ -112,3 +112,17 @@ class RunListQuery(BaseModel):
         return RunFilter(case_id=self.case_id, status=self.status, method=self.method,
                          created_after=self.created_after, created_before=self.created_before,
                          thresholds=tuple(thresholds), labels=label_pairs(self.label))
+
+
+class StudyListQuery(BaseModel):
+    """Filters, order and page of ``GET /v1/studies``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    case_id: str | None = Field(None, description="only studies of this case")
+    status: StudyStatus | None = Field(None, description="only studies with this stored status (queued covers "
+                                       "studies none of whose points has ended yet)")
+    label: list[LabelFilter] = Field(default_factory=list, max_length=MAX_LABELS, description=LABEL_FILTER_DOC)
+    sort: Literal["created_at", "-created_at"] = Field("-created_at", description="created_at or -created_at")
+    limit: int = Field(50, ge=1, le=MAX_PAGE, description="page size")
+    cursor: str | None = Field(None, description="next_cursor of the previous page (same filters and sort)")

@@ -35,6 +35,7 @@ from sqlalchemy.orm import InstrumentedAttribute, Session
 
 from .models import TERMINAL_STATUSES, ApiKey, Case, Label, Run, RunExecution, RunTimeseries, Worker
 from .queries import RunFilter
+from .study_repository import point_ended
 from .webhook_repository import enqueue_callback
 
 #: The tables behind the models, for the Core statements of the hot paths (see RunRepository's queue).
@@ -222,6 +223,7 @@ class RunRepository:
         if _rowcount(res) != 1:
             return False
         enqueue_callback(self.s, run_id, now)
+        point_ended(self.s, run_id, now)  # a study's point: the study may end with it
         return True
 
     def request_cancel_running(self, run_id: str) -> bool:
@@ -237,11 +239,13 @@ class RunRepository:
     # session's objects after an UPDATE) cost more than the SQL.  They go through the session, so
     # it still autoflushes pending objects first.
     def claim(self, worker_id: str, token: str, now: dt.datetime, lease_expires_at: dt.datetime) -> Claim | None:
-        """Take the oldest queued run: one UPDATE conditional on it still being queued."""
+        """Take the first queued run in ``(queue_rank, created_at, id)`` order (``rules.queue_rank``:
+        study points share the queue fairly; ``ix_runs_status_queue_rank_created_at_id`` serves
+        it): one UPDATE conditional on it still being queued."""
         runs = _RUNS.c
         for _ in range(5):
             run_id = self.s.execute(
-                select(runs.id).where(runs.status == "queued").order_by(runs.created_at, runs.id)
+                select(runs.id).where(runs.status == "queued").order_by(runs.queue_rank, runs.created_at, runs.id)
                 .limit(1).with_for_update(skip_locked=True)
             ).scalar()
             if run_id is None:
@@ -290,6 +294,7 @@ class RunRepository:
         if _rowcount(res) != 1:
             return False
         enqueue_callback(self.s, run_id, now)  # the webhook's intent, in the transaction that ends the run
+        point_ended(self.s, run_id, now)  # a study's point: the study may end with it
         return True
 
     def release(self, run_id: str, token: str) -> bool:
@@ -331,6 +336,7 @@ class RunRepository:
             return False
         if values.get("status") in TERMINAL_STATUSES:
             enqueue_callback(self.s, run.run_id, values["finished_at"])
+            point_ended(self.s, run.run_id, values["finished_at"])
         return True
 
 

@@ -11,6 +11,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstr
 from sepengine.analysis import MAX_SAMPLES, AnalysisSpec
 from sepengine.case import SeparationCase
 from sepengine.report import ReportDocument
+from sepengine.study import StudySpec
 
 from .settings import Settings
 
@@ -207,3 +208,88 @@ class Health(BaseModel):
 class Readiness(BaseModel):
     status: Literal["ready", "not ready"]
     checks: dict[str, str] = Field(description="each check's outcome: ok or why it failed")
+
+
+# -- parameter studies (issue 16 items 2 and 5) ----------------------------------------------------
+StudyStatus = Literal["queued", "running", "succeeded", "failed", "partial", "cancelled"]
+
+
+class StudyCreate(BaseModel):
+    """A study request: a stored case by id or an inline case (stored as a new case), the study
+    (design variables, design, analysis of each point with its requirements), labels and a
+    completion webhook.  Each design point becomes a child case version and a queued run."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    case_id: str | None = Field(None, description="id of a stored case")
+    case: SeparationCase | None = Field(None, description="an inline case (stored, then studied)")
+    study: StudySpec = Field(description="the study: variables, design, points, analysis (sepengine.study)")
+    labels: Labels = Field(default_factory=dict, exclude_if=lambda v: not v)
+    callback_url: str | None = Field(
+        None, max_length=2000, exclude_if=lambda v: v is None, examples=["http://127.0.0.1:9000/hooks/sepengine"],
+        description="POSTed once when the study's last point ends (event study.finished), signed as a run's "
+        "webhook; the same rules as a run's callback_url")
+
+    @model_validator(mode="after")
+    def _one_case(self) -> StudyCreate:
+        if (self.case_id is None) == (self.case is None):
+            raise ValueError("case_id: give exactly one of case_id and case")
+        return self
+
+
+class StudyPoint(BaseModel):
+    """One design point: its values and the run that analyses it."""
+
+    index: int = Field(description="the point's index in the design (0-based)")
+    values: dict[str, float] = Field(description="each design variable's value at this point, by path")
+    run_id: str = Field(description="the point's run (/v1/runs/{id}): status, result, report, comparisons")
+    case_id: str = Field(description="the point's case version (a child of the study's case)")
+    status: RunStatus
+    error: RunError | None = Field(None, description="why the point's run failed")
+    verdict: Literal["met", "not met", "undecided"] | None = Field(
+        None, description="all requirements at this point (null: no requirements, or the point did not succeed)")
+    verdicts: list[str | None] = Field(default_factory=list,
+                                       description="each requirement's verdict at this point, in order")
+
+
+class StudySummary(_Out):
+    id: str
+    name: str
+    case_id: str = Field(description="the case the study varies (each point's case is a child version of it)")
+    status: StudyStatus = Field(description="queued, running, then succeeded (every point), failed (none), "
+                                "partial (some) or cancelled")
+    points: int = Field(description="number of design points")
+    finished_points: int = Field(description="points whose run has ended")
+    progress: float = Field(ge=0.0, le=1.0, description="finished_points / points")
+    cancel_requested: bool
+    created_at: dt.datetime
+    finished_at: dt.datetime | None
+    labels: StoredLabels = Field(default_factory=dict, description="the study's labels")
+
+
+class StudyOut(StudySummary):
+    study: StudySpec = Field(description="the study as run (its seed chosen when omitted)")
+    counts: dict[str, int] = Field(description="the points' runs per status")
+    callback_url: str | None = Field(None, description="the completion webhook's target; null: none")
+    point_runs: list[StudyPoint] = Field(description="every point, in design order")
+
+
+class StudyPage(BaseModel):
+    items: list[StudySummary]
+    next_cursor: str | None = Field(description="pass as `cursor` for the next page; null on the last page")
+
+
+class StudyColumn(BaseModel):
+    key: str = Field(description="the row key (sepengine.study.point_row)")
+    header: str = Field(description="the column's heading, with its unit")
+    unit: str
+
+
+class StudyTable(BaseModel):
+    """The study's table: one row per point (``sepengine.study.point_row``), its columns and the
+    best point by the study's objective."""
+
+    columns: list[StudyColumn]
+    rows: list[dict[str, Any]]
+    best: dict[str, Any] | None = Field(description="the best point (feasible first), or null")
+    summary: dict[str, Any] = Field(description="points per status and per verdict")

@@ -44,6 +44,8 @@ class Settings(BaseSettings):
 
     max_body_bytes: int = Field(1_048_576, ge=1024, description="largest request body accepted, bytes")
     max_samples: int = Field(1_000_000, ge=2, description="most Monte Carlo samples one run may ask for")
+    max_study_points: int = Field(256, ge=1, le=1024, description=(
+        "most design points one study may have (each is a case version and a run; the engine's own bound is 1024)"))
     shard_samples: int = Field(65_536, ge=1, description="Monte Carlo samples per shard job, rounded up to "
                                "whole 4096-sample blocks; a run of more than one shard is split across workers")
     max_steps: int = Field(10_000_000, ge=1000,

@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session
 
 from .models import Case, McPlan, McShard, Run, RunExecution
 from .repositories import _rowcount
+from .study_repository import point_ended
 from .webhook_repository import enqueue_callback
 
 
@@ -204,6 +205,7 @@ class ShardRepository:
         if _rowcount(res) != 1:
             return False
         enqueue_callback(self.s, run_id, now)  # the webhook's intent, in the transaction that ends the run
+        point_ended(self.s, run_id, now)  # a study's point: the study may end with it
         return True
 
     def set_progress(self, run_id: str, progress: float) -> None:

@@ -1,5 +1,6 @@
 """The SQL of the completion webhooks (``app.webhooks``): the outbox row written by every
-transaction that ends a run, the sender's leased claim of a due row, and the delivery log.
+transaction that ends a run (or a study: ``enqueue_study_callback``), the sender's leased claim
+of a due row, and the delivery log.
 
 A layer below ``app.repositories`` and ``app.shard_repository`` (both end runs, and siblings of
 one layer may not import each other), above the models.
@@ -11,12 +12,26 @@ import datetime as dt
 from dataclasses import dataclass
 from typing import Any, cast
 
-from sqlalchemy import CursorResult, Executable, Table, and_, bindparam, exists, insert, literal, or_, select, update
+from sqlalchemy import (
+    CursorResult,
+    Executable,
+    Table,
+    and_,
+    bindparam,
+    exists,
+    func,
+    insert,
+    literal,
+    or_,
+    select,
+    update,
+)
 from sqlalchemy.orm import Session
 
-from .models import Run, UTCDateTime, WebhookDelivery, WebhookOutbox
+from .models import Run, Study, UTCDateTime, WebhookDelivery, WebhookOutbox
 
 _RUNS = cast(Table, Run.__table__)
+_STUDIES = cast(Table, Study.__table__)
 _OUTBOX = cast(Table, WebhookOutbox.__table__)
 _DELIVERIES = cast(Table, WebhookDelivery.__table__)
 
@@ -34,6 +49,23 @@ def _enqueue_statement() -> Executable:
 _ENQUEUE = _enqueue_statement()
 
 
+def _enqueue_study_statement() -> Executable:
+    st, out = _STUDIES.c, _OUTBOX.c
+    when = bindparam("now", type_=UTCDateTime())
+    src = select(st.id, literal("pending"), literal(0), when, when).where(
+        st.id == bindparam("study_id"), st.callback_url.is_not(None),
+        ~exists().where(out.study_id == bindparam("study_id")))
+    return insert(_OUTBOX).from_select(["study_id", "state", "attempts", "next_attempt_at", "created_at"], src)
+
+
+_ENQUEUE_STUDY = _enqueue_study_statement()
+
+
+def enqueue_study_callback(s: Session, study_id: str, now: dt.datetime) -> None:
+    """``enqueue_callback`` for a study, called by the transaction that ends its last point."""
+    s.execute(_ENQUEUE_STUDY, {"study_id": study_id, "now": now})
+
+
 def enqueue_callback(s: Session, run_id: str, now: dt.datetime) -> None:
     """Record, in the caller's transaction (the one that ends the run), that the run's webhook is
     to be delivered - if it has a ``callback_url``.  One INSERT ... SELECT, a no-op for a run
@@ -48,11 +80,13 @@ class DeliveryClaim:
     outbox_id: int
     token: str
     attempt: int
-    run_id: str
+    run_id: str | None
     url: str
     status: str
     finished_at: dt.datetime | None
     labels: dict[str, Any]
+    #: Set (and ``run_id`` None) for a study's webhook.
+    study_id: str | None = None
 
 
 class WebhookRepository:
@@ -74,18 +108,26 @@ class WebhookRepository:
             lease_token=token, lease_expires_at=lease_expires_at, attempts=out.attempts + 1))
         if cast(CursorResult[Any], res).rowcount != 1:
             return None
-        runs = _RUNS.c
-        r = self.s.execute(select(out.attempts, runs.id, runs.callback_url, runs.status, runs.finished_at, runs.labels)
-                           .join(_RUNS, runs.id == out.run_id).where(out.id == row_id)).one()
-        return DeliveryClaim(outbox_id=row_id, token=token, attempt=r.attempts, run_id=r.id, url=r.callback_url,
-                             status=r.status, finished_at=r.finished_at, labels=r.labels or {})
+        runs, st = _RUNS.c, _STUDIES.c
+        r = self.s.execute(select(out.attempts, out.run_id, out.study_id,
+                                  func.coalesce(runs.callback_url, st.callback_url).label("url"),
+                                  func.coalesce(runs.status, st.status).label("status"),
+                                  func.coalesce(runs.finished_at, st.finished_at).label("finished_at"),
+                                  runs.labels.label("run_labels"), st.labels.label("study_labels"))
+                           .select_from(_OUTBOX).outerjoin(_RUNS, runs.id == out.run_id)
+                           .outerjoin(_STUDIES, st.id == out.study_id).where(out.id == row_id)).one()
+        return DeliveryClaim(outbox_id=row_id, token=token, attempt=r.attempts, run_id=r.run_id, url=r.url,
+                             status=r.status, finished_at=r.finished_at,
+                             labels=(r.run_labels if r.run_id is not None else r.study_labels) or {},
+                             study_id=r.study_id)
 
     def record(self, claim: DeliveryClaim, now: dt.datetime, *, status_code: int | None, error: str | None,
                duration_ms: float, state: str, next_attempt_at: dt.datetime | None) -> bool:
         """Log the attempt and move the outbox row on (``state`` delivered / failed, or pending
         again at ``next_attempt_at``), conditional on the claim's lease: a sender whose lease ran
         out (and whose row another sender took) records its attempt but moves nothing."""
-        self.s.execute(insert(_DELIVERIES).values(run_id=claim.run_id, attempt=claim.attempt, attempted_at=now,
+        self.s.execute(insert(_DELIVERIES).values(run_id=claim.run_id, study_id=claim.study_id,
+                                                  attempt=claim.attempt, attempted_at=now,
                                                   status_code=status_code, error=error, duration_ms=duration_ms))
         out = _OUTBOX.c
         values: dict[str, Any] = {"state": state, "lease_token": None, "lease_expires_at": None}
@@ -102,4 +144,11 @@ class WebhookRepository:
 
     def deliveries(self, run_id: str) -> list[WebhookDelivery]:
         return list(self.s.scalars(select(WebhookDelivery).where(WebhookDelivery.run_id == run_id)
+                                   .order_by(WebhookDelivery.id)))
+
+    def study_outbox(self, study_id: str) -> WebhookOutbox | None:
+        return self.s.scalars(select(WebhookOutbox).where(WebhookOutbox.study_id == study_id)).first()
+
+    def study_deliveries(self, study_id: str) -> list[WebhookDelivery]:
+        return list(self.s.scalars(select(WebhookDelivery).where(WebhookDelivery.study_id == study_id)
                                    .order_by(WebhookDelivery.id)))

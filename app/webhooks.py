@@ -22,6 +22,9 @@ The body is small and built at delivery from the run's row (its status is final 
     {"event": "run.finished", "run_id": ..., "status": "succeeded", "finished_at": ...,
      "labels": {...}, "links": {"run": "/v1/runs/<id>", ...}, "attempt": 1, "timestamp": 1766000000}
 
+A study's webhook (its ``callback_url``) is written by the transaction that ends its last point
+and has ``"event": "study.finished"``, ``study_id`` and the study's links instead.
+
 ``X-Sepengine-Signature: sha256=<hex HMAC-SHA256(SEP_WEBHOOK_SECRET, body)>`` over the exact
 bytes sent; ``X-Sepengine-Timestamp`` repeats the body's ``timestamp`` (signed, so a receiver can
 refuse old replays).  Links are paths: the worker does not know the URL clients reach the API at.
@@ -42,6 +45,7 @@ from urllib.parse import urlsplit
 
 import httpx
 from sqlalchemy.exc import DBAPIError
+from sqlalchemy.orm import Session
 
 from .db import Database
 from .ids import utcnow
@@ -102,11 +106,24 @@ def signature(secret: str, body: bytes) -> str:
 
 
 def payload(claim: DeliveryClaim, timestamp: int) -> bytes:
+    if claim.study_id is not None:
+        return _study_payload(claim, claim.study_id, timestamp)
     rid = claim.run_id
     doc = {"event": "run.finished", "run_id": rid, "status": claim.status,
            "finished_at": claim.finished_at.isoformat() if claim.finished_at else None, "labels": claim.labels,
            "links": {"run": f"/v1/runs/{rid}", "report": f"/v1/runs/{rid}/report", "ui": f"/ui/runs/{rid}",
                      "webhook": f"/v1/runs/{rid}/webhook"},
+           "attempt": claim.attempt, "timestamp": timestamp}
+    return json.dumps(doc, separators=(",", ":"), sort_keys=True).encode()
+
+
+def _study_payload(claim: DeliveryClaim, sid: str, timestamp: int) -> bytes:
+    """A study's webhook: ``study.finished``, its terminal status (succeeded, failed, partial,
+    cancelled) and links to the study, its table and its page."""
+    doc = {"event": "study.finished", "study_id": sid, "status": claim.status,
+           "finished_at": claim.finished_at.isoformat() if claim.finished_at else None, "labels": claim.labels,
+           "links": {"study": f"/v1/studies/{sid}", "table": f"/v1/studies/{sid}/table.csv",
+                     "ui": f"/ui/studies/{sid}", "webhook": f"/v1/studies/{sid}/webhook"},
            "attempt": claim.attempt, "timestamp": timestamp}
     return json.dumps(doc, separators=(",", ":"), sort_keys=True).encode()
 
@@ -170,7 +187,8 @@ class WebhookSender:
         with self.db.write() as s:
             WebhookRepository(s).record(claim, now, status_code=code, error=error, duration_ms=duration_ms,
                                         state=state, next_attempt_at=nxt)
-        log.info("webhook of run %s attempt %d: %s", claim.run_id, claim.attempt, error or f"delivered ({code})")
+        subject = f"study {claim.study_id}" if claim.study_id is not None else f"run {claim.run_id}"
+        log.info("webhook of %s attempt %d: %s", subject, claim.attempt, error or f"delivered ({code})")
 
     def run(self, poll_s: float) -> None:
         while not self.done.is_set():
@@ -209,3 +227,13 @@ def webhook_status(db: Database, run_id: str, only_owner: str | None) -> Webhook
             state = out.state
         return WebhookStatus(callback_url=run.callback_url, state=state,  # type: ignore[arg-type]
                              attempts=[WebhookAttempt.model_validate(d) for d in repo.deliveries(run_id)])
+
+
+def study_webhook_status(s: Session, callback_url: str | None, study_id: str) -> WebhookStatus:
+    """A study's webhook and its attempts, read in the caller's session (the study's visibility
+    already checked by ``app.study_service``)."""
+    repo = WebhookRepository(s)
+    out = repo.study_outbox(study_id)
+    state = "none" if callback_url is None else "waiting" if out is None else out.state
+    return WebhookStatus(callback_url=callback_url, state=state,  # type: ignore[arg-type]
+                         attempts=[WebhookAttempt.model_validate(d) for d in repo.study_deliveries(study_id)])

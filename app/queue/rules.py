@@ -119,3 +119,13 @@ def stop_reason(*, lost: bool, timed_out: bool, cancel: bool) -> StopReason:
     if cancel:
         return "cancelled"
     return "released"
+
+
+def queue_rank(point_index: int | None) -> int:
+    """The first key of the claim order ``(queue_rank, created_at, id)``: 0 for a single run, the
+    point's index for a study's point.  So a single run submitted after a 32-point study waits for
+    at most one point per study ahead of it, not for all 32, and studies submitted together
+    interleave point by point (point 0 of each, then point 1 of each...).  A study submitted
+    later than another's first points catches up with it before they share again: each study's
+    i-th point is due together with every other study's i-th point."""
+    return 0 if point_index is None else int(point_index)
