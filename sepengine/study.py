@@ -594,11 +594,15 @@ def _header(spec: StudySpec, key: str, units: dict[str, str]) -> tuple[str, str]
 def study_table(spec: StudySpec, rows: Sequence[dict[str, Any]], case: SeparationCase | None = None) -> list[Column]:
     """The rows as columns, in row-key order (the union of every row's keys: a failed first point
     still gives the later points' output columns), each with its header and unit."""
-    keys: dict[str, None] = {}
+    seen: dict[str, None] = dict.fromkeys(["point", "status", "reason", *spec.paths])
     for r in rows:
-        keys.update(dict.fromkeys(r))
-    if not rows:
-        keys.update(dict.fromkeys(["point", "status", "reason", *spec.paths]))
+        seen.update(dict.fromkeys(r))
+
+    def rank(key: str) -> int:  # head, variables, outputs, requirements, overall verdict
+        return (0 if key in ("point", "status", "reason") else 1 if key in spec.paths else
+                3 if key.startswith("requirements.") else 4 if key == "verdict" else 2)
+
+    keys = sorted(seen, key=rank)  # stable: first-seen order within each group
     units = {p: variable_unit(case, p) for p in spec.paths}
     cols = []
     for k in keys:
@@ -698,7 +702,7 @@ def run_point(case: SeparationCase, spec: StudySpec, index: int, values: Sequenc
         report = run_analysis(pc, spec_a, should_cancel=should_cancel)
     except Cancelled:
         return point_row(spec, index, values, None, "cancelled", "cancelled"), None
-    except (ValueError, ArithmeticError, FloatingPointError) as exc:
+    except Exception as exc:  # noqa: BLE001 - one point's failure is its row, never the study's end
         return point_row(spec, index, values, None, "failed", f"{type(exc).__name__}: {exc}"), None
     report.pop("timeseries", None)
     return point_row(spec, index, values, report, str(report.get("status", "ok"))), report

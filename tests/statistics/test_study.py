@@ -251,3 +251,119 @@ def test_cancelling_leaves_the_rest_cancelled(paper_case: SeparationCase) -> Non
     assert res.cancelled
     assert [r["status"] for r in res.rows] == ["ok", "ok", "cancelled", "cancelled", "cancelled"]
     assert math.isfinite(res.rows[1]["body_rate_deg_s.ongoing.nominal"])
+
+
+def test_monte_carlo_points_read_the_quantile_their_requirement_asks_for(paper_case: SeparationCase) -> None:
+    from sepengine import statistics
+
+    spec = S.StudySpec.model_validate({
+        "name": "mc", "design": "grid", "levels": 2, "seed": 5,
+        "variables": [{"path": "bodies.ongoing.cg_y_m", "lower": 0.0, "upper": 0.02}],
+        "analysis": {"method": "montecarlo", "samples": 1000,
+                     "requirements": [{"output": "body_rate_deg_s.ongoing", "max": 3.0, "probability": 0.99},
+                                      {"output": "relative_velocity_m_s", "min": 0.5}]}})
+    assert spec.analysis.seed is not None  # derived from the study's seed: the study repeats
+    res = S.run_study(paper_case, spec, keep_reports=True)
+    a, b = res.rows
+    # common random numbers: every point draws the same samples, so the spent body (which the
+    # ongoing body's CG does not move before release) has the same statistics at both points
+    assert a["body_rate_deg_s.spent.mean"] == pytest.approx(b["body_rate_deg_s.spent.mean"], rel=1e-9)
+    for row, rep, x in zip(res.rows, res.reports, res.points):
+        assert rep is not None
+        assert row["body_rate_deg_s.ongoing.upper"] == rep["statistics"]["body_rate_deg_s.ongoing"]["upper"]
+        # P = 0.99 is not the tails' 99.865 %: read off the histogram, within a bin of the samples' own quantile
+        pc = S.point_case(paper_case, spec, x)
+        plan = statistics.plan_montecarlo(pc, int(rep["samples"]), int(rep["seed"]), rep["sampling"])
+        values = []
+        for k in range(plan.blocks):
+            lo, hi = plan.block_range(k)
+            values += list(statistics.sample_table(plan, lo, hi - lo)["body_rate_deg_s.ongoing"])
+        edges = rep["histograms"]["body_rate_deg_s.ongoing"]["edges"]
+        q99 = float(np.quantile([v for v in values if v is not None], 0.99))
+        assert row["requirements.0.value"] == pytest.approx(q99, abs=edges[1] - edges[0])
+        assert row["requirements.0.margin"] == pytest.approx(3.0 - row["requirements.0.value"])
+        # the default probability is the exact lower tail of the one-sided minimum
+        assert row["requirements.1.value"] == rep["statistics"]["relative_velocity_m_s"]["lower"]
+        assert row["requirements.0.violation_upper"] == rep["requirements"][0]["montecarlo"]["interval"][1]
+    assert a["requirements.0.verdict"] == "met" and b["requirements.0.verdict"] == "not met"
+    assert b["verdict"] == "not met"
+
+
+def test_one_stiffer_spring_cancels_the_cg_offset_where_the_closed_form_says(paper_case: SeparationCase) -> None:
+    # the paper's conclusion: differential stiffness can cancel the CG offset's moment.  Spring 9
+    # (azimuth 270 deg) sits at y = +r; with the other 11 at k, the springs' force centroid is at
+    # y_c = r (k9 - k) / (11 k + k9), on the CG (cg_y) for k9 = k (r + 11 cg_y) / (r - cg_y)
+    k, r = 9360.0, paper_case.springs.radius_m.nominal
+    cg_y = paper_case.bodies.ongoing.cg_y_m.nominal
+    assert paper_case.springs.azimuth_deg(9) == pytest.approx(270.0)
+    k9 = k * (r + 11 * cg_y) / (r - cg_y)
+    levels = [k, 0.5 * (k + k9), k9 - 600.0, k9, k9 + 600.0, 1.4 * k9]
+    spec = S.StudySpec.model_validate({"name": "k9", "design": "grid",
+                                       "variables": [{"path": "springs.stiffness_n_per_m[9]", "levels": levels}]})
+    rows = S.run_study(paper_case, spec).rows
+    rate = [r_["body_rate_deg_s.ongoing.nominal"] for r_ in rows]
+    assert int(np.argmin(rate)) == levels.index(k9)
+    assert rate[levels.index(k9)] < 0.15 * rate[0]  # what is left: the initial rates and cg_x
+    # a spring moved off 270 deg puts the centroid off the CG again
+    az = S.StudySpec.model_validate({"name": "az", "design": "grid",
+                                     "variables": [{"path": "springs.azimuth_deg[9]", "levels": [250.0, 270.0, 290.0]}]})
+    rate_az = [r_["body_rate_deg_s.ongoing.nominal"] for r_ in S.run_study(paper_case, az).rows]
+    assert rate_az[1] < rate_az[0] and rate_az[1] < rate_az[2]
+
+
+def test_per_spring_values_reach_the_engine_arrays() -> None:
+    # a study's per-spring value is the case's override of that spring: what batch.pack gives the kernel
+    import math as m
+
+    from sepengine import batch
+    from sepengine import layout as L
+    from sepengine.examples import smallsat_ring
+
+    case = smallsat_ring()
+    spec = S.StudySpec.model_validate({"name": "ring", "design": "grid", "variables": [
+        {"path": "springs.force_curve_scale[0]", "levels": [1.2]}, {"path": "springs.azimuth_deg[1]", "levels": [100.0]},
+        {"path": "springs.stroke_m[2]", "levels": [0.035]}]})
+    S.check_study(case, spec)
+    pc = S.point_case(case, spec, S.design_points(spec)[0])
+    sp = batch.pack(pc).springs[0]
+    assert sp[0, L.S_FSCALE] == 1.2 and sp[1, L.S_FSCALE] == 1.0
+    assert sp[1, L.S_AZ] == pytest.approx(m.radians(100.0)) and sp[2, L.S_AZ] == pytest.approx(m.radians(150.0))
+    assert sp[2, L.S_XI] == 0.035 and sp[3, L.S_XI] == 0.038
+    # independent spring tolerances: the per-spring path is also a dispersed parameter, its spread
+    # following its new nominal (5 % of 1.2)
+    p = {q.path: q for q in batch.parameters(pc)}["springs.force_curve_scale[0]"]
+    assert p.nominal == 1.2 and p.tolerance == pytest.approx(0.06)
+
+
+def test_a_two_sided_requirement_takes_its_governing_side() -> None:
+    from scipy.stats import norm
+
+    from sepengine.case import Requirement
+
+    r = Requirement(output="relative_velocity_m_s", min=0.5, max=1.2, probability=0.99)
+    z = norm.isf(0.01)
+    rep = {"method": "fosm", "status": "ok", "nominal": {"relative_velocity_m_s": 1.0},
+           "statistics": {"relative_velocity_m_s": {"mean": 1.0, "std": 0.1, "lower": 0.7, "upper": 1.3}}}
+    lo, hi, margin = S.requirement_value(rep, r)
+    assert lo == pytest.approx(1.0 - z * 0.1) and hi == pytest.approx(1.0 + z * 0.1)
+    assert margin == pytest.approx(1.2 - (1.0 + z * 0.1))  # the upper side governs
+    spec = _spec(analysis={"method": "fosm", "requirements": [r.model_dump()]})
+    row = S.point_row(spec, 0, [0.0, 9000.0], rep, "ok")
+    assert row["requirements.0.value"] == pytest.approx(hi) and row["requirements.0.margin"] == pytest.approx(margin)
+    assert row["requirements.0.verdict"] is None and row["verdict"] == "undecided"  # the report judged nothing
+    nominal = {"method": "nominal", "status": "ok", "metrics": {"relative_velocity_m_s": 0.45}}
+    assert S.requirement_value(nominal, r) == (0.45, 0.45, pytest.approx(-0.05))
+
+
+def test_a_failed_first_point_does_not_reorder_the_table() -> None:
+    spec = _spec(analysis={"method": "fosm", "requirements": [{"output": "gap_m", "min": 0.01}]})
+    rep = {"method": "fosm", "status": "ok", "nominal": {"gap_m": 0.09, "clearance.rim.min_m": 0.1},
+           "statistics": {"gap_m": {"mean": 0.09, "std": 0.001}, "clearance.rim.min_m": {"mean": 0.1, "std": 0.0}},
+           "requirements": [{"verdict": "met", "fosm": {"beta": 80.0}}]}
+    rows = [S.point_row(spec, 0, [0.0, 9000.0], None, "invalid", "no"), S.point_row(spec, 1, [0.01, 9000.0], rep, "ok")]
+    keys = [c.key for c in S.study_table(spec, rows)]
+    assert keys[:5] == ["point", "status", "reason", "bodies.ongoing.cg_y_m", "springs.stiffness_n_per_m[3]"]
+    assert keys.index("clearance.rim.min_m.mean") < keys.index("requirements.0.verdict") < keys.index("verdict")
+    assert keys[-1] == "verdict"
+    cols = {c.key: c.values for c in S.study_table(spec, rows)}
+    assert cols["clearance.rim.min_m.mean"] == [None, 0.1] and cols["verdict"] == [None, "met"]
