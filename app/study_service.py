@@ -64,9 +64,9 @@ from .webhooks import check_callback_url, study_webhook_status
 T = TypeVar("T")
 
 TableFormat = Literal["csv", "parquet"]
-PlotKind = Literal["response", "feasibility"]
 PlotFormat = Literal["svg", "png"]
-PLOT_KINDS: tuple[str, ...] = ("response", "feasibility")
+#: Plot-name prefix of a response plot: ``response.<output>``.
+RESPONSE = "response."
 
 
 class Pool(Protocol):
@@ -320,18 +320,29 @@ class StudyService:
         return pool.call(table_bytes, self.settings, study_id, fmt) if pool else \
             table_bytes(self.settings, study_id, fmt)
 
-    def plot(self, study_id: str, kind: str, fmt: PlotFormat, pool: Pool | None = None,
-             output: str | None = None) -> bytes:
-        summary = self.check(study_id)
-        if kind not in PLOT_KINDS:
-            raise NotFound(f"no study plot {kind!r}; plots are {', '.join(PLOT_KINDS)}")
+    def plot_names(self, spec: StudySpec) -> list[str]:
+        """The plots a study has: ``feasibility`` (with requirements and two or more variables) and
+        ``response.<output>`` per table output, requirement outputs first."""
+        outs = list(dict.fromkeys([r.output for r in spec.analysis.requirements] + engine_study.table_outputs(spec)))
+        names = ["feasibility"] if spec.analysis.requirements and len(spec.variables) >= 2 else []
+        return names + [RESPONSE + o for o in outs]
+
+    def plot(self, study_id: str, name: str, fmt: PlotFormat, pool: Pool | None = None) -> bytes:
+        """PNG/SVG of one plot of the study (``plot_names``; ``response`` alone: of its first
+        requirement's output), drawn in the pool; 404 for a plot the study does not have."""
+        self.check(study_id)
         with self.db.read() as s:
             row = StudyRepository(s).get(study_id)
             assert row is not None
             spec = StudySpec.model_validate(row.spec)
-        if kind == "feasibility" and len(spec.variables) < 2:
-            raise NotFound(f"study {summary.id} has one variable; a feasibility map needs two")
-        args = (self.settings, study_id, kind, fmt, output)
+        names = self.plot_names(spec)
+        if name == "response":
+            name = next(n for n in names if n.startswith(RESPONSE))
+        if name not in names:
+            raise NotFound(f"study {study_id} has no plot {name!r}; it has: {', '.join(names)}")
+        if fmt not in ("png", "svg"):
+            raise NotFound(f"no plot format {fmt!r}: png or svg")
+        args = (self.settings, study_id, name, fmt)
         return pool.call(plot_bytes, *args) if pool else plot_bytes(*args)
 
 
@@ -449,14 +460,15 @@ def table_bytes(settings: Settings, study_id: str, fmt: TableFormat) -> bytes:
     return buf.getvalue()
 
 
-def plot_bytes(settings: Settings, study_id: str, kind: str, fmt: str, output: str | None) -> bytes:
-    """PNG/SVG bytes of a study plot (``sepengine.plots``), drawn in this (pool) process."""
+def plot_bytes(settings: Settings, study_id: str, name: str, fmt: str) -> bytes:
+    """PNG/SVG bytes of a study plot (``sepengine.plots.study_response`` / ``study_feasibility``),
+    drawn in this (pool) process; ``name`` was checked by ``StudyService.plot``."""
     from sepengine import plots
 
     spec, case, rows = study_rows(settings, study_id)
-    if kind == "response":
-        fig = plots.study_response(spec, rows, case, output=output)
+    if name == "feasibility":
+        fig = plots.study_feasibility(spec, rows, case_name=case.name)
     else:
-        fig = plots.study_feasibility(spec, rows, case)
+        fig = plots.study_response(spec, rows, name[len(RESPONSE):], case.name)
     return plots.render(fig, fmt)
 

@@ -27,10 +27,11 @@ from sepengine import labels
 
 from .dependencies import Services, caller_ui, services
 from .problems import Problem
-from .queries import RunListQuery
+from .exports import export_pool
+from .queries import RunListQuery, StudyListQuery, label_pairs
 from .services import MAX_COMPARE
 from .ui_compare import DEFAULT_THRESHOLD_PERCENT, compare_view
-from .ui_service import Limits, UiService, case_parameters, plot_caption
+from .ui_service import Limits, UiService, case_parameters, plot_caption, study_view
 
 HERE = Path(__file__).resolve().parent
 CSS_PATH = HERE / "static" / "ui.css"
@@ -184,6 +185,59 @@ def compare_page(ui: Annotated[UiService, Depends(caller_ui)],
     overlay = all(r.method == "nominal" and r.status == "succeeded" and r.analysis.history for r in runs)
     return page("compare.html", c=compare_view(comparison, runs, threshold), runs=runs, ids=ids,
                 ids_query=urlencode([("run_id", i) for i in ids]), overlay=overlay)
+
+
+# -- studies ---------------------------------------------------------------------------------------
+@router.get("/ui/studies")
+def studies_page(request: Request, svc: Annotated[Services, Depends(services)]) -> HTMLResponse:
+    """The studies list (status, label filters), with the API's own ``StudyListQuery``."""
+    params = {k: v for k, v in request.query_params.items() if v.strip() != "" and k != "label"}
+    params_label = [v for k, v in request.query_params.multi_items() if k == "label" and v.strip()]
+    errors: list[str] = []
+    result = None
+    try:
+        q = StudyListQuery.model_validate({**params, "label": params_label})
+        result = svc.studies.list(q.limit, q.cursor, label_pairs(q.label), q.status, q.case_id, q.sort)
+    except ValidationError as e:
+        errors = [f"{'.'.join(map(str, err['loc']))}: {err['msg']}" for err in e.errors()]
+    except Problem as e:
+        errors = [e.detail]
+    next_url = None
+    if result is not None and result.next_cursor:
+        next_url = "/ui/studies?" + urlencode([*((k, v) for k, v in params.items() if k != "cursor"),
+                                               *(("label", lab) for lab in params_label),
+                                               ("cursor", result.next_cursor)])
+    return page("studies.html", status_code=422 if errors else 200, params=params, label=" ".join(params_label),
+                errors=errors, page=result, next_url=next_url)
+
+
+@router.get("/ui/studies/{study_id}")
+def study_page(study_id: str, request: Request, svc: Annotated[Services, Depends(services)]) -> HTMLResponse:
+    """A study: its facts and progress, the best point, the feasibility map and response plots,
+    and a table row per point linking to the point's run.  The table is computed in the export
+    pool (``StudyService.table``)."""
+    try:
+        study = svc.studies.get(study_id)
+        table = svc.studies.table(study_id, export_pool(request.app.state, svc.settings))
+    except Problem as e:
+        return error_page(e)
+    view = study_view(study, table, svc.studies.plot_names(study.study))
+    return page("study.html", v=view, refresh_seconds=REFRESH_SECONDS if view.live else None,
+                can_cancel=view.live and not study.cancel_requested)
+
+
+@router.post("/ui/studies/{study_id}/cancel")
+def cancel_study_form(study_id: str, request: Request, svc: Annotated[Services, Depends(services)]) -> Response:
+    """The study page's cancel button: ``StudyService.cancel`` (as ``POST /v1/studies/{id}/cancel``)."""
+    if not same_origin(request):
+        return page("error.html", status_code=403, title="Cross-site request refused",
+                    detail="This form must be sent from this service's own study page (Origin or Referer "
+                           "naming this host). To cancel from a script, POST /v1/studies/{id}/cancel.")
+    try:
+        svc.studies.cancel(study_id)
+    except Problem as e:
+        return error_page(e)
+    return RedirectResponse(f"/ui/studies/{study_id}", status_code=303)
 
 
 def render_report(ui: UiService, run_id: str, limits: Limits) -> str:

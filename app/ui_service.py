@@ -30,7 +30,7 @@ from sepengine.case import SeparationCase
 from .compare import finite_number as _number
 from .compare import flatten
 from .problems import FieldError, InvalidRequest, NotFound
-from .schemas import CaseOut, Comparison, RunOut
+from .schemas import CaseOut, Comparison, RunOut, StudyColumn, StudyOut, StudyTable
 from .services import MAX_COMPARE, CaseService, RunService
 
 Format = Literal["png", "svg"]
@@ -460,3 +460,40 @@ def ui_service(request: Request) -> UiService:
                 svc = UiService(base.runs, base.cases)
                 state.ui_service = svc
     return svc
+
+
+# -- studies (issue 16 item 5) -----------------------------------------------------------------------
+@dataclass
+class StudyView:
+    """The study page: the study, the compact columns of its table (point, variables, each
+    requirement's value, margin and verdict, the objective, the overall verdict, status), its
+    rows with their point's run id, its plots and its best point."""
+
+    study: StudyOut
+    columns: list[StudyColumn]
+    rows: list[dict[str, Any]]
+    plots: list[str]
+    best: dict[str, Any] | None
+    objective: str | None
+
+    @property
+    def live(self) -> bool:
+        return self.study.status in ("queued", "running")
+
+
+def study_view(study: StudyOut, table: StudyTable, plots_: list[str]) -> StudyView:
+    """The page's view of a study and its table (``StudyService.table``, computed in the pool)."""
+    spec = study.study
+    keys = ["point", *spec.paths]
+    for i, _ in enumerate(spec.analysis.requirements):
+        keys += [f"requirements.{i}.value", f"requirements.{i}.margin", f"requirements.{i}.verdict"]
+    best = table.best
+    objective = best["objective"] if best else None
+    if objective and objective not in keys:
+        keys.append(objective)
+    keys += ["verdict", "status"]
+    by_key = {c.key: c for c in table.columns}
+    columns = [by_key[k] for k in keys if k in by_key]
+    runs = {p.index: p.run_id for p in study.point_runs}
+    rows = [{**r, "run_id": runs.get(int(r["point"]))} for r in table.rows]
+    return StudyView(study=study, columns=columns, rows=rows, plots=plots_, best=best, objective=objective)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any, NoReturn
@@ -273,12 +274,14 @@ def _cmd_study(args: argparse.Namespace) -> int:
     """A design study run point by point in this process.  Exit 0 when it ran (points that do
     not meet a requirement, or that fail, are rows of the table), 3 when no point ran (every
     point failed, or the study was cancelled), 2 on bad input."""
-    # --server URL (the service's study queue) is added here by the client side: a remote study
-    # submits the same StudySpec and reads the same rows back, so the printing below is shared.
+    # --server URL (the service's study queue): a remote study submits the same StudySpec and
+    # reads the same rows back, so the printing below is shared.
     from . import study as S
 
     case = load_case(args.case)
     spec = load_study(args.study)
+    if args.server:
+        return _remote(lambda a: _study_remote(a, case, spec))(args)
     try:
         S.check_study(case, spec)
     except S.StudyError as exc:
@@ -302,6 +305,50 @@ def _cmd_study(args: argparse.Namespace) -> int:
     else:
         _print_study(result, case)
     ran = result.summary["status"].get("ok", 0)
+    return EXIT_OK if ran and not result.cancelled else EXIT_RUN_FAILED
+
+
+def _study_remote(args: argparse.Namespace, case: Any, spec: Any) -> int:
+    """``sepengine study CASE STUDY.yaml --server URL``: the points run as jobs of the server's
+    queue; waits for the study, then prints (or writes) the server's table and plots exactly as
+    the local mode does.  Exit codes as ``submit --wait``: 0 when some point ran and the study
+    was not cancelled, 3 when none ran or it was cancelled, 2 for a study the server refused
+    (422 naming the field), 4 when the server is unreachable."""
+    import numpy as np
+
+    from . import study as S
+
+    with _client(args) as c:
+        out = c.submit_study(spec, case=case, idempotency_key=args.idempotency_key, labels=dict(args.label or ()),
+                             callback_url=args.callback_url, wait=not args.no_wait, progress=not args.no_wait)
+        if args.no_wait:
+            print(out["id"])
+            return EXIT_OK
+        table = c.study_table(out["id"])
+        assert isinstance(table, dict)
+        if args.csv:
+            text = c.study_table(out["id"], "csv")
+            Path(args.csv).write_text(str(text), encoding="utf-8")
+        if args.plots:
+            out_dir = Path(args.plots)
+            out_dir.mkdir(parents=True, exist_ok=True)
+            names = [n for n in ("feasibility",) if spec.analysis.requirements and len(spec.variables) >= 2]
+            outs = dict.fromkeys([r.output for r in spec.analysis.requirements] + S.table_outputs(spec))
+            names += [f"response.{o}" for o in outs]
+            for name in names:  # the local mode's file names: feasibility.png, response_<output>.png
+                data = c.study_plot(out["id"], name, "png")
+                (out_dir / f"{name.replace('response.', 'response_', 1)}.png").write_bytes(data)
+    served = S.StudySpec.model_validate(out["study"])
+    values = np.array([[p["values"][k] for k in served.paths] for p in out["point_runs"]], dtype=float)
+    result = S.StudyResult(spec=served, points=values, rows=table["rows"], summary=table["summary"],
+                           cancelled=out["status"] == "cancelled")
+    if args.json:
+        print(_json({**result.to_json(), "id": out["id"], "status": out["status"],
+                     "runs": [p["run_id"] for p in out["point_runs"]]}))
+    else:
+        print(f"study {out['id']} on {args.server}: {out['status']}")
+        _print_study(result, case)
+    ran = table["summary"]["status"].get("ok", 0)
     return EXIT_OK if ran and not result.cancelled else EXIT_RUN_FAILED
 
 
@@ -512,6 +559,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the study, its points, rows and summary as JSON")
     s.add_argument("--csv", metavar="CSV", help="write the table (a row per point) to this CSV file")
     s.add_argument("--plots", metavar="DIR", help="write PNG response plots and the feasibility map into DIR")
+    s.add_argument("--server", default=None, metavar="URL",
+                   help="run the study on this service (its points are jobs of the server's queue) instead of here")
+    s.add_argument("--api-key", default=os.environ.get("SEP_API_KEY"), help="API key (default $SEP_API_KEY)")
+    s.add_argument("--idempotency-key", help="--server: retry-safe key (default: a fresh one)")
+    _add_label(s, "--server: a label of the study")
+    s.add_argument("--callback-url", help="--server: completion webhook, POSTed (signed) once the study ends")
+    s.add_argument("--no-wait", action="store_true", help="--server: print the study id and return at once")
     s.set_defaults(func=_cmd_study)
 
     s = sub.add_parser("submit", help="submit a run to a server")

@@ -30,6 +30,8 @@ from .case import SeparationCase
 from .report import FosmReport, MonteCarloReport, NominalReport, parse_report
 
 TERMINAL = frozenset({"succeeded", "failed", "cancelled"})
+#: A study's terminal statuses (``partial``: some points succeeded, some did not).
+STUDY_TERMINAL = frozenset({"succeeded", "failed", "partial", "cancelled"})
 
 
 class RunError(TypedDict):
@@ -234,6 +236,73 @@ class Client:
 
     def compare(self, run_ids: list[str]) -> dict[str, Any]:
         return self._request("GET", "/v1/compare", params=[("run_id", i) for i in run_ids]).json()
+
+
+    # --- studies (issue 16 item 2): each point is a run of the study's case version
+    def submit_study(self, study: dict[str, Any] | Any, *, case: SeparationCase | dict[str, Any] | None = None,
+                     case_id: str | None = None, idempotency_key: str | None = None, wait: bool = False,
+                     timeout_s: float = 3600.0, progress: bool | Callable[[dict[str, Any]], None] = False,
+                     labels: dict[str, str] | None = None, callback_url: str | None = None) -> dict[str, Any]:
+        """Submit a study (a ``sepengine.study.StudySpec`` or its JSON) of a stored (``case_id``)
+        or inline (``case``) case; an idempotency key is always sent, as for ``submit``.  With
+        ``wait`` the call returns the terminal study (``wait_study``)."""
+        spec = study.model_dump(mode="json") if hasattr(study, "model_dump") else dict(study)
+        body: dict[str, Any] = {"study": spec}
+        if labels:
+            body["labels"] = dict(labels)
+        if callback_url is not None:
+            body["callback_url"] = callback_url
+        if case is not None:
+            body["case"] = _case_json(case)
+        if case_id is not None:
+            body["case_id"] = case_id
+        key = idempotency_key or uuid.uuid4().hex
+        out: dict[str, Any] = self._request("POST", "/v1/studies", json=body, headers={"Idempotency-Key": key}).json()
+        return self.wait_study(out["id"], timeout_s=timeout_s, progress=progress) if wait else out
+
+    def get_study(self, study_id: str) -> dict[str, Any]:
+        """The study: status, progress and every point (values, run id, status, verdicts)."""
+        return self._request("GET", f"/v1/studies/{study_id}").json()
+
+    def wait_study(self, study_id: str, *, timeout_s: float = 3600.0,
+                   progress: bool | Callable[[dict[str, Any]], None] = False) -> dict[str, Any]:
+        """Poll until the study is terminal (succeeded, failed, partial, cancelled)."""
+        draw = _terminal_bar if progress is True else (progress or None)
+        deadline = time.monotonic() + timeout_s
+        delay = 0.1
+        while True:
+            s = self.get_study(study_id)
+            if draw:
+                draw(s)
+            if s["status"] in STUDY_TERMINAL:
+                if progress is True:
+                    _terminal_bar(None)
+                return s
+            if time.monotonic() > deadline:
+                raise RunTimeout(f"study {study_id} still {s['status']} after {timeout_s} s")
+            time.sleep(delay)
+            delay = min(2.0, delay * 2.0)
+
+    def list_studies(self, *, labels: dict[str, str] | None = None, **filters: Any) -> dict[str, Any]:
+        """One page of studies; filters as in ``GET /v1/studies`` (status, case_id, sort, limit, cursor)."""
+        params = {k: v for k, v in filters.items() if v is not None}
+        return self._request("GET", "/v1/studies", params={**params, **_label_params(labels)}).json()
+
+    def cancel_study(self, study_id: str) -> dict[str, Any]:
+        """Cancel every point not yet ended; the study is cancelled once its last point ends."""
+        return self._request("POST", f"/v1/studies/{study_id}/cancel").json()
+
+    def study_table(self, study_id: str, fmt: str = "json") -> dict[str, Any] | str | bytes:
+        """The study's table: ``json`` ({columns, rows, best, summary}), ``csv`` (text) or
+        ``parquet`` (bytes; the server needs pyarrow)."""
+        if fmt == "json":
+            return self._request("GET", f"/v1/studies/{study_id}/table").json()
+        r = self._request("GET", f"/v1/studies/{study_id}/table.{fmt}")
+        return r.text if fmt == "csv" else r.content
+
+    def study_plot(self, study_id: str, name: str = "feasibility", fmt: str = "png") -> bytes:
+        """A study plot: ``feasibility`` or ``response.<output>`` (PNG or SVG bytes)."""
+        return self._request("GET", f"/v1/studies/{study_id}/plots/{name}.{fmt}").content
 
 
 def _label_params(labels: dict[str, str] | None) -> dict[str, list[str]]:

@@ -106,14 +106,14 @@ def get_study_table_file(study_id: str, fmt: Literal["csv", "parquet"], svc: Ann
                     headers={"Content-Disposition": f'attachment; filename="study-{study_id}.{fmt}"'})
 
 
-@router.get("/v1/studies/{study_id}/plots/{kind}.{fmt}", response_class=Response,
+@router.get("/v1/studies/{study_id}/plots/{name}.{fmt}", response_class=Response,
             responses={**_IMAGE, **responses(404, 422)})
-def study_plot(study_id: str, kind: str, fmt: Literal["png", "svg"], svc: Annotated[Services, Depends(services)],
-               request: Request,
-               output: Annotated[str | None, Query(max_length=200, description=(
-                   "response: only this output (default: every table output)"))] = None) -> Response:
-    """``response``: each output against each design variable, the requirement lines drawn;
-    ``feasibility``: the points over the first two variables, coloured by verdict (a study of
-    two or more variables).  Drawn in the export pool; not cached (a study changes until it ends)."""
-    data = svc.studies.plot(study_id, kind, fmt, export_pool(request.app.state, svc.settings), output)
+def study_plot(study_id: str, name: str, fmt: Literal["png", "svg"], svc: Annotated[Services, Depends(services)],
+               request: Request) -> Response:
+    """``response.<output>``: the output against each design variable, the requirement lines
+    drawn and each point marked by its verdict (``response`` alone: the first requirement's
+    output); ``feasibility``: the points over the first two variables, marked by verdict (a study
+    with requirements and two or more variables).  ``<output>`` is any column output of the
+    study's table.  Drawn in the export pool; not cached (a study changes until it ends)."""
+    data = svc.studies.plot(study_id, name, fmt, export_pool(request.app.state, svc.settings))
     return Response(data, media_type=_MEDIA[fmt], headers={"Cache-Control": "no-store"})

@@ -408,10 +408,29 @@ def test_another_keys_study_is_not_found_on_every_route(client: TestClient, data
     for path, methods in routes(client.app):
         if "{study_id}" not in path:
             continue
-        url = path.replace("{study_id}", sid).replace("{kind}.{fmt}", "response.svg").replace("{fmt}", "csv")
+        url = path.replace("{study_id}", sid).replace("{name}.{fmt}", "response.svg").replace("{fmt}", "csv")
         for method in methods - {"HEAD"}:
             assert client.request(method, url, headers=bob).status_code == 404, url
             checked += 1
     assert checked >= 6
     assert client.get("/v1/studies", headers=bob).json()["items"] == []
     assert client.get("/v1/studies").status_code == 401
+
+
+# -- plots ---------------------------------------------------------------------------------------------
+def test_study_plots(client: TestClient, database: Database, settings: Settings, cheap_case: dict) -> None:
+    s = _submit(client, cheap_case, SOBOL)
+    work_all(database, settings)
+    base = f"/v1/studies/{s['id']}/plots"
+    for name in ("feasibility", "response", "response.body_rate_deg_s.ongoing", "response.gap_m"):
+        png = client.get(f"{base}/{name}.png")
+        assert png.status_code == 200, (name, png.text)
+        assert png.headers["content-type"] == "image/png" and png.content.startswith(b"\x89PNG")
+    svg = client.get(f"{base}/feasibility.svg")
+    assert svg.headers["content-type"].startswith("image/svg+xml") and b"<svg" in svg.content
+    assert b"feasibility" in svg.content  # the title says what it is
+    r = client.get(f"{base}/response.no_such_output.png")
+    assert r.status_code == 404 and "feasibility" in r.json()["detail"]  # names the plots it has
+    one = _submit(client, cheap_case, GRID)
+    assert client.get(f"/v1/studies/{one['id']}/plots/feasibility.png").status_code == 404  # one variable
+    assert client.get(f"/v1/studies/{one['id']}/plots/response.png").status_code == 200  # drawn before it ends
