@@ -67,6 +67,8 @@ env.filters["plot_caption"] = plot_caption
 
 #: Seconds between reloads of the page of a run that is queued or running.
 REFRESH_SECONDS = 3
+#: ... and of a study's page: each reload recomputes its table (and plots) in the export pool.
+STUDY_REFRESH_SECONDS = 10
 
 
 def page(name: str, status_code: int = 200, **ctx: Any) -> HTMLResponse:
@@ -222,7 +224,7 @@ def study_page(study_id: str, request: Request, svc: Annotated[Services, Depends
     except Problem as e:
         return error_page(e)
     view = study_view(study, table, svc.studies.plot_names(study.study))
-    return page("study.html", v=view, refresh_seconds=REFRESH_SECONDS if view.live else None,
+    return page("study.html", v=view, refresh_seconds=STUDY_REFRESH_SECONDS if view.live else None,
                 can_cancel=view.live and not study.cancel_requested)
 
 

@@ -475,6 +475,7 @@ class StudyView:
     plots: list[str]
     best: dict[str, Any] | None
     objective: str | None
+    more_plots: list[str] = field(default_factory=list)
 
     @property
     def live(self) -> bool:
@@ -496,4 +497,14 @@ def study_view(study: StudyOut, table: StudyTable, plots_: list[str]) -> StudyVi
     columns = [by_key[k] for k in keys if k in by_key]
     runs = {p.index: p.run_id for p in study.point_runs}
     rows = [{**r, "run_id": runs.get(int(r["point"]))} for r in table.rows]
-    return StudyView(study=study, columns=columns, rows=rows, plots=plots_, best=best, objective=objective)
+    # Drawn on the page: the feasibility map and the response of each requirement's output (of
+    # the smallest ongoing body rate without requirements); the other outputs' responses are
+    # links.  Each image is drawn in the export pool on every view (a study changes until it
+    # ends), so the page asks for few, and for none before a point has finished.
+    wanted = {"feasibility", *(f"response.{r.output}" for r in spec.analysis.requirements)}
+    if not spec.analysis.requirements:
+        wanted.add("response.body_rate_deg_s.ongoing")
+    shown = [n for n in plots_ if n in wanted] if study.finished_points else []
+    more = [n for n in plots_ if n not in shown] if study.finished_points else []
+    return StudyView(study=study, columns=columns, rows=rows, plots=shown, best=best, objective=objective,
+                     more_plots=more)

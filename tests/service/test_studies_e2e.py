@@ -113,16 +113,18 @@ def test_a_sobol_fosm_study_survives_a_worker_kill(db_url: str, tmp_path: Path, 
             assert all(p["verdict"] in ("met", "not met", "undecided") for p in points), points
             assert len({p["verdict"] for p in points}) >= 2  # the design spans the requirement's edge
 
-            table = c.get(f"/v1/studies/{sid}/table").json()
+            # the first export of an API process starts its pool's process (the engine's imports:
+            # tens of seconds on this loaded machine), hence the long timeout of this one request
+            table = c.get(f"/v1/studies/{sid}/table", timeout=240).json()
             assert len(table["rows"]) == 32 and all(row["status"] == "ok" for row in table["rows"])
             assert [row["verdict"] for row in table["rows"]] == [p["verdict"] for p in points]
             for row in table["rows"]:  # the verdict is the FOSM margin's sign
                 assert (row["requirements.0.margin"] >= 0) == (row["verdict"] == "met")
-            csv = c.get(f"/v1/studies/{sid}/table.csv")
+            csv = c.get(f"/v1/studies/{sid}/table.csv", timeout=120)
             assert csv.status_code == 200 and len(csv.text.splitlines()) == 33
-            plot = c.get(f"/v1/studies/{sid}/plots/feasibility.png")  # drawn by the export pool
+            plot = c.get(f"/v1/studies/{sid}/plots/feasibility.png", timeout=120)  # drawn by the export pool
             assert plot.status_code == 200 and plot.content.startswith(b"\x89PNG")
-            assert c.get(f"/ui/studies/{sid}").status_code == 200
+            assert c.get(f"/ui/studies/{sid}", timeout=120).status_code == 200
 
             wait_until(lambda: got, 30, what="the study's webhook")
             time.sleep(2.0)  # a duplicate would have arrived by now

@@ -8,6 +8,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
+import httpx
 import pytest
 from service.procs import running_server
 
@@ -75,10 +76,24 @@ def test_compare_two_points_like_runs(page, studies: Studies) -> None:  # type: 
     assert "bodies.ongoing.cg_y_m.nominal" in page.locator("#case-differences").inner_text()
 
 
+def test_cancel_one_point_from_its_run_page(page, studies: Studies, base_url: str) -> None:  # type: ignore[no-untyped-def]
+    """A point is a run: its run page's cancel button cancels that point alone (and the button works in a
+    browser, which sends the form's Origin only under the pages' same-origin referrer policy)."""
+    point = httpx.get(f"{base_url}/v1/studies/{studies.queued}").json()["point_runs"][0]["run_id"]
+    page.goto(f"/ui/runs/{point}")
+    with page.expect_navigation(wait_until="domcontentloaded"):
+        page.click("#cancel-button")
+    assert page.url.endswith(f"/ui/runs/{point}"), page.locator("main").inner_text()
+    assert "cancelled" in page.locator("dl.facts").inner_text()
+    study = httpx.get(f"{base_url}/v1/studies/{studies.queued}").json()
+    assert study["status"] == "running" and study["counts"] == {"cancelled": 1, "queued": 1}
+
+
 def test_cancel_a_queued_study_from_its_page(page, studies: Studies) -> None:  # type: ignore[no-untyped-def]
     page.goto(f"/ui/studies/{studies.queued}")
     assert page.locator("meta[http-equiv=refresh]").count() == 1
-    page.click("#cancel-button")
-    page.wait_for_url(f"**/ui/studies/{studies.queued}")
+    with page.expect_navigation(wait_until="domcontentloaded"):  # the 303 back to the study page
+        page.click("#cancel-button")
+    assert page.url.endswith(f"/ui/studies/{studies.queued}"), page.locator("main").inner_text()
     assert page.locator("#study-status").inner_text().startswith("cancelled")
     assert page.locator("#cancel-button").count() == 0 and page.locator("meta[http-equiv=refresh]").count() == 0

@@ -97,16 +97,21 @@ def test_a_study_page_shows_points_best_point_and_plots(client: TestClient, stud
     best = table["best"]
     best_html = html.split('id="best-point"', 1)[1].split("</p>", 1)[0]
     assert f'/ui/runs/{s["point_runs"][best["point"]]["run_id"]}' in best_html and "met" in best_html
-    # its plots, served by the API
+    # its plots, served by the API: the feasibility map and the requirement's response drawn, the
+    # other outputs' responses linked
+    assert html.count("<img ") == 2
     for name in ("feasibility", "response.body_rate_deg_s.ongoing"):
         assert f'src="/v1/studies/{studies.done}/plots/{name}.png"' in html
         assert client.get(f"/v1/studies/{studies.done}/plots/{name}.png").status_code == 200
+    more = html.split('id="more-plots"', 1)[1].split("</p>", 1)[0]
+    assert f'href="/v1/studies/{studies.done}/plots/response.gap_m.svg"' in more
     assert f'href="/v1/studies/{studies.done}/table.csv"' in html
 
 
 def test_a_live_study_reloads_and_offers_cancel(client: TestClient, studies: Studies) -> None:
     html = client.get(f"/ui/studies/{studies.queued}").text
     assert 'http-equiv="refresh"' in html and "cancel-button" in html and "queued, 0 of 2" in html
+    assert "<img " not in html and "Plots appear once a point has finished" in html
     assert client.get("/ui/studies/00000000-0000-0000-0000-000000000000").status_code == 404
 
 
