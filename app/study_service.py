@@ -320,13 +320,6 @@ class StudyService:
         return pool.call(table_bytes, self.settings, study_id, fmt) if pool else \
             table_bytes(self.settings, study_id, fmt)
 
-    def plot_names(self, spec: StudySpec) -> list[str]:
-        """The plots a study has: ``feasibility`` (with requirements and two or more variables) and
-        ``response.<output>`` per table output, requirement outputs first."""
-        outs = list(dict.fromkeys([r.output for r in spec.analysis.requirements] + engine_study.table_outputs(spec)))
-        names = ["feasibility"] if spec.analysis.requirements and len(spec.variables) >= 2 else []
-        return names + [RESPONSE + o for o in outs]
-
     def plot(self, study_id: str, name: str, fmt: PlotFormat, pool: Pool | None = None) -> bytes:
         """PNG/SVG of one plot of the study (``plot_names``; ``response`` alone: of its first
         requirement's output), drawn in the pool; 404 for a plot the study does not have."""
@@ -335,7 +328,7 @@ class StudyService:
             row = StudyRepository(s).get(study_id)
             assert row is not None
             spec = StudySpec.model_validate(row.spec)
-        names = self.plot_names(spec)
+        names = study_plot_names(spec)
         if name == "response":
             name = next(n for n in names if n.startswith(RESPONSE))
         if name not in names:
@@ -344,6 +337,14 @@ class StudyService:
             raise NotFound(f"no plot format {fmt!r}: png or svg")
         args = (self.settings, study_id, name, fmt)
         return pool.call(plot_bytes, *args) if pool else plot_bytes(*args)
+
+
+def study_plot_names(spec: StudySpec) -> list[str]:
+    """The plots a study has: ``feasibility`` (with requirements and two or more variables) and
+    ``response.<output>`` per table output, requirement outputs first."""
+    outs = list(dict.fromkeys([r.output for r in spec.analysis.requirements] + engine_study.table_outputs(spec)))
+    names = ["feasibility"] if spec.analysis.requirements and len(spec.variables) >= 2 else []
+    return names + [RESPONSE + o for o in outs]
 
 
 def _values_text(spec: StudySpec, xs: list[float]) -> str:

@@ -26,10 +26,11 @@ from pydantic import ValidationError
 from sepengine import labels
 
 from .dependencies import Services, caller_ui, services
-from .problems import Problem
 from .exports import export_pool
+from .problems import Problem
 from .queries import RunListQuery, StudyListQuery, label_pairs
 from .services import MAX_COMPARE
+from .study_service import study_plot_names
 from .ui_compare import DEFAULT_THRESHOLD_PERCENT, compare_view
 from .ui_service import Limits, UiService, case_parameters, plot_caption, study_view
 
@@ -223,7 +224,7 @@ def study_page(study_id: str, request: Request, svc: Annotated[Services, Depends
         table = svc.studies.table(study_id, export_pool(request.app.state, svc.settings))
     except Problem as e:
         return error_page(e)
-    view = study_view(study, table, svc.studies.plot_names(study.study))
+    view = study_view(study, table, study_plot_names(study.study))
     return page("study.html", v=view, refresh_seconds=STUDY_REFRESH_SECONDS if view.live else None,
                 can_cancel=view.live and not study.cancel_requested)
 
