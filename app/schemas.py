@@ -140,6 +140,8 @@ class RunSummary(_Out):
     relative_distance_m: float | None = Field(description="final relative distance of the CGs, m")
     gap_m: float | None = Field(description="increase of the CG distance at spring release, m")
     labels: StoredLabels = Field(default_factory=dict, description="the run's labels")
+    study_id: str | None = Field(None, description="the study this run is a point of (/v1/studies/{id}); null: none")
+    point_index: int | None = Field(None, description="which point of its study (0-based); null: not a study's point")
 
 
 class RunOut(RunSummary):

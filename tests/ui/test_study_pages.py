@@ -106,6 +106,11 @@ def test_a_study_page_shows_points_best_point_and_plots(client: TestClient, stud
     more = html.split('id="more-plots"', 1)[1].split("</p>", 1)[0]
     assert f'href="/v1/studies/{studies.done}/plots/response.gap_m.svg"' in more
     assert f'href="/v1/studies/{studies.done}/table.csv"' in html
+    # and each point's run page links back to its study
+    p3 = s["point_runs"][3]
+    run = client.get(f"/v1/runs/{p3['run_id']}").json()
+    assert (run["study_id"], run["point_index"]) == (studies.done, 3)
+    assert f'href="/ui/studies/{studies.done}">point 3 of study' in client.get(f"/ui/runs/{p3['run_id']}").text
 
 
 def test_a_live_study_reloads_and_offers_cancel(client: TestClient, studies: Studies) -> None:
