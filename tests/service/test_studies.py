@@ -409,8 +409,8 @@ def test_another_keys_study_is_not_found_on_every_route(client: TestClient, data
         if "{study_id}" not in path:
             continue
         url = path.replace("{study_id}", sid).replace("{name}.{fmt}", "response.svg").replace("{fmt}", "csv")
-        for method in methods - {"HEAD"}:
-            assert client.request(method, url, headers=bob).status_code == 404, url
+        for method in methods - {"HEAD"}:  # (the Origin: the /ui form's same-origin check passes)
+            assert client.request(method, url, headers={**bob, "Origin": "http://testserver"}).status_code == 404, url
             checked += 1
     assert checked >= 6
     assert client.get("/v1/studies", headers=bob).json()["items"] == []
