@@ -30,7 +30,7 @@ from sepengine.case import SeparationCase
 from .compare import finite_number as _number
 from .compare import flatten
 from .problems import FieldError, InvalidRequest, NotFound
-from .schemas import CaseOut, Comparison, RunOut
+from .schemas import CaseOut, Comparison, RunOut, StudyColumn, StudyOut, StudyTable
 from .services import MAX_COMPARE, CaseService, RunService
 
 Format = Literal["png", "svg"]
@@ -504,3 +504,51 @@ def ui_service(request: Request) -> UiService:
                 svc = UiService(base.runs, base.cases)
                 state.ui_service = svc
     return svc
+
+
+# -- studies (issue 16 item 5) -----------------------------------------------------------------------
+@dataclass
+class StudyView:
+    """The study page: the study, the compact columns of its table (point, variables, each
+    requirement's value, margin and verdict, the objective, the overall verdict, status), its
+    rows with their point's run id, its plots and its best point."""
+
+    study: StudyOut
+    columns: list[StudyColumn]
+    rows: list[dict[str, Any]]
+    plots: list[str]
+    best: dict[str, Any] | None
+    objective: str | None
+    more_plots: list[str] = field(default_factory=list)
+
+    @property
+    def live(self) -> bool:
+        return self.study.status in ("queued", "running")
+
+
+def study_view(study: StudyOut, table: StudyTable, plots_: list[str]) -> StudyView:
+    """The page's view of a study and its table (``StudyService.table``, computed in the pool)."""
+    spec = study.study
+    keys = ["point", *spec.paths]
+    for i, _ in enumerate(spec.analysis.requirements):
+        keys += [f"requirements.{i}.value", f"requirements.{i}.margin", f"requirements.{i}.verdict"]
+    best = table.best
+    objective = best["objective"] if best else None
+    if objective and objective not in keys:
+        keys.append(objective)
+    keys += ["verdict", "status"]
+    by_key = {c.key: c for c in table.columns}
+    columns = [by_key[k] for k in keys if k in by_key]
+    runs = {p.index: p.run_id for p in study.point_runs}
+    rows = [{**r, "run_id": runs.get(int(r["point"]))} for r in table.rows]
+    # Drawn on the page: the feasibility map and the response of each requirement's output (of
+    # the smallest ongoing body rate without requirements); the other outputs' responses are
+    # links.  Each image is drawn in the export pool on every view (a study changes until it
+    # ends), so the page asks for few, and for none before a point has finished.
+    wanted = {"feasibility", *(f"response.{r.output}" for r in spec.analysis.requirements)}
+    if not spec.analysis.requirements:
+        wanted.add("response.body_rate_deg_s.ongoing")
+    shown = [n for n in plots_ if n in wanted] if study.finished_points else []
+    more = [n for n in plots_ if n not in shown] if study.finished_points else []
+    return StudyView(study=study, columns=columns, rows=rows, plots=shown, best=best, objective=objective,
+                     more_plots=more)
