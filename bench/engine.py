@@ -15,6 +15,11 @@ What it measures, all in one run:
   (case.DEFAULT_STEP, or Integration().step) and at 0.001, best and median of repeated runs, each
   as a ratio to the baseline, plus cases per CPU-second; the contact model on 1,000 cases at its
   own default step;
+* the compression-driven spring models (``contact`` and ``plunger`` on the paper's case, ``plunger``
+  with a measured-style force curve on ``smallsat_ring``): Monte Carlo draws of each case on the
+  lane kernel against the scalar kernel in the same minute, cases/s and case-steps/s, at the
+  model's default step and at the largest step whose release outputs meet 1e-8 of their scale
+  against step/8 on 200 dispersed draws;
 * peak memory: tracemalloc peak of one 100,000-case ``simulate`` (NumPy-side allocations) and the
   process's max RSS;
 * accuracy of each step: |difference| of v_R, d_R and |omega| at spring release against a
@@ -95,7 +100,7 @@ def default_steps() -> dict[str, float]:
     try:
         from sepengine.case import DEFAULT_STEP
 
-        return {"paper": float(DEFAULT_STEP["paper"]), "contact": float(DEFAULT_STEP["contact"])}
+        return {k: float(v) for k, v in DEFAULT_STEP.items()}
     except ImportError:
         s = float(Integration().step)
         return {"paper": s, "contact": s}
@@ -175,6 +180,91 @@ def accuracy(steps: list[float], ivp_final: np.ndarray) -> dict:
     return out
 
 
+
+# ----------------------------------------------------------------------------- compression-driven models
+
+#: The compression-driven Monte Carlo figures (issue 13 item 4): name -> (example, spring model).
+SPRING_CASES = {"contact": ("jeyakumar2006", L.SPRING_MODEL_CONTACT),
+                "plunger": ("jeyakumar2006", L.SPRING_MODEL_PLUNGER),
+                "plunger, curve (smallsat_ring)": ("smallsat_ring", L.SPRING_MODEL_PLUNGER)}
+
+
+def dispersed(example: str, model: float, n: int, seed: int = 1):
+    """n valid Monte Carlo draws of an example case (its own tolerances) with the given spring model,
+    as sepengine.montecarlo samples them."""
+    from sepengine import dispersion
+    from sepengine.batch import parameters
+    from sepengine.examples import EXAMPLES
+
+    case = EXAMPLES[example]()
+    params = parameters(case)
+    rng = np.random.default_rng(seed)
+    values = dispersion.values_from_scores(params, dispersion.standard_scores(rng, int(n * 1.1) + 8, len(params)))
+    ok, _ = dispersion.validity(case, params, values)
+    a = dispersion.apply(pack(case), params, values[ok][:n])
+    a.params[:, L.SPRING_MODEL] = model
+    return a
+
+
+def _release_metrics(a, r) -> np.ndarray:
+    o = release_outputs(a.params, r)
+    return np.stack([o["relative_velocity_m_s"], o["relative_distance_m"], o["body_rate_deg_s.ongoing"],
+                     o["body_rate_deg_s.spent"]], axis=1)
+
+
+def step_meeting(a, target: float = 1e-8, steps=(0.02, 0.01, 0.005, 0.0025, 0.00125, 0.000625)) -> tuple[float, dict]:
+    """The largest step whose release outputs (v_R, d_R, |omega| of each body) on the draws ``a`` are
+    within ``target`` of their scale (the largest |value| over the draws; the rates' scale floored
+    at 1 deg/s) against the same draws at step/8, and the error at each step tried."""
+    errs = {}
+    best = None
+    for st in steps:
+        r = simulate(a.params, a.springs, a.points, st)
+        ref = simulate(a.params, a.springs, a.points, st / 8)
+        x, y = _release_metrics(a, r), _release_metrics(a, ref)
+        scale = np.maximum(np.nanmax(np.abs(y), axis=0), np.array([0.0, 0.0, 1.0, 1.0]))
+        errs[f"{st:g}"] = float(np.nanmax(np.abs(x - y) / scale))
+        if errs[f"{st:g}"] <= target and best is None:
+            best = st
+        if best is not None and errs[f"{st:g}"] <= target * 1e-2:
+            break
+    return (best if best is not None else steps[-1]), errs
+
+
+def spring_throughput(n: int, reps: int, defaults: dict[str, float]) -> dict:
+    """Monte Carlo throughput of the compression-driven models, lane kernel against scalar kernel in
+    the same minute, at the model's default step and at the step meeting 1e-8 on dispersed draws."""
+    out: dict = {}
+    print(f"\ncompression-driven spring models, Monte Carlo draws (each case's own tolerances), {n:,} cases:")
+    print(f"{'case':>31} {'step':>8} {'steps':>6} {'kernel':>7} {'cases/s':>9} {'M case-steps/s':>15} "
+          f"{'cases/CPU-s':>12} {'lanes/scalar':>13}")
+    for name, (example, model) in SPRING_CASES.items():
+        small = dispersed(example, model, 200, seed=3)
+        st_acc, errs = step_meeting(small)
+        a = dispersed(example, model, n)
+        rows = {"step_meeting_1e-8": st_acc, "step_errors": errs}
+        default_step = defaults["contact" if model == L.SPRING_MODEL_CONTACT else "plunger"]
+        for st, tag in ((default_step, "default"), (st_acc, "1e-8")):
+            res = {}
+            for kernel in ("lanes", "scalar"):
+                best, med, cpu = time_batch(a, st, reps if kernel == "lanes" else max(1, reps - 1), kernel=kernel)
+                r = simulate(a.params[:64], a.springs[:64], a.points[:64], st)
+                steps = float(np.mean(r.steps))
+                res[kernel] = {"best_cases_s": best, "median_cases_s": med, "cases_per_cpu_s": cpu,
+                               "mean_steps": steps, "case_steps_s": best * steps}
+            ratio = res["lanes"]["best_cases_s"] / res["scalar"]["best_cases_s"]
+            rows[tag] = res | {"step": st, "lanes_over_scalar": ratio}
+            for kernel in ("lanes", "scalar"):
+                v = res[kernel]
+                print(f"{name:>31} {st:>8g} {v['mean_steps']:>6.0f} {kernel:>7} {v['best_cases_s']:>9,.0f} "
+                      f"{v['case_steps_s'] / 1e6:>15.2f} {v['cases_per_cpu_s']:>12,.0f} "
+                      + (f"{ratio:>12.2f}x" if kernel == "lanes" else ""))
+        print(f"{'':>31} step meeting 1e-8 on 200 draws: {st_acc:g}  (errors against step/8: "
+              + ", ".join(f"{k}: {v:.1e}" for k, v in errs.items()) + ")")
+        out[name] = rows
+    return out
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="smaller batches and fewer repetitions")
@@ -249,6 +339,10 @@ def main(argv: list[str] | None = None) -> dict:
         tag = " (contact default)" if st == defaults["contact"] else ""
         print(f"contact model, step {st:g}{tag}, 1,000 cases: {best:,.0f} cases/s (median {med:,.0f}, "
               f"{cpu:,.0f} per CPU-s, {best / base:,.1f}x baseline)")
+
+    if has_kernels and "plunger" in defaults:
+        n_spr = 2000 if args.quick else 10000
+        report["springs"] = spring_throughput(n_spr, 2 if args.quick else 3, defaults)
 
     n_mem = sizes[-1]
     a = tile(a1, n_mem)

@@ -120,6 +120,22 @@ KERNELS = ("auto", "scalar", "lanes")
 
 
 def _on_lanes(p, s, q, step, outs) -> None:
+    """The lane kernel on cases it runs, one spring model per call (a group's lanes share their
+    model's loop; each case's result is the same whichever cases share its group)."""
+    codes = np.floor(p[:, L.SPRING_MODEL] + 0.5)
+    models = np.unique(codes)
+    if models.size == 1:
+        _on_lanes_one_model(p, s, q, step, outs)
+        return
+    for m in models:
+        idx = np.flatnonzero(codes == m)
+        sub = tuple(np.empty((idx.size,) + o.shape[1:], dtype=o.dtype) for o in outs)
+        _on_lanes_one_model(p[idx], s[idx], q[idx], step, sub)
+        for o, r in zip(outs, sub):
+            o[idx] = r
+
+
+def _on_lanes_one_model(p, s, q, step, outs) -> None:
     """lanes.run_lanes with the groups handed to the threads one at a time (a group of LANES cases
     is a handful of RK4 steps' work or more), then the scalar kernel's block size again; a batch
     of one group runs on the calling thread (``lanes.run_lanes_serial``)."""

@@ -59,6 +59,8 @@ from .packing import (
     _SC_TQ,
     _SC_V,
     _SC_W,
+    _EVENT_TOL_M,
+    _MAX_QUARTER_PERIODS,
     _TOGGLE_TOL_M,
     _case_constants,
     _n_cx,
@@ -77,7 +79,7 @@ LANES = 16
 _FM = False
 
 #: The spring models this kernel runs (layout.SPRING_MODEL_*); the others run on the scalar kernel.
-LANE_SPRING_MODELS = (L.SPRING_MODEL_PAPER,)
+LANE_SPRING_MODELS = (L.SPRING_MODEL_PAPER, L.SPRING_MODEL_CONTACT, L.SPRING_MODEL_PLUNGER)
 
 
 def runs_on_lanes(model_codes: np.ndarray) -> np.ndarray:
@@ -172,11 +174,11 @@ def _t_cbi_to_body(a0: float, a1: float, a2: float, a3: float, a4: float, a5: fl
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
-def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int, sfx: float, sfy: float,
-          sfz: float, smx: float, smy: float, smz: float) -> None:
-    """d/dt of body b's 12 states of lane l into K (scalar._rhs_w for one body): attitude (eq 10),
-    gravity and its moment (eqs 7-8, 11-13), plus the spring force (sfx, sfy, sfz) and moment
-    (smx, smy, smz) on it in its own axes (``_springs``), then eqs (4)-(6)."""
+def _frame(Y: np.ndarray, C: np.ndarray, l: int, b: int) -> tuple[
+        float, float, float, float, float, float, float, float, float, float, float, float, float, float,
+        float, float, float, float, float, float, float, float]:
+    """Body b's attitude of lane l (eq 10): sin and cos of psi and phi, T_CBI->body (e<ij>) and
+    T_LB T_EL (g<ij>), the 22 numbers its equations and its springs' seats need."""
     o = 12 * b
     sp, cp = _sincos(Y[(o + L.PSI) * LANES + l])
     st, ct = _sincos(Y[(o + L.THETA) * LANES + l])
@@ -194,7 +196,20 @@ def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int,
     g20 = _rot(a6, a7, a8, C, el + 0, el + 3, el + 6, l)
     g21 = _rot(a6, a7, a8, C, el + 1, el + 4, el + 7, l)
     g22 = _rot(a6, a7, a8, C, el + 2, el + 5, el + 8, l)
+    return (sp, cp, sf, cf, e00, e01, e02, e10, e11, e12, e20, e21, e22,
+            g00, g01, g02, g10, g11, g12, g20, g21, g22)
 
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _body_eqs(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int, fr: tuple, sfx: float,
+              sfy: float, sfz: float, smx: float, smy: float, smz: float) -> None:
+    """d/dt of body b's 12 states of lane l into K given its attitude (``_frame``): gravity and its
+    moment (eqs 7-8, 11-13), plus the spring force (sfx, sfy, sfz) and moment (smx, smy, smz) on it
+    in its own axes, then eqs (4)-(6).  (The frame comes as one tuple: a call with more than 30
+    arguments compiles to CALL_FUNCTION_EX, which numba's inliner refuses.)"""
+    (sp, cp, sf, cf, e00, e01, e02, e10, e11, e12, e20, e21, e22,
+     g00, g01, g02, g10, g11, g12, g20, g21, g22) = fr
+    o = 12 * b
     # gravity (scalar._gravity_w); switched by a 0/1 factor so that the loop has no branch
     s = _CX_SC
     x, yy, z = Y[(o + L.X) * LANES + l], Y[(o + L.Y) * LANES + l], Y[(o + L.Z) * LANES + l]
@@ -263,6 +278,14 @@ def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int,
     K[(o + 11) * LANES + l] = ww * (sp * sec) + p
 
 
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int, sfx: float, sfy: float,
+          sfz: float, smx: float, smy: float, smz: float) -> None:
+    """d/dt of body b's 12 states of lane l into K (scalar._rhs_w for one body): its attitude
+    (``_frame``) then its equations (``_body_eqs``) with the spring force and moment on it."""
+    _body_eqs(t, Y, C, K, l, b, _frame(Y, C, l, b), sfx, sfy, sfz, smx, smy, smz)
+
+
 # ----------------------------------------------------------------------------- spring models
 #
 # One function per spring model, with one signature: (t, Y, C, ph, l) -> the forces and moments
@@ -286,6 +309,247 @@ def _springs_paper(t: float, Y: np.ndarray, C: np.ndarray, ph: np.ndarray, l: in
             C[(_CX_MCOEF + 1) * LANES + l] * c, C[(_CX_MCOEF + 2) * LANES + l] * c,
             -0.0, -0.0, C[(_CX_FCOEF + 1) * LANES + l] * c, C[(_CX_MCOEF + 3) * LANES + l] * c,
             C[(_CX_MCOEF + 4) * LANES + l] * c, C[(_CX_MCOEF + 5) * LANES + l] * c)
+
+
+# The compression-driven models (contact, plunger) couple the bodies: a spring's seats are on
+# both, so both bodies' attitudes are needed before either body's equations.  Their right-hand
+# side (``_rhs_c``) is therefore a sequence of lane loops over scratch rows (each loop vectorises;
+# a loop with an inner loop would not): both frames (``_frame``) into F, then per spring its
+# geometry, its force law and its sums, then the bodies.  Per spring and lane the operations are
+# those of scalar._springs_contact_w / _springs_plunger_w in the same order (same bits for the
+# same frames); a spring that is not engaged adds an exact 0.0 where the scalar kernel skips it
+# (the sums start at +0.0 and can never be -0.0, so x + 0.0 is x).
+
+#: Rows of the scratch F (per body, 22 rows from _frame) and of S (the springs' CBI sums, the
+#: per-spring geometry, the curve's gathered interval).
+_F_ROWS = 44
+_S_FC, _S_N0, _S_N1, _S_G, _S_CV = 0, 3, 6, 9, 18
+_S_ROWS = 24
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _seat_f(Y: np.ndarray, F: np.ndarray, l: int, b: int, a0: float, a1: float,
+            a2: float) -> tuple[float, float, float]:
+    """CBI position of the point with body-axis arm (a0, a1, a2) from body b's CG, from the frame
+    rows F (scalar._seat_w)."""
+    o = 12 * b
+    e = 22 * b + 4
+    return (Y[(o + L.X) * LANES + l] + F[(e + 0) * LANES + l] * a0 + F[(e + 3) * LANES + l] * a1 + F[(e + 6) * LANES + l] * a2,
+            Y[(o + L.Y) * LANES + l] + F[(e + 1) * LANES + l] * a0 + F[(e + 4) * LANES + l] * a1 + F[(e + 7) * LANES + l] * a2,
+            Y[(o + L.Z) * LANES + l] + F[(e + 2) * LANES + l] * a0 + F[(e + 5) * LANES + l] * a1 + F[(e + 8) * LANES + l] * a2)
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _curve_rows(C: np.ndarray, S: np.ndarray, o: int, nint: int) -> None:
+    """Spring's tabulated force at the compressions in S row _S_G (scalar._curve_force_w) into S
+    row _S_CV, every lane: the interval is gathered by selects, one lane loop per interval (the
+    starts increase strictly, case.SpringSystem, so the last start at or below x is the interval
+    the scalar kernel's search stops on), then its cubic by Horner's rule in the same order."""
+    for l in range(LANES):
+        c = (o + 3) * LANES + l
+        S[(_S_CV + 1) * LANES + l] = C[c]
+        S[(_S_CV + 2) * LANES + l] = C[c + LANES]
+        S[(_S_CV + 3) * LANES + l] = C[c + 2 * LANES]
+        S[(_S_CV + 4) * LANES + l] = C[c + 3 * LANES]
+        S[(_S_CV + 5) * LANES + l] = C[c + 4 * LANES]
+    for i in range(1, nint):
+        fi = float(i)
+        r = o + 3 + 5 * i
+        for l in range(LANES):
+            take = (fi < C[o * LANES + l]) & (S[_S_G * LANES + l] >= C[r * LANES + l])
+            S[(_S_CV + 1) * LANES + l] = C[r * LANES + l] if take else S[(_S_CV + 1) * LANES + l]
+            S[(_S_CV + 2) * LANES + l] = C[(r + 1) * LANES + l] if take else S[(_S_CV + 2) * LANES + l]
+            S[(_S_CV + 3) * LANES + l] = C[(r + 2) * LANES + l] if take else S[(_S_CV + 3) * LANES + l]
+            S[(_S_CV + 4) * LANES + l] = C[(r + 3) * LANES + l] if take else S[(_S_CV + 4) * LANES + l]
+            S[(_S_CV + 5) * LANES + l] = C[(r + 4) * LANES + l] if take else S[(_S_CV + 5) * LANES + l]
+    for l in range(LANES):
+        dx = S[_S_G * LANES + l] - S[(_S_CV + 1) * LANES + l]
+        S[_S_CV * LANES + l] = C[(o + 1) * LANES + l] * (
+            ((S[(_S_CV + 2) * LANES + l] * dx + S[(_S_CV + 3) * LANES + l]) * dx + S[(_S_CV + 4) * LANES + l]) * dx
+            + S[(_S_CV + 5) * LANES + l])
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _add_spring(Y: np.ndarray, S: np.ndarray, l: int, on: bool, fx: float, fy: float, fz: float, ex: float,
+                ey: float, ez: float, gx: float, gy: float, gz: float) -> None:
+    """Add one spring's CBI force (on the ongoing body) and its moments about both CGs to lane
+    l's sums, as scalar._springs_contact_w: the force acts at (ex, ey, ez) on the ongoing body
+    and at (gx, gy, gz) on the spent body (the same point for a plunger)."""
+    px, py, pz = ex - Y[L.X * LANES + l], ey - Y[L.Y * LANES + l], ez - Y[L.Z * LANES + l]
+    qx, qy, qz = gx - Y[(12 + L.X) * LANES + l], gy - Y[(12 + L.Y) * LANES + l], gz - Y[(12 + L.Z) * LANES + l]
+    S[(_S_FC + 0) * LANES + l] += fx if on else 0.0
+    S[(_S_FC + 1) * LANES + l] += fy if on else 0.0
+    S[(_S_FC + 2) * LANES + l] += fz if on else 0.0
+    S[(_S_N0 + 0) * LANES + l] += (py * fz - pz * fy) if on else 0.0
+    S[(_S_N0 + 1) * LANES + l] += (pz * fx - px * fz) if on else 0.0
+    S[(_S_N0 + 2) * LANES + l] += (px * fy - py * fx) if on else 0.0
+    S[(_S_N1 + 0) * LANES + l] -= (qy * fz - qz * fy) if on else 0.0
+    S[(_S_N1 + 1) * LANES + l] -= (qz * fx - qx * fz) if on else 0.0
+    S[(_S_N1 + 2) * LANES + l] -= (qx * fy - qy * fx) if on else 0.0
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _springs_contact(Y: np.ndarray, C: np.ndarray, F: np.ndarray, S: np.ndarray, ns: int, cb: int,
+                     tw: int) -> None:
+    """The contact model (scalar._springs_contact_w): each engaged spring pushes its two seats
+    apart along the line joining them with kappa (L_free - L), or its curve F(L_free - L); the
+    CBI sums of every lane into S."""
+    nint = (tw - 3) // 5
+    for j in range(ns):
+        ra = _CX_ARMS + 3 * j
+        rb = _CX_ARMS + 3 * ns + 3 * j
+        rl = _CX_ARMS + 7 * ns + j
+        for l in range(LANES):
+            ax, ay, az = _seat_f(Y, F, l, 0, C[ra * LANES + l], C[(ra + 1) * LANES + l], C[(ra + 2) * LANES + l])
+            bx, by, bz = _seat_f(Y, F, l, 1, C[rb * LANES + l], C[(rb + 1) * LANES + l], C[(rb + 2) * LANES + l])
+            dx, dy, dz = ax - bx, ay - by, az - bz
+            ln = math.sqrt(dx * dx + dy * dy + dz * dz)
+            S[_S_G * LANES + l] = C[rl * LANES + l] - ln
+            g = _S_G + 1
+            S[g * LANES + l], S[(g + 1) * LANES + l], S[(g + 2) * LANES + l] = ax, ay, az
+            S[(g + 3) * LANES + l], S[(g + 4) * LANES + l], S[(g + 5) * LANES + l] = bx, by, bz
+            S[(g + 6) * LANES + l] = ln
+        o = cb + 1 + tw * j
+        if nint > 0:
+            _curve_rows(C, S, o, nint)
+        for l in range(LANES):
+            g = _S_G + 1
+            ax, ay, az = S[g * LANES + l], S[(g + 1) * LANES + l], S[(g + 2) * LANES + l]
+            bx, by, bz = S[(g + 3) * LANES + l], S[(g + 4) * LANES + l], S[(g + 5) * LANES + l]
+            ln = S[(g + 6) * LANES + l]
+            dx, dy, dz = ax - bx, ay - by, az - bz
+            f = C[(_CX_ARMS + 6 * ns + j) * LANES + l] * (C[rl * LANES + l] - ln) / ln
+            if nint > 0:
+                fc = S[_S_CV * LANES + l] / ln
+                f = fc if C[o * LANES + l] > 0.5 else f
+            on = C[(_CX_ARMS + 8 * ns + j) * LANES + l] > 0.5
+            _add_spring(Y, S, l, on, f * dx, f * dy, f * dz, ax, ay, az, bx, by, bz)
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _plunger_reach(Y: np.ndarray, T: np.ndarray, tb: int, ts: int, C: np.ndarray, l: int, ns: int, cb: int,
+                   tw: int, j: int) -> tuple[float, float, float, float, float, float, float, bool]:
+    """Plunger j of lane l (scalar._plunger_reach_w): its reach s along the housing axis u to the
+    other body's pad plane, the housing seat B, u (CBI) and whether the housing is in the spent
+    body; T holds T_CBI->body of body b at rows tb + ts b (the frame rows F, or TCB)."""
+    o = cb + 1 + tw * j
+    hs = C[(o + 2) * LANES + l] > 0.5  # layout.HOUSING_SPENT
+    r0 = _CX_ARMS + 3 * j
+    r1 = _CX_ARMS + 3 * ns + 3 * j
+    e0 = tb
+    e1 = tb + ts
+    # both seats, then the housing's and the pad's by a select (the scalar kernel computes the two
+    # it needs; the same expressions)
+    s0x = (Y[L.X * LANES + l] + T[(e0 + 0) * LANES + l] * C[r0 * LANES + l] + T[(e0 + 3) * LANES + l] * C[(r0 + 1) * LANES + l]
+           + T[(e0 + 6) * LANES + l] * C[(r0 + 2) * LANES + l])
+    s0y = (Y[L.Y * LANES + l] + T[(e0 + 1) * LANES + l] * C[r0 * LANES + l] + T[(e0 + 4) * LANES + l] * C[(r0 + 1) * LANES + l]
+           + T[(e0 + 7) * LANES + l] * C[(r0 + 2) * LANES + l])
+    s0z = (Y[L.Z * LANES + l] + T[(e0 + 2) * LANES + l] * C[r0 * LANES + l] + T[(e0 + 5) * LANES + l] * C[(r0 + 1) * LANES + l]
+           + T[(e0 + 8) * LANES + l] * C[(r0 + 2) * LANES + l])
+    s1x = (Y[(12 + L.X) * LANES + l] + T[(e1 + 0) * LANES + l] * C[r1 * LANES + l]
+           + T[(e1 + 3) * LANES + l] * C[(r1 + 1) * LANES + l] + T[(e1 + 6) * LANES + l] * C[(r1 + 2) * LANES + l])
+    s1y = (Y[(12 + L.Y) * LANES + l] + T[(e1 + 1) * LANES + l] * C[r1 * LANES + l]
+           + T[(e1 + 4) * LANES + l] * C[(r1 + 1) * LANES + l] + T[(e1 + 7) * LANES + l] * C[(r1 + 2) * LANES + l])
+    s1z = (Y[(12 + L.Z) * LANES + l] + T[(e1 + 2) * LANES + l] * C[r1 * LANES + l]
+           + T[(e1 + 5) * LANES + l] * C[(r1 + 1) * LANES + l] + T[(e1 + 8) * LANES + l] * C[(r1 + 2) * LANES + l])
+    bx, by, bz = (s1x, s1y, s1z) if hs else (s0x, s0y, s0z)
+    qx, qy, qz = (s0x, s0y, s0z) if hs else (s1x, s1y, s1z)
+    # u: the housing body's roll axis (row 2 of its T_CBI->body), towards the other body
+    k0x, k0y, k0z = T[(e0 + 6) * LANES + l], T[(e0 + 7) * LANES + l], T[(e0 + 8) * LANES + l]
+    k1x, k1y, k1z = T[(e1 + 6) * LANES + l], T[(e1 + 7) * LANES + l], T[(e1 + 8) * LANES + l]
+    sg = 1.0 if hs else -1.0
+    ux, uy, uz = (sg * k1x, sg * k1y, sg * k1z) if hs else (sg * k0x, sg * k0y, sg * k0z)
+    nx, ny, nz = (k0x, k0y, k0z) if hs else (k1x, k1y, k1z)
+    s = (nx * (qx - bx) + ny * (qy - by) + nz * (qz - bz)) / (nx * ux + ny * uy + nz * uz)
+    return s, bx, by, bz, ux, uy, uz, hs
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _springs_plunger(Y: np.ndarray, C: np.ndarray, F: np.ndarray, S: np.ndarray, ns: int, cb: int,
+                     tw: int) -> None:
+    """The guided-plunger model (scalar._springs_plunger_w): each engaged plunger pushes the other
+    body's pad along its housing axis u with kappa c or its curve F(c), c = L_free - s, at the point
+    C = B + s u; the housing body takes the opposite force on the same line; CBI sums into S."""
+    nint = (tw - 3) // 5
+    for j in range(ns):
+        rl = _CX_ARMS + 7 * ns + j
+        for l in range(LANES):
+            s, bx, by, bz, ux, uy, uz, hs = _plunger_reach(Y, F, 4, 22, C, l, ns, cb, tw, j)
+            S[_S_G * LANES + l] = C[rl * LANES + l] - s
+            g = _S_G + 1
+            S[g * LANES + l], S[(g + 1) * LANES + l], S[(g + 2) * LANES + l] = bx, by, bz
+            S[(g + 3) * LANES + l], S[(g + 4) * LANES + l], S[(g + 5) * LANES + l] = ux, uy, uz
+            S[(g + 6) * LANES + l] = s
+            S[(g + 7) * LANES + l] = 1.0 if hs else 0.0
+        o = cb + 1 + tw * j
+        if nint > 0:
+            _curve_rows(C, S, o, nint)
+        for l in range(LANES):
+            g = _S_G + 1
+            bx, by, bz = S[g * LANES + l], S[(g + 1) * LANES + l], S[(g + 2) * LANES + l]
+            ux, uy, uz = S[(g + 3) * LANES + l], S[(g + 4) * LANES + l], S[(g + 5) * LANES + l]
+            s = S[(g + 6) * LANES + l]
+            c = S[_S_G * LANES + l]
+            f = C[(_CX_ARMS + 6 * ns + j) * LANES + l] * c
+            if nint > 0:
+                f = S[_S_CV * LANES + l] if C[o * LANES + l] > 0.5 else f
+            f = f if S[(g + 7) * LANES + l] > 0.5 else -f  # a housing in the ongoing body is pushed back along u
+            ex, ey, ez = bx + s * ux, by + s * uy, bz + s * uz  # the contact point on the pad
+            on = C[(_CX_ARMS + 8 * ns + j) * LANES + l] > 0.5
+            _add_spring(Y, S, l, on, f * ux, f * uy, f * uz, ex, ey, ez, ex, ey, ez)
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _body_c(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, F: np.ndarray, S: np.ndarray, l: int,
+            b: int) -> None:
+    """Body b's equations (``_body_eqs``) with its frame from F and the springs' CBI sums from S
+    turned into its axes (scalar._springs_contact_w's return block)."""
+    fcx, fcy, fcz = S[_S_FC * LANES + l], S[(_S_FC + 1) * LANES + l], S[(_S_FC + 2) * LANES + l]
+    f = 22 * b
+    e = f + 4
+    e00, e01, e02 = F[e * LANES + l], F[(e + 1) * LANES + l], F[(e + 2) * LANES + l]
+    e10, e11, e12 = F[(e + 3) * LANES + l], F[(e + 4) * LANES + l], F[(e + 5) * LANES + l]
+    e20, e21, e22 = F[(e + 6) * LANES + l], F[(e + 7) * LANES + l], F[(e + 8) * LANES + l]
+    n = _S_N0 + 3 * b
+    nx, ny, nz = S[n * LANES + l], S[(n + 1) * LANES + l], S[(n + 2) * LANES + l]
+    sfx = e00 * fcx + e01 * fcy + e02 * fcz
+    sfy = e10 * fcx + e11 * fcy + e12 * fcz
+    sfz = e20 * fcx + e21 * fcy + e22 * fcz
+    if b == 1:  # the spent body's force is the negation (exact) of the ongoing body's
+        sfx, sfy, sfz = -sfx, -sfy, -sfz
+    fr = (F[f * LANES + l], F[(f + 1) * LANES + l], F[(f + 2) * LANES + l], F[(f + 3) * LANES + l],
+          e00, e01, e02, e10, e11, e12, e20, e21, e22,
+          F[(f + 13) * LANES + l], F[(f + 14) * LANES + l], F[(f + 15) * LANES + l],
+          F[(f + 16) * LANES + l], F[(f + 17) * LANES + l], F[(f + 18) * LANES + l],
+          F[(f + 19) * LANES + l], F[(f + 20) * LANES + l], F[(f + 21) * LANES + l])
+    _body_eqs(t, Y, C, K, l, b, fr, sfx, sfy, sfz, e00 * nx + e01 * ny + e02 * nz, e10 * nx + e11 * ny + e12 * nz,
+              e20 * nx + e21 * ny + e22 * nz)
+
+
+@njit(cache=True, error_model='numpy', fastmath=_FM)
+def _rhs_c(model: int, tt: np.ndarray, Y: np.ndarray, C: np.ndarray, K: np.ndarray, F: np.ndarray,
+           S: np.ndarray, ns: int, cb: int, tw: int) -> None:
+    """dy/dt of every lane for a compression-driven spring model (``model``: 1 contact, 2
+    plunger, the same for every lane of the group): both bodies' frames, the springs' CBI sums
+    turned into each body's axes (T (r x f) = (T r) x (T f), as the scalar kernel), the bodies."""
+    for b in range(2):
+        for l in range(LANES):
+            f = 22 * b
+            (F[f * LANES + l], F[(f + 1) * LANES + l], F[(f + 2) * LANES + l], F[(f + 3) * LANES + l],
+             F[(f + 4) * LANES + l], F[(f + 5) * LANES + l], F[(f + 6) * LANES + l], F[(f + 7) * LANES + l],
+             F[(f + 8) * LANES + l], F[(f + 9) * LANES + l], F[(f + 10) * LANES + l], F[(f + 11) * LANES + l],
+             F[(f + 12) * LANES + l], F[(f + 13) * LANES + l], F[(f + 14) * LANES + l], F[(f + 15) * LANES + l],
+             F[(f + 16) * LANES + l], F[(f + 17) * LANES + l], F[(f + 18) * LANES + l], F[(f + 19) * LANES + l],
+             F[(f + 20) * LANES + l], F[(f + 21) * LANES + l]) = _frame(Y, C, l, b)
+    for i in range(9 * LANES):
+        S[i] = 0.0
+    if model == 2:
+        _springs_plunger(Y, C, F, S, ns, cb, tw)
+    else:
+        _springs_contact(Y, C, F, S, ns, cb, tw)
+    for l in range(LANES):
+        _body_c(tt[l], Y, C, K, F, S, l, 0)
+        _body_c(tt[l], Y, C, K, F, S, l, 1)
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
@@ -332,6 +596,35 @@ def _rk4(t: np.ndarray, h: np.ndarray, Y: np.ndarray, C: np.ndarray, ph: np.ndar
     for l in range(LANES):
         tt[l] = t[l] + h[l]
     _rhs(tt, YT, C, ph, K3)
+    for m in range(24 * LANES):
+        YN[m] = Y[m] + H[m] * (_B0 * K0[m] + _B1 * K1[m] + _B2 * K2[m] + _B3 * K3[m])
+
+
+@njit(cache=True, error_model='numpy', fastmath=_FM)
+def _rk4_c(model: int, t: np.ndarray, h: np.ndarray, Y: np.ndarray, C: np.ndarray, K0: np.ndarray,
+           K1: np.ndarray, K2: np.ndarray, K3: np.ndarray, YT: np.ndarray, YN: np.ndarray, tt: np.ndarray,
+           H: np.ndarray, F: np.ndarray, S: np.ndarray, ns: int, cb: int, tw: int) -> None:
+    """_rk4 for a compression-driven model (``_rhs_c``).  The scalar kernel reuses k1 = f(t, y)
+    across an event's trial steps; here it is recomputed from the same (t, y), the same bits."""
+    for i in range(24):
+        for l in range(LANES):
+            H[i * LANES + l] = h[l]
+    for l in range(LANES):
+        tt[l] = t[l]
+    _rhs_c(model, tt, Y, C, K0, F, S, ns, cb, tw)
+    for m in range(24 * LANES):
+        YT[m] = Y[m] + (H[m] * 0.5) * K0[m]
+    for l in range(LANES):
+        tt[l] = t[l] + 0.5 * h[l]
+    _rhs_c(model, tt, YT, C, K1, F, S, ns, cb, tw)
+    for m in range(24 * LANES):
+        YT[m] = Y[m] + (H[m] * 0.5) * K1[m]
+    _rhs_c(model, tt, YT, C, K2, F, S, ns, cb, tw)
+    for m in range(24 * LANES):
+        YT[m] = Y[m] + H[m] * K2[m]
+    for l in range(LANES):
+        tt[l] = t[l] + h[l]
+    _rhs_c(model, tt, YT, C, K3, F, S, ns, cb, tw)
     for m in range(24 * LANES):
         YN[m] = Y[m] + H[m] * (_B0 * K0[m] + _B1 * K1[m] + _B2 * K2[m] + _B3 * K3[m])
 
@@ -393,6 +686,23 @@ def _compressions(Y: np.ndarray, TCB: np.ndarray, C: np.ndarray, ns: int, G: np.
 
 
 # ----------------------------------------------------------------------------- one group of cases
+
+
+@njit(cache=True, error_model='numpy', fastmath=_FM)
+def _compressions_c(model: int, Y: np.ndarray, TCB: np.ndarray, C: np.ndarray, ns: int, cb: int, tw: int,
+                    G: np.ndarray) -> None:
+    """L_free_j - L_j of every spring of every lane for the group's model (scalar._compressions_w:
+    a plunger's L_j is its reach along the housing axis), m."""
+    if model != 2:
+        _compressions(Y, TCB, C, ns, G)
+        return
+    for j in range(ns):
+        rl = _CX_ARMS + 7 * ns + j
+        for l in range(LANES):
+            G[j * LANES + l] = C[rl * LANES + l] - _plunger_reach(Y, TCB, 0, 9, C, l, ns, cb, tw, j)[0]
+
+
+
 
 
 @njit(cache=True, error_model='numpy', fastmath=_FM)
@@ -571,15 +881,342 @@ def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_
         flags_out[l, 2] = nsteps[l]
 
 
+@njit(cache=True, error_model='numpy', fastmath=_FM)
+def _lane_copy(dst: np.ndarray, src: np.ndarray, rows: int, l: int) -> None:
+    for i in range(rows):
+        dst[i * LANES + l] = src[i * LANES + l]
+
+
+@njit(cache=True, error_model='numpy', fastmath=_FM)
+def _run_group_c(model, p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_out, gap_out,
+                 flags_out) -> None:
+    """Integrate cases p[:n] (n <= LANES) of one compression-driven spring model (``model``: 1
+    contact, 2 plunger) as scalar_run._run_case does, every spring's release and re-engagement
+    located as an event: each lane runs its own copy of the scalar kernel's loop as a state
+    machine, one RK4 evaluation per lane per round.  A lane without an event in its step accepts
+    it; a lane whose step crosses an event spends its next rounds on the Illinois trial steps of
+    that step (from the same start, as the scalar kernel) while the other lanes go on stepping,
+    then accepts the located partial step.  Every decision and every operation is per lane, so a
+    lane's result does not depend on the cases beside it."""
+    n = p.shape[0]
+    ns = spr.shape[1]
+    npts = pts.shape[1]
+    ncx = _n_cx(ns) + 1 + ns * (spr.shape[2] - L.S_CURVE_N)  # packing._n_cx_curves: with the curve block
+    cb = _n_cx(ns)
+    tw = spr.shape[2] - L.S_CURVE_N
+    eng = _CX_ARMS + 8 * ns
+    pt_arms = np.empty((max(npts, 1), 2, 3))
+    y = np.empty(24)
+    cx = np.empty(ncx)
+
+    C = np.empty(ncx * LANES)
+    P = np.empty((6 * max(npts, 1)) * LANES)
+    Y = np.empty(24 * LANES)
+    YT = np.empty(24 * LANES)
+    YN = np.zeros(24 * LANES)
+    H = np.empty(24 * LANES)
+    K0 = np.empty(24 * LANES)
+    K1 = np.empty(24 * LANES)
+    K2 = np.empty(24 * LANES)
+    K3 = np.empty(24 * LANES)
+    F = np.empty(_F_ROWS * LANES)
+    S = np.empty(_S_ROWS * LANES)
+    TCB = np.empty(18 * LANES)  # of the accepted state Y
+    CP = np.empty(2 * LANES)
+    TCBN = np.empty(18 * LANES)  # of the step's result YN
+    CPN = np.empty(2 * LANES)
+    D = np.empty((max(npts, 1)) * LANES)
+    GO = np.empty((max(ns, 1)) * LANES)  # compressions at Y
+    GN = np.empty((max(ns, 1)) * LANES)  # at YN
+    t = np.zeros(LANES)
+    h = np.empty(LANES)
+    ht = np.zeros(LANES)
+    tt = np.empty(LANES)
+    tq = np.empty(LANES)
+    tmax = np.empty(LANES)
+    tfin = np.full(LANES, np.inf)
+    coast = np.empty(LANES)
+    t_rel = np.full(LANES, np.nan)
+    act = np.ones(LANES, dtype=np.bool_)
+    accepted = np.zeros(LANES, dtype=np.bool_)
+    released = np.zeros(LANES, dtype=np.bool_)
+    status = np.zeros(LANES, dtype=np.int64)
+    recontact = np.zeros(LANES, dtype=np.int64)
+    nsteps = np.zeros(LANES, dtype=np.int64)
+    nevents = np.zeros(LANES, dtype=np.int64)
+    # the event search of each lane (scalar_run._run_case's locals)
+    searching = np.zeros(LANES, dtype=np.bool_)
+    it = np.zeros(LANES, dtype=np.int64)
+    side = np.zeros(LANES, dtype=np.int64)
+    a_h = np.zeros(LANES)
+    b_h = np.zeros(LANES)
+    fa = np.zeros(LANES)
+    fb = np.zeros(LANES)
+    hm = np.zeros(LANES)
+    h_try = np.zeros(LANES)
+    hdone = np.zeros(LANES)
+    pout = np.empty((LANES, max(npts, 1), 6))
+    yrel = np.full((LANES, 24), np.nan)
+    gaps = np.full((LANES, max(ns, 1)), np.nan)
+    enabled = np.empty((LANES, max(ns, 1)), dtype=np.bool_)
+    max_events = 8 * ns + 64
+
+    for l in range(LANES):
+        src = min(l, n - 1)
+        _case_constants(p[src], spr[src], pts[src], y, pt_arms, cx)
+        for i in range(ncx):
+            C[i * LANES + l] = cx[i]
+        for i in range(24):
+            Y[i * LANES + l] = y[i]
+        for k in range(npts):
+            for b in range(2):
+                for i in range(3):
+                    P[(6 * k + 3 * b + i) * LANES + l] = pt_arms[k, b, i]
+        for j in range(ns):
+            enabled[l, j] = not (spr[src, j, L.S_ENABLED] < 0.5)
+        tq[l] = cx[_CX_SC + _SC_TQ]
+        h[l] = step * tq[l]
+        tmax[l] = _MAX_QUARTER_PERIODS * tq[l]
+        coast[l] = p[src, L.COAST_S]
+        if l < n:
+            for i in range(24):
+                y0_out[l, i] = y[i]
+
+    _attitudes(Y, C, TCB, CP)
+    _pair_distances(Y, TCB, P, npts, D)
+    _compressions_c(model, Y, TCB, C, ns, cb, tw, GO)
+    for l in range(LANES):
+        for k in range(npts):
+            d = D[k * LANES + l]
+            pout[l, k, 0] = d
+            pout[l, k, 1] = np.nan
+            pout[l, k, 2] = d
+            pout[l, k, 3] = 0.0
+            pout[l, k, 4] = np.nan
+            pout[l, k, 5] = np.nan
+
+    n_active = LANES
+    while n_active > 0:
+        for l in range(LANES):
+            if not act[l]:
+                ht[l] = 0.0
+            elif searching[l]:
+                ht[l] = hm[l]
+            else:
+                hx = min(h[l], (tmax[l] if not released[l] else tfin[l]) - t[l])
+                h_try[l] = hx if hx > 0.0 else h[l]
+                ht[l] = h_try[l]
+        _rk4_c(model, t, ht, Y, C, K0, K1, K2, K3, YT, YN, tt, H, F, S, ns, cb, tw)
+        _attitudes(YN, C, TCBN, CPN)
+        _compressions_c(model, YN, TCBN, C, ns, cb, tw, GN)
+        for l in range(LANES):
+            accepted[l] = False
+            if not act[l]:
+                continue
+            located = False
+            if not searching[l]:
+                # phi(h) = min over crossing springs of s_j g_j(h): >= 0 at 0, < 0 at h_try
+                phi_b = np.inf
+                for j in range(ns):
+                    if not enabled[l, j]:
+                        continue
+                    go, gn = GO[j * LANES + l], GN[j * LANES + l]
+                    if C[(eng + j) * LANES + l] > 0.5 and gn < 0.0:
+                        phi_b = min(phi_b, gn)
+                    elif C[(eng + j) * LANES + l] < 0.5 and go <= 0.0 and gn > 0.0:
+                        phi_b = min(phi_b, -gn)
+                if not (phi_b < 0.0):
+                    hdone[l] = h_try[l]
+                    accepted[l] = True
+                else:
+                    nevents[l] += 1
+                    f_a = np.inf
+                    for j in range(ns):
+                        if not enabled[l, j]:
+                            continue
+                        go, gn = GO[j * LANES + l], GN[j * LANES + l]
+                        if C[(eng + j) * LANES + l] > 0.5 and gn < 0.0:
+                            f_a = min(f_a, go)
+                        elif C[(eng + j) * LANES + l] < 0.5 and go <= 0.0 and gn > 0.0:
+                            f_a = min(f_a, -go)
+                    a_h[l], fa[l] = 0.0, f_a
+                    b_h[l], fb[l] = h_try[l], phi_b
+                    side[l] = 0
+                    if f_a <= _EVENT_TOL_M:
+                        # at the step's start: the state is the start's (scalar: hm = 0)
+                        hm[l] = 0.0
+                        _lane_copy(YN, Y, 24, l)
+                        _lane_copy(TCBN, TCB, 18, l)
+                        _lane_copy(CPN, CP, 2, l)
+                        _lane_copy(GN, GO, ns, l)
+                        located = True
+                    else:
+                        searching[l] = True
+                        it[l] = 0
+            else:
+                fm = np.inf
+                for j in range(ns):
+                    if not enabled[l, j]:
+                        continue
+                    go, gn = GO[j * LANES + l], GN[j * LANES + l]
+                    if C[(eng + j) * LANES + l] > 0.5 and go >= 0.0:
+                        fm = min(fm, gn)
+                    elif C[(eng + j) * LANES + l] < 0.5 and go <= 0.0:
+                        fm = min(fm, -gn)
+                if abs(fm) <= _EVENT_TOL_M or (b_h[l] - a_h[l]) <= 1e-15 * tq[l]:
+                    located = True
+                    searching[l] = False
+                elif fm > 0.0:
+                    a_h[l], fa[l] = hm[l], fm
+                    if side[l] == 1:
+                        fb[l] *= 0.5
+                    side[l] = 1
+                else:
+                    b_h[l], fb[l] = hm[l], fm
+                    if side[l] == -1:
+                        fa[l] *= 0.5
+                    side[l] = -1
+            if searching[l]:
+                if it[l] >= 100:
+                    status[l] = L.STATUS_EVENT
+                    act[l] = False
+                    n_active -= 1
+                    continue
+                # the next trial step of the Illinois regula falsi on the step length
+                it[l] += 1
+                x = (a_h[l] * fb[l] - b_h[l] * fa[l]) / (fb[l] - fa[l])
+                hm[l] = x if (a_h[l] < x) & (x < b_h[l]) else 0.5 * (a_h[l] + b_h[l])
+                continue
+            if located:
+                hdone[l] = hm[l]
+                for j in range(ns):
+                    if not enabled[l, j]:
+                        continue
+                    e = (eng + j) * LANES + l
+                    if C[e] > 0.5 and GN[j * LANES + l] <= _TOGGLE_TOL_M:
+                        C[e] = 0.0
+                    elif C[e] < 0.5 and GN[j * LANES + l] >= -_TOGGLE_TOL_M and GO[j * LANES + l] <= 0.0:
+                        C[e] = 1.0
+                        if released[l]:
+                            recontact[l] = 1
+                if nevents[l] > max_events:
+                    status[l] = L.STATUS_EVENT
+                    act[l] = False
+                    n_active -= 1
+                    continue
+                accepted[l] = True
+            if accepted[l]:
+                t[l] = t[l] + hdone[l]
+                # a step across psi = +-90 deg (cos psi changing sign) integrated through eq (6)'s
+                # singularity (scalar_run._run_case)
+                crossed = CP[l] * CPN[l] <= 0.0 or CP[LANES + l] * CPN[LANES + l] <= 0.0
+                _lane_copy(Y, YN, 24, l)
+                _lane_copy(TCB, TCBN, 18, l)
+                _lane_copy(CP, CPN, 2, l)
+                _lane_copy(GO, GN, ns, l)
+                nsteps[l] += 1
+                st = L.STATUS_OK
+                for i in range(24):
+                    if not math.isfinite(Y[i * LANES + l]):
+                        st = L.STATUS_NONFINITE
+                if st == L.STATUS_OK and (abs(CP[l]) < 1e-9 or abs(CP[LANES + l]) < 1e-9 or crossed):
+                    st = L.STATUS_GIMBAL
+                if st != L.STATUS_OK:
+                    status[l] = st
+                    act[l] = False
+                    accepted[l] = False
+                    n_active -= 1
+        _pair_distances(Y, TCB, P, npts, D)
+        for l in range(LANES):
+            if not accepted[l]:
+                continue
+            for k in range(npts):
+                d = D[k * LANES + l]
+                if d < pout[l, k, 2]:
+                    pout[l, k, 2] = d
+                    pout[l, k, 3] = t[l]
+                if released[l] and d < pout[l, k, 4]:
+                    pout[l, k, 4] = d
+                    pout[l, k, 5] = t[l]
+            if not released[l]:
+                anyon = False
+                for j in range(ns):
+                    if C[(eng + j) * LANES + l] > 0.5:
+                        anyon = True
+                if not anyon:
+                    released[l] = True
+                    t_rel[l] = t[l]
+                    tfin[l] = t[l] + coast[l]
+                    for i in range(24):
+                        yrel[l, i] = Y[i * LANES + l]
+                    for k in range(npts):
+                        pout[l, k, 1] = D[k * LANES + l]
+                        pout[l, k, 4] = D[k * LANES + l]
+                        pout[l, k, 5] = t[l]
+                    for j in range(ns):
+                        # L - L0 = (L_free - g) - (L_free - xi)
+                        gaps[l, j] = spr[min(l, n - 1), j, L.S_XI] - GO[j * LANES + l]
+                elif t[l] >= tmax[l]:
+                    status[l] = L.STATUS_NO_RELEASE
+                    act[l] = False
+                    n_active -= 1
+                    continue
+            if released[l] and t[l] >= tfin[l] - 1e-6 * h[l]:
+                t[l] = tfin[l]
+                act[l] = False
+                n_active -= 1
+
+    for l in range(n):
+        for i in range(24):
+            y_fin[l, i] = Y[i * LANES + l]
+            y_rel[l, i] = yrel[l, i]
+        for j in range(ns):
+            gap_out[l, j] = gaps[l, j]
+        for k in range(npts):
+            for i in range(6):
+                pair_out[l, k, i] = pout[l, k, i]
+        t_out[l, 0] = tq[l]
+        t_out[l, 1] = t_rel[l]
+        t_out[l, 2] = t[l]
+        status_out[l, 0] = status[l]
+        flags_out[l, 0] = recontact[l]
+        flags_out[l, 1] = nevents[l]
+        flags_out[l, 2] = nsteps[l]
+
+
+@njit(cache=True)
+def _group(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags, a, b) -> None:
+    """Cases [a, b) as one group, on the group loop of their spring model (one model per call:
+    ``run_lanes`` checks)."""
+    model = int(math.floor(params[a, L.SPRING_MODEL] + 0.5))
+    if model == 0:
+        _run_group(params[a:b], springs[a:b], points[a:b], step, y0[a:b], y_rel[a:b], y_fin[a:b], times[a:b],
+                   status[a:b], pairs[a:b], gaps[a:b], flags[a:b])
+    else:
+        _run_group_c(model, params[a:b], springs[a:b], points[a:b], step, y0[a:b], y_rel[a:b], y_fin[a:b],
+                     times[a:b], status[a:b], pairs[a:b], gaps[a:b], flags[a:b])
+
+
+@njit(cache=True)
+def _one_model(params) -> bool:
+    m = math.floor(params[0, L.SPRING_MODEL] + 0.5) if params.shape[0] else 0.0
+    for i in range(params.shape[0]):
+        if math.floor(params[i, L.SPRING_MODEL] + 0.5) != m:
+            return False
+    return True
+
+
 @njit(parallel=True, cache=True)
 def run_lanes(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags) -> None:
-    """Integrate a batch of paper-model cases (scalar_run._run_batch's arrays, no history)."""
+    """Integrate a batch of cases of one spring model of LANE_SPRING_MODELS (scalar_run._run_batch's
+    arrays, no history); ``separation`` splits a mixed batch by model."""
+    if not _one_model(params):
+        raise ValueError("run_lanes: one spring model per call")
     n = params.shape[0]
     for g in prange((n + LANES - 1) // LANES):
         a = g * LANES
-        b = min(n, a + LANES)
-        _run_group(params[a:b], springs[a:b], points[a:b], step, y0[a:b], y_rel[a:b], y_fin[a:b], times[a:b],
-                   status[a:b], pairs[a:b], gaps[a:b], flags[a:b])
+        _group(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags, a,
+               min(n, a + LANES))
 
 
 @njit(cache=True)
@@ -588,10 +1225,11 @@ def run_lanes_serial(params, springs, points, step, y0, y_rel, y_fin, times, sta
     cannot be shared out, and a parallel region costs more than its launch: the OpenMP threads
     numba starts spin for milliseconds after it ends (measured: 4.6 ms of a second core's CPU
     per lone case, which a worker serving nominal runs then took from the API's processes).
-    Each group is the same ``_run_group`` call on either path, so results are identical."""
+    Each group is the same ``_group`` call on either path, so results are identical."""
+    if not _one_model(params):
+        raise ValueError("run_lanes: one spring model per call")
     n = params.shape[0]
     for g in range((n + LANES - 1) // LANES):
         a = g * LANES
-        b = min(n, a + LANES)
-        _run_group(params[a:b], springs[a:b], points[a:b], step, y0[a:b], y_rel[a:b], y_fin[a:b], times[a:b],
-                   status[a:b], pairs[a:b], gaps[a:b], flags[a:b])
+        _group(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags, a,
+               min(n, a + LANES))

@@ -194,3 +194,144 @@ def test_one_group_on_the_calling_thread_equals_it_on_the_threads():
         outs.append(out)
     for got, want in zip(outs[1], outs[0], strict=True):
         np.testing.assert_array_equal(got, want)
+
+
+# ----------------------------------------------------------------------------- compression-driven models
+#
+# The contact and plunger models on the lane kernel (issue 13 item 4): each lane locates its own
+# spring releases and re-engagements (``lanes._run_group_c``), so a lane's events, steps and
+# results equal the scalar kernel's, and do not depend on the cases that share its group.
+
+COMPRESSION_STEP = 0.01
+
+
+def _compression_draws(model: str, n: int, seed: int = 5):
+    """n dispersed draws of a compression-driven case: the paper's case with the contact or plunger
+    model, or the smallsat ring (plunger, measured-style force curve, curve factor and strokes
+    dispersed per spring), or that ring on the contact model; plus coasts (the springs may
+    re-engage), one without gravity and one spring disabled, as ``_dispersed``."""
+    from sepengine.examples import smallsat_ring
+
+    case = smallsat_ring() if model.startswith("ring") else jeyakumar2006()
+    params = parameters(case)
+    rng = np.random.default_rng(seed)
+    values = dispersion.values_from_scores(params, dispersion.standard_scores(rng, n + 8, len(params)))
+    ok, _ = dispersion.validity(case, params, values)
+    a = dispersion.apply(pack(case), params, values[ok][:n])
+    code = {"contact": L.SPRING_MODEL_CONTACT, "plunger": L.SPRING_MODEL_PLUNGER,
+            "ring": L.SPRING_MODEL_PLUNGER, "ring_contact": L.SPRING_MODEL_CONTACT}[model]
+    p = a.params
+    p[:, L.SPRING_MODEL] = code
+    p[1::3, L.COAST_S] = 0.02 * (1 + np.arange(p[1::3].shape[0]) % 4)
+    if n > 2:
+        p[2, L.GRAVITY_ON] = 0.0
+    if n > 4:
+        a.springs[4, 3, L.S_ENABLED] = 0.0
+    if n > 6 and model == "plunger":
+        a.springs[6, ::2, L.S_HOUSING] = L.HOUSING_ONGOING  # housings in both bodies
+    return a
+
+
+@pytest.mark.parametrize("model", ["contact", "plunger", "ring", "ring_contact"])
+@pytest.mark.parametrize("n", [1, LANES + 3])
+def test_compression_models_on_lanes_equal_scalar_kernel(model, n):
+    a = _compression_draws(model, n)
+    lanes = simulate(a.params, a.springs, a.points, COMPRESSION_STEP, kernel="lanes")
+    scalar = simulate(a.params, a.springs, a.points, COMPRESSION_STEP, kernel="scalar")
+    _agree(lanes, scalar, f"{model} n={n}")
+    assert np.all(lanes.status == L.STATUS_OK)
+    # every release is an event of its own: the asymmetric draws release their springs one by one
+    assert np.all(lanes.events >= 1) and lanes.events.max() > 1
+    assert np.all(np.isfinite(lanes.release_time_s))
+
+
+def test_compression_models_at_their_default_step_equal_scalar_kernel():
+    from sepengine.case import DEFAULT_STEP
+
+    for model in ("contact", "plunger"):
+        a = _compression_draws(model, 9, seed=11)
+        lanes = simulate(a.params, a.springs, a.points, DEFAULT_STEP[model], kernel="lanes")
+        scalar = simulate(a.params, a.springs, a.points, DEFAULT_STEP[model], kernel="scalar")
+        _agree(lanes, scalar, model)
+
+
+def test_recontact_is_located_per_lane():
+    """Disturbance rates of 20 to 95 deg/s about the lateral axis on the plunger model with a
+    0.6 s coast: in one lane the plungers touch their pads again in the coast (each re-engagement
+    and release located as an event, a recontact), the others coast clear; every lane as on the
+    scalar kernel.  (Faster still, beyond ~100 deg/s, the spent body nears yaw 90 deg and a
+    plunger axis nearly parallel to its pad, where its reach s = n.(Q - B) / n.u is ill-conditioned
+    and neither kernel's event sequence means anything; those cases end in a failure status.)"""
+    a = _compression_draws("plunger", LANES, seed=2)
+    p = a.params
+    p[:, L.COAST_S] = 0.6
+    p[:, L.DIST_RATE] = np.radians(np.linspace(20.0, 95.0, LANES))
+    p[:, L.DIST_AX], p[:, L.DIST_AY], p[:, L.DIST_AZ] = 1.0, 0.0, 0.0
+    lanes = simulate(p, a.springs, a.points, COMPRESSION_STEP, kernel="lanes")
+    scalar = simulate(p, a.springs, a.points, COMPRESSION_STEP, kernel="scalar")
+    _agree(lanes, scalar, "recontact")
+    assert np.all(lanes.status == L.STATUS_OK)
+    assert lanes.recontact.any() and not lanes.recontact.all()
+    assert lanes.events[lanes.recontact].min() > lanes.events[~lanes.recontact].max()
+
+
+def test_compression_lane_results_do_not_depend_on_their_batch():
+    """The same cases in batches of 1, 7, 16 and 33 with different neighbours (other draws, a
+    diverging case, cases with more events or a longer coast), at different positions in their
+    groups and on either entry point (one group on the calling thread, several on the threads):
+    every output identical to the bit."""
+    for model in ("contact", "ring"):
+        a = _compression_draws(model, 40, seed=9)
+        others = _compression_draws(model, 40, seed=21)
+        others.params[0, L.BODY0 + L.B_MASS] = np.nan  # a neighbour that diverges at once
+        others.params[1::2, L.COAST_S] = 0.15
+        targets = [0, 5, 12]
+        ref = simulate(a.params[targets], a.springs[targets], a.points[targets], COMPRESSION_STEP, kernel="lanes")
+        for size, at in ((1, 0), (7, 3), (16, 15), (33, 17)):
+            for k, tgt in enumerate(targets):
+                p, s, q = (x[:size].copy() for x in (others.params, others.springs, others.points))
+                pos = (at + 5 * k) % size
+                p[pos], s[pos], q[pos] = a.params[tgt], a.springs[tgt], a.points[tgt]
+                r = simulate(p, s, q, COMPRESSION_STEP, kernel="lanes")
+                for f in FLOATS + DISCRETE:
+                    np.testing.assert_array_equal(np.asarray(getattr(r, f))[pos], np.asarray(getattr(ref, f))[k],
+                                                  err_msg=f"{model} batch {size} at {pos}: {f}")
+
+
+def test_auto_dispatch_sends_every_model_to_the_lanes_one_model_per_group():
+    """A batch mixing the three models without histories runs each on the lane kernel (split by
+    model, so each case meets its own model's loop): bit for bit the same as each model's cases
+    alone, and within 1e-12 of the scalar kernel."""
+    a = _dispersed(2 * LANES + 5)
+    p = a.params.copy()
+    p[1::3, L.SPRING_MODEL] = L.SPRING_MODEL_CONTACT
+    p[2::3, L.SPRING_MODEL] = L.SPRING_MODEL_PLUNGER
+    auto = simulate(p, a.springs, a.points, COMPRESSION_STEP)
+    _agree(auto, simulate(p, a.springs, a.points, COMPRESSION_STEP, kernel="scalar"), "three models")
+    for m in (L.SPRING_MODEL_PAPER, L.SPRING_MODEL_CONTACT, L.SPRING_MODEL_PLUNGER):
+        idx = np.flatnonzero(p[:, L.SPRING_MODEL] == m)
+        alone = simulate(p[idx], a.springs[idx], a.points[idx], COMPRESSION_STEP, kernel="lanes")
+        for f in FLOATS + DISCRETE:
+            np.testing.assert_array_equal(np.asarray(getattr(auto, f))[idx], np.asarray(getattr(alone, f)), err_msg=f)
+    from sepengine.kernel import lanes
+
+    assert lanes.runs_on_lanes(p[:, L.SPRING_MODEL]).all()
+    with pytest.raises(ValueError, match="one spring model"):
+        ns, npt = a.springs.shape[1], a.points.shape[1]
+        lanes.run_lanes_serial(np.ascontiguousarray(p[:4]), np.ascontiguousarray(a.springs[:4]),
+                               np.ascontiguousarray(a.points[:4]), 0.02, np.empty((4, 24)), np.empty((4, 24)),
+                               np.empty((4, 24)), np.empty((4, 3)), np.zeros((4, 1), dtype=np.int64),
+                               np.empty((4, npt, 6)), np.empty((4, ns)), np.zeros((4, 3), dtype=np.int64))
+
+
+def test_compression_failures_are_per_lane():
+    a = _compression_draws("plunger", LANES + 2)
+    p = a.params.copy()
+    p[5, L.BODY0 + L.B_MASS] = np.nan
+    p[9, L.PSI0] = math.radians(85.0)
+    p[9, L.R0] = math.radians(400.0)  # across psi = 90 deg within a few steps: gimbal
+    lanes = simulate(p, a.springs, a.points, COMPRESSION_STEP, kernel="lanes")
+    scalar = simulate(p, a.springs, a.points, COMPRESSION_STEP, kernel="scalar")
+    assert lanes.status[5] == L.STATUS_NONFINITE and lanes.status[9] == L.STATUS_GIMBAL
+    assert np.count_nonzero(lanes.status) == 2
+    _agree(lanes, scalar, "failures")
