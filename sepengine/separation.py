@@ -110,10 +110,10 @@ def _checked(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: 
     return params, springs, points
 
 
-#: Which kernel runs a case: "auto" sends every case of a call without time histories whose spring
-#: model the lane kernel has (``kernel.lanes.runs_on_lanes``: the paper model) to the lane kernel,
-#: whatever the batch size, so that a case's result never depends on how many cases share its
-#: call (a lone case pays for a group of padding lanes: ~0.3 ms); the other models (contact) and
+#: Which kernel runs a case: "auto" sends every case of a call without time histories that the lane
+#: kernel models (``kernel.lanes.runs_on_lanes``: the paper, contact and plunger models, not pad
+#: friction) to the lane kernel, whatever the batch size, so that a case's result never depends on
+#: how many cases share its call (a lone case pays for a group of padding lanes); the others and
 #: calls with histories run on the scalar kernel.  "scalar" and "lanes" force one (tests,
 #: benchmarks).
 KERNELS = ("auto", "scalar", "lanes")
@@ -177,7 +177,7 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
             q = np.ascontiguousarray(points[sl], dtype=np.float64)
             on_lanes = np.zeros(p.shape[0], dtype=bool)
             if kernel != "scalar" and history_rows == 0:
-                on_lanes = lanes.runs_on_lanes(p[:, L.SPRING_MODEL])
+                on_lanes = lanes.runs_on_lanes(p[:, L.SPRING_MODEL], s)
             if on_lanes.all():
                 _on_lanes(p, s, q, step, tuple(o[sl] for o in outs))
                 continue

@@ -13,8 +13,8 @@ Modules, each importing only ``packing`` from this package (plus the model modul
 * ``scalar_run`` - the scalar kernel's event-located loop (``_run_case``) and its batch entry
   points (``_run_batch``, ``_run_batch_serial``, ``_rhs_batch``); ``scalar_run`` also imports
   ``scalar``;
-* ``lanes``      - the lane kernel: sixteen paper-model cases in lock-step, in SIMD code
-  (``run_lanes``, ``run_lanes_serial``, ``runs_on_lanes``).
+* ``lanes``      - the lane kernel: sixteen cases in lock-step, in SIMD code, for the paper,
+  contact and plunger models (``run_lanes``, ``run_lanes_serial``, ``runs_on_lanes``).
 
 The model modules (``frames``, ``gravity``, ``rigidbody``, ``springs``) stay the readable
 reference that each kernel is pinned to (tests/engine/test_kernel_vs_modules.py, 1e-12).
@@ -32,11 +32,13 @@ from the case's ``springs.model``):
    same code.  A force law beyond kappa c reads the spring's record in the curve block of ``cx``
    (``packing._n_cx_curves``: interval count, curve factor, housing, PCHIP intervals; the
    ``layout.S_CURVE_N`` columns on); ``scalar._curve_force_w`` evaluates a tabulated curve.
-2. lane kernel: one function ``_springs_<name>(t, Y, C, ph, l)`` in ``lanes.py`` under
-   ``# spring models``, its branch in ``lanes._springs``, and its code in
-   ``lanes.LANE_SPRING_MODELS``; until then its cases run on the scalar kernel (``runs_on_lanes``
-   decides, in ``separation``).  A model whose springs couple the bodies needs both bodies'
-   attitudes before it (computed in ``_rhs`` ahead of ``_body``) and per-lane event masks.
+2. lane kernel: a prescribed-force model like the paper's is one function ``_springs_<name>(t,
+   Y, C, ph, l)`` in ``lanes.py`` under ``# spring models`` and its branch in ``lanes._springs``;
+   a compression-driven model (springs coupling the bodies) is a branch of ``lanes._rhs_c``
+   (its geometry, force law and CBI sums as lane loops into the scratch rows ``S``, after both
+   bodies' frames) and of ``lanes._compressions_c``, its events located per lane by
+   ``lanes._run_group_c``; then its code in ``lanes.LANE_SPRING_MODELS``.  Until then its cases
+   run on the scalar kernel (``runs_on_lanes`` decides, in ``separation``).
 3. per-case constants it needs beyond the per-spring stiffness, free length and engaged flag:
    new ``_CX_*`` slots in ``packing.py`` (``_n_cx``, ``_pack_cx``), filled in ``_setup``; new
    per-spring inputs are ``layout.S_*`` columns.

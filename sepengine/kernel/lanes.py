@@ -1,29 +1,39 @@
-"""The paper spring model's separation kernel, sixteen cases in lock-step ("lanes") in SIMD code.
+"""The lane kernel: sixteen cases in lock-step ("lanes") in SIMD code, for the paper spring model
+and the compression-driven contact and plunger models (``LANE_SPRING_MODELS``).
 
-Same physics, same step sequence and same outputs as ``scalar_run._run_case`` for a case with
-the paper's prescribed spring force (eqs 14-15): gravity with J2-J4 (eqs 7-8, 11-12) and its
-gradient moment (eq 13), each body by eqs (4)-(6), classical RK4 (``integrator.RK4``) on a step
-that is a fraction of the spring quarter period t_q, stopping exactly at t_q and coasting for the
-case's coast duration.  Units inside: SI, radians.
+Same physics, same step sequence and same outputs as ``scalar_run._run_case``: gravity with J2-J4
+(eqs 7-8, 11-12) and its gradient moment (eq 13), the springs (eqs 14-17), each body by eqs
+(4)-(6), classical RK4 (``integrator.RK4``) on a step that is a fraction of the spring quarter
+period t_q, then the coast.  Units inside: SI, radians.
 
-Why a second kernel.  In the paper model the two bodies do not touch each other's equations (the
-spring force is prescribed in time, each body's gravity depends on its own position), no event
-has to be located, and every case takes the same number of steps in normalised time (t / t_q).
-So cases can be advanced in lock-step, ``LANES`` at a time: the state of a group of cases is a
-(24, LANES) array and every right-hand-side expression is a loop over the lanes, which LLVM turns
-into packed AVX2 / AVX-512 arithmetic.  The one obstacle is sin/cos (libm is scalar and numba has
-no vector maths library here), so this module has its own branch-free sin/cos (``_sincos``: the
-fdlibm / FreeBSD kernels with Cody-Waite reduction, within an ulp or two of libm), and every
-per-case decision (the step that lands on t_q, release, the end of the coast, divergence) is a
-per-lane mask.  Each lane evaluates the scalar kernel's expressions in the same order, except
-that the gravity-gradient unit vector takes one reciprocal instead of three divisions; with the
-trig these are rounding-level differences, and the two kernels agree to ~1e-14 of each output's
-scale (tests/engine/test_lanes.py requires 1e-12; docs/performance.md has the figures).
+Why a second kernel.  The state of a group of cases is a (24, LANES) array and every
+right-hand-side expression is a loop over the lanes, which LLVM turns into packed AVX2 / AVX-512
+arithmetic.  The one obstacle is sin/cos (libm is scalar and numba has no vector maths library
+here), so this module has its own branch-free sin/cos (``_sincos``: the fdlibm / FreeBSD kernels
+with Cody-Waite reduction, within an ulp or two of libm), and every per-case decision is per lane.
 
-What stays on the scalar kernel (``separation.simulate`` dispatches, by ``runs_on_lanes``): the
-contact model (its springs couple the bodies and its events are located per case) and any call
-that asks for time histories.  The spring force is ``_springs`` (one function per model, below
-``# spring models``); the per-case set-up is ``packing._case_constants``, the scalar kernel's own.
+* The paper model (``_run_group``): the two bodies do not touch each other's equations (the spring
+  force is prescribed in time), no event is located, and every case takes the same number of
+  steps in t / t_q: the lanes step together, stopping exactly at t_q, with per-lane masks for
+  release, the end of the coast and divergence.
+* The contact and plunger models (``_run_group_c``, ``_rhs_c``): the springs couple the bodies
+  and each spring's release (and any re-engagement in the coast) is an event located by Illinois
+  regula falsi on the step length, as on the scalar kernel.  Each lane runs the scalar kernel's
+  loop as a state machine, one RK4 evaluation per lane per round: a lane whose step crossed an
+  event spends its next rounds on that step's trial steps while the others step on.  Linear
+  springs or tabulated PCHIP curves (the curve block of ``packing``).
+
+Each lane evaluates the scalar kernel's expressions in the same order, except that the
+gravity-gradient unit vector takes one reciprocal instead of three divisions; with the trig
+these are rounding-level differences, and the two kernels agree to ~1e-14 of each output's scale
+(tests/engine/test_lanes.py requires 1e-12 and equal discrete outputs; docs/performance.md).
+Every operation and decision is per lane, so a case's result does not depend on the cases that
+share its group, nor on the batch or the thread (tested bit for bit).
+
+What stays on the scalar kernel (``separation`` dispatches, by ``runs_on_lanes``): calls that
+ask for time histories, and cases this kernel does not model (pad friction).  One spring model
+per group: ``separation`` splits a batch by model.  The per-case set-up is
+``packing._case_constants``, the scalar kernel's own.
 """
 
 from __future__ import annotations
@@ -78,15 +88,30 @@ LANES = 16
 #: that callees compiled from here inherit it (see packing._case_constants).
 _FM = False
 
+#: A spring's curve record (its row from layout.S_CURVE_N on, copied into packing's curve block):
+#: offsets of its curve factor, its housing and its first interval, from the layout.
+_CR_FSCALE = L.S_FSCALE - L.S_CURVE_N
+_CR_HOUSING = L.S_HOUSING - L.S_CURVE_N
+_CR_INTERVALS = L.S_CURVE0 - L.S_CURVE_N
+_NCC = L.N_CURVE_COLS
+
 #: The spring models this kernel runs (layout.SPRING_MODEL_*); the others run on the scalar kernel.
 LANE_SPRING_MODELS = (L.SPRING_MODEL_PAPER, L.SPRING_MODEL_CONTACT, L.SPRING_MODEL_PLUNGER)
 
 
-def runs_on_lanes(model_codes: np.ndarray) -> np.ndarray:
-    """Which cases, by their spring-model code (params[:, layout.SPRING_MODEL]), this kernel can
-    run: the one test of it (``separation`` dispatches with it, ``_springs`` trusts it)."""
+def runs_on_lanes(model_codes: np.ndarray, spring_rows: np.ndarray | None = None) -> np.ndarray:
+    """Which cases, by their spring-model code (params[:, layout.SPRING_MODEL]) and their spring
+    rows (B, n, cols), this kernel can run: the one test of it (``separation`` dispatches with it,
+    ``_springs`` trusts it).  A case with pad friction on an enabled spring (a layout.S_FRICTION
+    column, where the layout has one) is not modelled here and stays on the scalar kernel."""
     # a code rounds to the nearest model as the kernels read it (scalar._springs_w: paper below 0.5)
-    return np.isin(np.floor(np.asarray(model_codes, dtype=np.float64) + 0.5), LANE_SPRING_MODELS)
+    ok = np.isin(np.floor(np.asarray(model_codes, dtype=np.float64) + 0.5), LANE_SPRING_MODELS)
+    col = getattr(L, "S_FRICTION", None)
+    if spring_rows is not None and col is not None:
+        s = np.asarray(spring_rows, dtype=np.float64)
+        if s.ndim == 3 and s.shape[2] > col:
+            ok &= ~np.any((s[:, :, col] != 0.0) & ~(s[:, :, L.S_ENABLED] < 0.5), axis=1)
+    return ok
 
 
 _B0, _B1, _B2, _B3 = (float(b) for b in RK4.b)
@@ -346,7 +371,7 @@ def _curve_rows(C: np.ndarray, S: np.ndarray, o: int, nint: int) -> None:
     starts increase strictly, case.SpringSystem, so the last start at or below x is the interval
     the scalar kernel's search stops on), then its cubic by Horner's rule in the same order."""
     for l in range(LANES):
-        c = (o + 3) * LANES + l
+        c = (o + _CR_INTERVALS) * LANES + l
         S[(_S_CV + 1) * LANES + l] = C[c]
         S[(_S_CV + 2) * LANES + l] = C[c + LANES]
         S[(_S_CV + 3) * LANES + l] = C[c + 2 * LANES]
@@ -354,7 +379,7 @@ def _curve_rows(C: np.ndarray, S: np.ndarray, o: int, nint: int) -> None:
         S[(_S_CV + 5) * LANES + l] = C[c + 4 * LANES]
     for i in range(1, nint):
         fi = float(i)
-        r = o + 3 + 5 * i
+        r = o + _CR_INTERVALS + _NCC * i
         for l in range(LANES):
             take = (fi < C[o * LANES + l]) & (S[_S_G * LANES + l] >= C[r * LANES + l])
             S[(_S_CV + 1) * LANES + l] = C[r * LANES + l] if take else S[(_S_CV + 1) * LANES + l]
@@ -364,7 +389,7 @@ def _curve_rows(C: np.ndarray, S: np.ndarray, o: int, nint: int) -> None:
             S[(_S_CV + 5) * LANES + l] = C[(r + 4) * LANES + l] if take else S[(_S_CV + 5) * LANES + l]
     for l in range(LANES):
         dx = S[_S_G * LANES + l] - S[(_S_CV + 1) * LANES + l]
-        S[_S_CV * LANES + l] = C[(o + 1) * LANES + l] * (
+        S[_S_CV * LANES + l] = C[(o + _CR_FSCALE) * LANES + l] * (
             ((S[(_S_CV + 2) * LANES + l] * dx + S[(_S_CV + 3) * LANES + l]) * dx + S[(_S_CV + 4) * LANES + l]) * dx
             + S[(_S_CV + 5) * LANES + l])
 
@@ -393,12 +418,26 @@ def _springs_contact(Y: np.ndarray, C: np.ndarray, F: np.ndarray, S: np.ndarray,
                      tw: int) -> None:
     """The contact model (scalar._springs_contact_w): each engaged spring pushes its two seats
     apart along the line joining them with kappa (L_free - L), or its curve F(L_free - L); the
-    CBI sums of every lane into S."""
-    nint = (tw - 3) // 5
+    CBI sums of every lane into S.  A spring engaged in no lane is skipped (it would add 0.0 to
+    every sum); without curves in the group each spring is one lane loop."""
+    nint = (tw - _CR_INTERVALS) // _NCC
     for j in range(ns):
+        if not _engaged_anywhere(C, ns, j):
+            continue
         ra = _CX_ARMS + 3 * j
         rb = _CX_ARMS + 3 * ns + 3 * j
         rl = _CX_ARMS + 7 * ns + j
+        rk = _CX_ARMS + 6 * ns + j
+        re = _CX_ARMS + 8 * ns + j
+        if nint == 0:
+            for l in range(LANES):
+                ax, ay, az = _seat_f(Y, F, l, 0, C[ra * LANES + l], C[(ra + 1) * LANES + l], C[(ra + 2) * LANES + l])
+                bx, by, bz = _seat_f(Y, F, l, 1, C[rb * LANES + l], C[(rb + 1) * LANES + l], C[(rb + 2) * LANES + l])
+                dx, dy, dz = ax - bx, ay - by, az - bz
+                ln = math.sqrt(dx * dx + dy * dy + dz * dz)
+                f = C[rk * LANES + l] * (C[rl * LANES + l] - ln) / ln
+                _add_spring(Y, S, l, C[re * LANES + l] > 0.5, f * dx, f * dy, f * dz, ax, ay, az, bx, by, bz)
+            continue
         for l in range(LANES):
             ax, ay, az = _seat_f(Y, F, l, 0, C[ra * LANES + l], C[(ra + 1) * LANES + l], C[(ra + 2) * LANES + l])
             bx, by, bz = _seat_f(Y, F, l, 1, C[rb * LANES + l], C[(rb + 1) * LANES + l], C[(rb + 2) * LANES + l])
@@ -410,20 +449,28 @@ def _springs_contact(Y: np.ndarray, C: np.ndarray, F: np.ndarray, S: np.ndarray,
             S[(g + 3) * LANES + l], S[(g + 4) * LANES + l], S[(g + 5) * LANES + l] = bx, by, bz
             S[(g + 6) * LANES + l] = ln
         o = cb + 1 + tw * j
-        if nint > 0:
-            _curve_rows(C, S, o, nint)
+        _curve_rows(C, S, o, nint)
         for l in range(LANES):
             g = _S_G + 1
             ax, ay, az = S[g * LANES + l], S[(g + 1) * LANES + l], S[(g + 2) * LANES + l]
             bx, by, bz = S[(g + 3) * LANES + l], S[(g + 4) * LANES + l], S[(g + 5) * LANES + l]
             ln = S[(g + 6) * LANES + l]
             dx, dy, dz = ax - bx, ay - by, az - bz
-            f = C[(_CX_ARMS + 6 * ns + j) * LANES + l] * (C[rl * LANES + l] - ln) / ln
-            if nint > 0:
-                fc = S[_S_CV * LANES + l] / ln
-                f = fc if C[o * LANES + l] > 0.5 else f
-            on = C[(_CX_ARMS + 8 * ns + j) * LANES + l] > 0.5
-            _add_spring(Y, S, l, on, f * dx, f * dy, f * dz, ax, ay, az, bx, by, bz)
+            f = C[rk * LANES + l] * (C[rl * LANES + l] - ln) / ln
+            fc = S[_S_CV * LANES + l] / ln
+            f = fc if C[o * LANES + l] > 0.5 else f
+            _add_spring(Y, S, l, C[re * LANES + l] > 0.5, f * dx, f * dy, f * dz, ax, ay, az, bx, by, bz)
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _engaged_anywhere(C: np.ndarray, ns: int, j: int) -> bool:
+    """Whether spring j is engaged in any lane of the group (a spring engaged nowhere is skipped:
+    bit-neutral, it would add exactly 0.0)."""
+    e = (_CX_ARMS + 8 * ns + j) * LANES
+    anyon = False
+    for l in range(LANES):
+        anyon = anyon | (C[e + l] > 0.5)
+    return anyon
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
@@ -433,7 +480,7 @@ def _plunger_reach(Y: np.ndarray, T: np.ndarray, tb: int, ts: int, C: np.ndarray
     other body's pad plane, the housing seat B, u (CBI) and whether the housing is in the spent
     body; T holds T_CBI->body of body b at rows tb + ts b (the frame rows F, or TCB)."""
     o = cb + 1 + tw * j
-    hs = C[(o + 2) * LANES + l] > 0.5  # layout.HOUSING_SPENT
+    hs = C[(o + _CR_HOUSING) * LANES + l] > 0.5  # layout.HOUSING_SPENT
     r0 = _CX_ARMS + 3 * j
     r1 = _CX_ARMS + 3 * ns + 3 * j
     e0 = tb
@@ -469,10 +516,23 @@ def _springs_plunger(Y: np.ndarray, C: np.ndarray, F: np.ndarray, S: np.ndarray,
                      tw: int) -> None:
     """The guided-plunger model (scalar._springs_plunger_w): each engaged plunger pushes the other
     body's pad along its housing axis u with kappa c or its curve F(c), c = L_free - s, at the point
-    C = B + s u; the housing body takes the opposite force on the same line; CBI sums into S."""
-    nint = (tw - 3) // 5
+    C = B + s u; the housing body takes the opposite force on the same line; CBI sums into S.
+    Skipping and fusing as ``_springs_contact``."""
+    nint = (tw - _CR_INTERVALS) // _NCC
     for j in range(ns):
+        if not _engaged_anywhere(C, ns, j):
+            continue
         rl = _CX_ARMS + 7 * ns + j
+        rk = _CX_ARMS + 6 * ns + j
+        re = _CX_ARMS + 8 * ns + j
+        if nint == 0:
+            for l in range(LANES):
+                s, bx, by, bz, ux, uy, uz, hs = _plunger_reach(Y, F, 4, 22, C, l, ns, cb, tw, j)
+                f = C[rk * LANES + l] * (C[rl * LANES + l] - s)
+                f = f if hs else -f  # a housing in the ongoing body is pushed back along u
+                ex, ey, ez = bx + s * ux, by + s * uy, bz + s * uz  # the contact point on the pad
+                _add_spring(Y, S, l, C[re * LANES + l] > 0.5, f * ux, f * uy, f * uz, ex, ey, ez, ex, ey, ez)
+            continue
         for l in range(LANES):
             s, bx, by, bz, ux, uy, uz, hs = _plunger_reach(Y, F, 4, 22, C, l, ns, cb, tw, j)
             S[_S_G * LANES + l] = C[rl * LANES + l] - s
@@ -482,21 +542,18 @@ def _springs_plunger(Y: np.ndarray, C: np.ndarray, F: np.ndarray, S: np.ndarray,
             S[(g + 6) * LANES + l] = s
             S[(g + 7) * LANES + l] = 1.0 if hs else 0.0
         o = cb + 1 + tw * j
-        if nint > 0:
-            _curve_rows(C, S, o, nint)
+        _curve_rows(C, S, o, nint)
         for l in range(LANES):
             g = _S_G + 1
             bx, by, bz = S[g * LANES + l], S[(g + 1) * LANES + l], S[(g + 2) * LANES + l]
             ux, uy, uz = S[(g + 3) * LANES + l], S[(g + 4) * LANES + l], S[(g + 5) * LANES + l]
             s = S[(g + 6) * LANES + l]
             c = S[_S_G * LANES + l]
-            f = C[(_CX_ARMS + 6 * ns + j) * LANES + l] * c
-            if nint > 0:
-                f = S[_S_CV * LANES + l] if C[o * LANES + l] > 0.5 else f
-            f = f if S[(g + 7) * LANES + l] > 0.5 else -f  # a housing in the ongoing body is pushed back along u
-            ex, ey, ez = bx + s * ux, by + s * uy, bz + s * uz  # the contact point on the pad
-            on = C[(_CX_ARMS + 8 * ns + j) * LANES + l] > 0.5
-            _add_spring(Y, S, l, on, f * ux, f * uy, f * uz, ex, ey, ez, ex, ey, ez)
+            f = C[rk * LANES + l] * c
+            f = S[_S_CV * LANES + l] if C[o * LANES + l] > 0.5 else f
+            f = f if S[(g + 7) * LANES + l] > 0.5 else -f
+            ex, ey, ez = bx + s * ux, by + s * uy, bz + s * uz
+            _add_spring(Y, S, l, C[re * LANES + l] > 0.5, f * ux, f * uy, f * uz, ex, ey, ez, ex, ey, ez)
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)

@@ -13,11 +13,9 @@ from sepengine.kernel import lanes, packing, scalar
 
 
 def test_the_lane_kernel_takes_the_models_it_has_and_rounds_codes_as_the_kernels_read_them():
-    codes = np.array([L.SPRING_MODEL_PAPER, L.SPRING_MODEL_CONTACT, 0.3, 0.5, 2.0])
-    np.testing.assert_array_equal(lanes.runs_on_lanes(codes), [True, False, True, False, False])
-    assert L.SPRING_MODEL_CONTACT not in lanes.LANE_SPRING_MODELS
-    assert L.SPRING_MODEL_PLUNGER not in lanes.LANE_SPRING_MODELS and not lanes.runs_on_lanes(
-        np.array([L.SPRING_MODEL_PLUNGER]))[0]
+    codes = np.array([L.SPRING_MODEL_PAPER, L.SPRING_MODEL_CONTACT, 0.3, 0.5, 2.0, 2.6, 3.0])
+    np.testing.assert_array_equal(lanes.runs_on_lanes(codes), [True, True, True, True, True, False, False])
+    assert set(lanes.LANE_SPRING_MODELS) == {L.SPRING_MODEL_PAPER, L.SPRING_MODEL_CONTACT, L.SPRING_MODEL_PLUNGER}
 
 
 def _packed(model: float):
