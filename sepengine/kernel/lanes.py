@@ -58,6 +58,8 @@ from .packing import (
     _CX_TCE,
     _CX_TEL,
     _CX_TLB0,
+    _EVENT_TOL_M,
+    _MAX_QUARTER_PERIODS,
     _SC_GMOM,
     _SC_GRAV,
     _SC_J2,
@@ -69,8 +71,6 @@ from .packing import (
     _SC_TQ,
     _SC_V,
     _SC_W,
-    _EVENT_TOL_M,
-    _MAX_QUARTER_PERIODS,
     _TOGGLE_TOL_M,
     _case_constants,
     _n_cx,
@@ -306,9 +306,97 @@ def _body_eqs(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
 def _body(t: float, Y: np.ndarray, C: np.ndarray, K: np.ndarray, l: int, b: int, sfx: float, sfy: float,
           sfz: float, smx: float, smy: float, smz: float) -> None:
-    """d/dt of body b's 12 states of lane l into K (scalar._rhs_w for one body): its attitude
-    (``_frame``) then its equations (``_body_eqs``) with the spring force and moment on it."""
-    _body_eqs(t, Y, C, K, l, b, _frame(Y, C, l, b), sfx, sfy, sfz, smx, smy, smz)
+    """d/dt of body b's 12 states of lane l into K (scalar._rhs_w for one body): attitude (eq 10),
+    gravity and its moment (eqs 7-8, 11-13), plus the spring force (sfx, sfy, sfz) and moment
+    (smx, smy, smz) on it in its own axes (``_springs``), then eqs (4)-(6).  The same expressions
+    as ``_frame`` then ``_body_eqs`` (which the compression-driven models use), written out here
+    as before those existed (composed through the frame tuple, the same bits, the paper model
+    measured 2-3 % slower in three interleaved one-thread pairs at load 3; within the noise of
+    later pairs, but the paper model's code is left as it was)."""
+    o = 12 * b
+    sp, cp = _sincos(Y[(o + L.PSI) * LANES + l])
+    st, ct = _sincos(Y[(o + L.THETA) * LANES + l])
+    sf, cf = _sincos(Y[(o + L.PHI) * LANES + l])
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = _t_lpi_to_body(sp, cp, st, ct, sf, cf)
+    # T_CBI->body (entries e<ij>) and T_LB T_EL (entries g<ij>)
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = _t_cbi_to_body(a0, a1, a2, a3, a4, a5, a6, a7, a8, C, l)
+    el = _CX_TEL
+    g00 = _rot(a0, a1, a2, C, el + 0, el + 3, el + 6, l)
+    g01 = _rot(a0, a1, a2, C, el + 1, el + 4, el + 7, l)
+    g02 = _rot(a0, a1, a2, C, el + 2, el + 5, el + 8, l)
+    g10 = _rot(a3, a4, a5, C, el + 0, el + 3, el + 6, l)
+    g11 = _rot(a3, a4, a5, C, el + 1, el + 4, el + 7, l)
+    g12 = _rot(a3, a4, a5, C, el + 2, el + 5, el + 8, l)
+    g20 = _rot(a6, a7, a8, C, el + 0, el + 3, el + 6, l)
+    g21 = _rot(a6, a7, a8, C, el + 1, el + 4, el + 7, l)
+    g22 = _rot(a6, a7, a8, C, el + 2, el + 5, el + 8, l)
+
+    # gravity (scalar._gravity_w); switched by a 0/1 factor so that the loop has no branch
+    s = _CX_SC
+    x, yy, z = Y[(o + L.X) * LANES + l], Y[(o + L.Y) * LANES + l], Y[(o + L.Z) * LANES + l]
+    px = C[(s + _SC_R) * LANES + l] + C[(s + _SC_V) * LANES + l] * t
+    py = C[(s + _SC_R + 1) * LANES + l] + C[(s + _SC_V + 1) * LANES + l] * t
+    pz = C[(s + _SC_R + 2) * LANES + l] + C[(s + _SC_V + 2) * LANES + l] * t
+    px += _rot(x, yy, z, C, _CX_TCE + 0, _CX_TCE + 1, _CX_TCE + 2, l)
+    py += _rot(x, yy, z, C, _CX_TCE + 3, _CX_TCE + 4, _CX_TCE + 5, l)
+    pz += _rot(x, yy, z, C, _CX_TCE + 6, _CX_TCE + 7, _CX_TCE + 8, l)
+    mu = C[(s + _SC_MU) * LANES + l]
+    gx, gy, gz = _acceleration(px, py, pz, mu, C[(s + _SC_RE) * LANES + l], C[(s + _SC_J2) * LANES + l], C[(s + _SC_J3) * LANES + l],
+                               C[(s + _SC_J4) * LANES + l])
+    m = C[(_CX_MASS + b) * LANES + l]
+    grav = C[(s + _SC_GRAV) * LANES + l]
+    fx = m * (g00 * gx + g01 * gy + g02 * gz) * grav
+    fy = m * (g10 * gx + g11 * gy + g12 * gz) * grav
+    fz = m * (g20 * gx + g21 * gy + g22 * gz) * grav
+    rn = math.sqrt(px * px + py * py + pz * pz)
+    inv_rn = 1.0 / rn  # one division for three (a vector division costs ~10 multiplications)
+    ux = (g00 * px + g01 * py + g02 * pz) * inv_rn
+    uy = (g10 * px + g11 * py + g12 * pz) * inv_rn
+    uz = (g20 * px + g21 * py + g22 * pz) * inv_rn
+    ii = _CX_I + 9 * b
+    ix = _rot(ux, uy, uz, C, ii + 0, ii + 1, ii + 2, l)
+    iy = _rot(ux, uy, uz, C, ii + 3, ii + 4, ii + 5, l)
+    iz = _rot(ux, uy, uz, C, ii + 6, ii + 7, ii + 8, l)
+    kk = 3.0 * mu / (rn * rn * rn) * (grav * C[(s + _SC_GMOM) * LANES + l])
+    mx, my, mz = kk * (uy * iz - uz * iy), kk * (uz * ix - ux * iz), kk * (ux * iy - uy * ix)
+
+    # the springs (eqs 14-17)
+    fx += sfx
+    fy += sfy
+    fz += sfz
+    mx += smx
+    my += smy
+    mz += smz
+
+    # rigidbody._body_derivative (scalar._body_w)
+    vx, vy, vz = Y[(o + L.VX) * LANES + l], Y[(o + L.VY) * LANES + l], Y[(o + L.VZ) * LANES + l]
+    r, q, p = Y[(o + L.R) * LANES + l], Y[(o + L.Q) * LANES + l], Y[(o + L.P) * LANES + l]
+    inv_m = 1.0 / m
+    # eq (4)
+    K[(o + 0) * LANES + l] = p * vy - q * vz + fx * inv_m
+    K[(o + 1) * LANES + l] = r * vz - p * vx + fy * inv_m
+    K[(o + 2) * LANES + l] = q * vx - r * vy + fz * inv_m
+    # dr_CBI/dt = T^T v
+    K[(o + 3) * LANES + l] = e00 * vx + e10 * vy + e20 * vz
+    K[(o + 4) * LANES + l] = e01 * vx + e11 * vy + e21 * vz
+    K[(o + 5) * LANES + l] = e02 * vx + e12 * vy + e22 * vz
+    # eq (5)
+    lx = _rot(r, q, p, C, ii + 0, ii + 1, ii + 2, l)
+    ly = _rot(r, q, p, C, ii + 3, ii + 4, ii + 5, l)
+    lz = _rot(r, q, p, C, ii + 6, ii + 7, ii + 8, l)
+    bx = p * ly - q * lz + mx
+    by = r * lz - p * lx + my
+    bz = q * lx - r * ly + mz
+    v = _CX_IINV + 9 * b
+    K[(o + 6) * LANES + l] = _rot(bx, by, bz, C, v + 0, v + 1, v + 2, l)
+    K[(o + 7) * LANES + l] = _rot(bx, by, bz, C, v + 3, v + 4, v + 5, l)
+    K[(o + 8) * LANES + l] = _rot(bx, by, bz, C, v + 6, v + 7, v + 8, l)
+    # eq (6), frames._euler_rates
+    sec = 1.0 / cp
+    ww = sf * r + cf * q
+    K[(o + 9) * LANES + l] = cf * r - sf * q
+    K[(o + 10) * LANES + l] = ww * sec
+    K[(o + 11) * LANES + l] = ww * (sp * sec) + p
 
 
 # ----------------------------------------------------------------------------- spring models
