@@ -131,17 +131,33 @@ def _envelope_args(envelopes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
             int(workspace_size(envelopes.rows_ongoing.shape[0], envelopes.rows_spent.shape[0])))
 
 
-#: Which kernel runs a case: "auto" sends every case of a call without time histories whose spring
-#: model the lane kernel has (``kernel.lanes.runs_on_lanes``: the paper model) to the lane kernel,
-#: whatever the batch size, so that a case's result never depends on how many cases share its
-#: call (a lone case pays for a group of padding lanes: ~0.3 ms); the other models (contact) and
-#: calls with histories run on the scalar kernel, and so do calls whose cases carry envelopes
-#: (the clearance is measured in the scalar kernel's loop only).  "scalar" and "lanes" force one
-#: (tests, benchmarks).
+#: Which kernel runs a case: "auto" sends every case of a call without time histories that the lane
+#: kernel models (``kernel.lanes.runs_on_lanes``: the paper, contact and plunger models, not pad
+#: friction) to the lane kernel, whatever the batch size, so that a case's result never depends on
+#: how many cases share its call (a lone case pays for a group of padding lanes); the others, calls
+#: with histories and calls whose cases carry envelopes (the clearance is measured in the scalar
+#: kernel's loop only) run on the scalar kernel.  "scalar" and "lanes" force one (tests,
+#: benchmarks).
 KERNELS = ("auto", "scalar", "lanes")
 
 
 def _on_lanes(p, s, q, step, outs) -> None:
+    """The lane kernel on cases it runs, one spring model per call (a group's lanes share their
+    model's loop; each case's result is the same whichever cases share its group)."""
+    codes = np.floor(p[:, L.SPRING_MODEL] + 0.5)
+    models = np.unique(codes)
+    if models.size == 1:
+        _on_lanes_one_model(p, s, q, step, outs)
+        return
+    for m in models:
+        idx = np.flatnonzero(codes == m)
+        sub = tuple(np.empty((idx.size,) + o.shape[1:], dtype=o.dtype) for o in outs)
+        _on_lanes_one_model(p[idx], s[idx], q[idx], step, sub)
+        for o, r in zip(outs, sub):
+            o[idx] = r
+
+
+def _on_lanes_one_model(p, s, q, step, outs) -> None:
     """lanes.run_lanes with the groups handed to the threads one at a time (a group of LANES cases
     is a handful of RK4 steps' work or more), then the scalar kernel's block size again; a batch
     of one group runs on the calling thread (``lanes.run_lanes_serial``)."""
@@ -189,7 +205,7 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
             q = np.ascontiguousarray(points[sl], dtype=np.float64)
             on_lanes = np.zeros(p.shape[0], dtype=bool)
             if kernel != "scalar" and history_rows == 0 and not has_env:
-                on_lanes = lanes.runs_on_lanes(p[:, L.SPRING_MODEL])
+                on_lanes = lanes.runs_on_lanes(p[:, L.SPRING_MODEL], s)
             if on_lanes.all():
                 _on_lanes(p, s, q, step, tuple(o[sl] for o in outs))
                 continue
