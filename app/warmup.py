@@ -66,6 +66,8 @@ class Step:
     #: Seconds its compilation took on a quiet 2-core machine, for the first log line (before a
     #: compilation here has been measured).
     typical_s: float
+    #: Which of ``CASES`` it runs: the kernels a case compiles depend on it (envelopes).
+    case: str = "plain"
 
 
 #: The specialisations a run may use: a lone case without a history (the lane kernel on the
@@ -75,12 +77,44 @@ class Step:
 #: loaded: load average 8.6 on 2 cores); two processes compiling them side by side spend some 20 %
 #: more CPU (the callees they share are compiled by both) but finish in about half the time on an
 #: idle machine.
+#:
+#: A case with envelopes (issue 15) runs on the scalar kernel whatever its size: a nominal run
+#: with its history on the calling thread (``_run_batch_serial``, the "history" step's kernel, plus
+#: the envelope packing and distance code it calls), and its FOSM and Monte Carlo batches on
+#: numba's threads (``_run_batch``, which no run without envelopes of the paper model uses: before
+#: these steps the first envelope Monte Carlo on a fresh worker compiled it for minutes).  Their
+#: ``case`` is "envelopes" (``examples.jeyakumar2006_envelopes``); the FOSM step then also
+#: compiles nothing the Monte Carlo one has not, but costs a second, and keeps the warm-up honest
+#: if the two ever take different paths.  The Monte Carlo step's samples are more than
+#: ``separation.SERIAL_BELOW``, so that the batch runs on the threads.
 STEPS = (
     Step("lone", "lone case (lane kernel)", {"history": False}, None, 30.0),
     Step("history", "case with a time history (scalar kernel)", {"history": True}, None, 25.0),
     Step("montecarlo", "Monte Carlo (lane kernel on threads)", {"method": "montecarlo", "samples": 40, "seed": 0},
          "lone", 8.0),
+    Step("envelopes", "case with envelopes and a history (scalar kernel)", {"history": True}, "history", 30.0,
+         case="envelopes"),
+    Step("envelopes_montecarlo", "Monte Carlo with envelopes (scalar kernel on threads)",
+         {"method": "montecarlo", "samples": 16, "seed": 0}, "envelopes", 60.0, case="envelopes"),
+    Step("envelopes_fosm", "FOSM with envelopes (scalar kernel on threads)", {"method": "fosm"},
+         "envelopes_montecarlo", 5.0, case="envelopes"),
 )
+
+#: The cases the steps run (``Step.case``), made cheap by a coarse step (the kernels compiled do
+#: not depend on it).
+CASES = ("plain", "envelopes")
+
+
+def warm_up_cases() -> dict[str, Any]:
+    """``Step.case`` -> the case a step runs (``CASES``)."""
+    from sepengine import examples
+
+    out = {}
+    for name, make in (("plain", examples.jeyakumar2006), ("envelopes", examples.jeyakumar2006_envelopes)):
+        case = make().model_copy(deep=True)
+        case.integration.step = 0.5
+        out[name] = case
+    return out
 
 
 class Interrupted(BaseException):
@@ -193,7 +227,7 @@ def _lock(d: Path, step: Step, *, wait: bool) -> Iterator[bool]:
         f.close()  # releases the lock
 
 
-def _run_step(d: Path, step: Step, key: str, analyze: Analyze, case: Any) -> None:
+def _run_step(d: Path, step: Step, key: str, analyze: Analyze, cases: dict[str, Any]) -> None:
     """Run ``step`` holding its lock; a compilation is announced, timed and recorded."""
     from sepengine.analysis import AnalysisSpec
 
@@ -207,7 +241,7 @@ def _run_step(d: Path, step: Step, key: str, analyze: Analyze, case: Any) -> Non
                                "expected_s": expect})
     t0 = time.monotonic()
     try:
-        analyze(case, AnalysisSpec(**step.spec))
+        analyze(cases[step.case], AnalysisSpec(**step.spec))
     except BaseException:
         if will_compile:
             _write_state(d, step, before)
@@ -229,30 +263,29 @@ def warm_up(analyze: Analyze | None = None) -> dict[str, float]:
     (module docstring).  Returns the seconds each step took in this process.  With an ``analyze``
     other than the engine's (a test's stand-in) the steps just run in order: nothing is locked or
     recorded, since nothing is compiled."""
-    from sepengine import examples
     from sepengine.analysis import AnalysisSpec, run_analysis
 
     real = analyze is None or analyze is run_analysis
     analyze = analyze or run_analysis
-    case = examples.jeyakumar2006().model_copy(deep=True)
-    case.integration.step = 0.5
+    cases = warm_up_cases()
     took: dict[str, float] = {}
     t0 = time.monotonic()
     warming.set()
     try:
         if not real:
             for step in STEPS:
-                analyze(case, AnalysisSpec(**step.spec))
+                analyze(cases[step.case], AnalysisSpec(**step.spec))
         else:
-            took = warm_up_steps(analyze, case, cache_dir(), kernel_key())
+            took = warm_up_steps(analyze, cases, cache_dir(), kernel_key())
     finally:
         warming.clear()
     log.info("engine warm-up took %.1f s", time.monotonic() - t0)
     return took
 
 
-def warm_up_steps(analyze: Analyze, case: Any, d: Path, key: str) -> dict[str, float]:
-    """``warm_up``'s loop over the steps, with their files in ``d``, compiled ones known by ``key``."""
+def warm_up_steps(analyze: Analyze, cases: dict[str, Any], d: Path, key: str) -> dict[str, float]:
+    """``warm_up``'s loop over the steps, with their files in ``d``, compiled ones known by ``key``;
+    ``cases`` maps each ``Step.case`` to the case it runs (``warm_up_cases``)."""
     took: dict[str, float] = {}
     pending = list(STEPS)
     announced_wait = False
@@ -260,13 +293,13 @@ def warm_up_steps(analyze: Analyze, case: Any, d: Path, key: str) -> dict[str, f
         t = time.monotonic()
         for step in pending:
             if compiled(d, step, key):  # in the cache: load it, no lock needed
-                _run_step(d, step, key, analyze, case)
+                _run_step(d, step, key, analyze, cases)
                 break
             if not _startable(d, step, key, set(took)):
                 continue
             with _lock(d, step, wait=False) as held:
                 if held:
-                    _run_step(d, step, key, analyze, case)
+                    _run_step(d, step, key, analyze, cases)
                     break
         else:  # every remaining step is being compiled by another process: wait for the first
             step = pending[0]
@@ -276,7 +309,7 @@ def warm_up_steps(analyze: Analyze, case: Any, d: Path, key: str) -> dict[str, f
                 announced_wait = True
             t = time.monotonic()
             with _lock(d, step, wait=True):
-                _run_step(d, step, key, analyze, case)
+                _run_step(d, step, key, analyze, cases)
         took[step.name] = time.monotonic() - t
         pending.remove(step)
     return took

@@ -24,6 +24,20 @@ from app.main import create_app
 from app.settings import Settings
 
 COMPILE_S = 0.4
+#: The specialisations the engine compiles, keyed by what selects them (the case - with envelopes
+#: or not - the method and, for a nominal run, the history): the warm-up must ask for each of them.  The fake engine
+#: refuses anything else, and the tests check that every one of them was compiled, so a step
+#: missing from ``warmup.STEPS`` fails them.
+SPECIALISATIONS = {
+    ("plain", "nominal", False): "lone",
+    ("plain", "nominal", True): "history",
+    ("plain", "montecarlo", False): "montecarlo",
+    ("envelopes", "nominal", True): "envelopes",
+    ("envelopes", "montecarlo", False): "envelopes_montecarlo",
+    ("envelopes", "fosm", False): "envelopes_fosm",
+}
+#: Stand-ins for the warm-up's cases (``warmup.warm_up_cases``): the fake engine only reads which.
+CASES = {name: name for name in warmup.CASES}
 
 
 class FakeEngine:
@@ -36,8 +50,11 @@ class FakeEngine:
         self.calls: list[tuple[str, str]] = []
         self.twice: list[str] = []  # a specialisation asked for while it was being compiled
 
-    def __call__(self, _case: Any, spec: Any) -> None:
-        name = "montecarlo" if spec.method == "montecarlo" else "history" if spec.history else "lone"
+    def __call__(self, case: Any, spec: Any) -> None:
+        # A real case (``warm_up``'s own) is told apart by its envelopes.
+        which = case if isinstance(case, str) else "envelopes" if case.has_envelopes else "plain"
+        # only a nominal run keeps a history (``analysis.run_analysis``)
+        name = SPECIALISATIONS[(which, spec.method, spec.method == "nominal" and spec.history)]
         who = threading.current_thread().name
         with self.lock:
             self.calls.append((name, who))
@@ -57,7 +74,7 @@ def _run(engine: FakeEngine, d: Path, key: str, workers: int) -> float:
 
     def one() -> None:
         try:
-            warmup.warm_up_steps(engine, None, d, key)
+            warmup.warm_up_steps(engine, CASES, d, key)
         except BaseException as e:
             errors.append(e)
 
@@ -75,7 +92,7 @@ def test_two_processes_compile_each_specialisation_once_and_in_parallel(tmp_path
     engine = FakeEngine()
     took = _run(engine, tmp_path, "k1", workers=2)
     names = [s.name for s in warmup.STEPS]
-    assert sorted(engine.compiled) == sorted(names)
+    assert sorted(engine.compiled) == sorted(SPECIALISATIONS.values()) == sorted(names)
     assert engine.twice == []
     # Each process ran every step (it must be able to compute), each step was compiled once.
     assert sorted(engine.calls) == sorted((n, w) for n in names for w in ("w0", "w1"))
@@ -84,6 +101,10 @@ def test_two_processes_compile_each_specialisation_once_and_in_parallel(tmp_path
     assert lone[2] != hist[2] and max(lone[0], hist[0]) < min(lone[1], hist[1])
     # ... and the one sharing the lane kernel only after it (not beside it).
     assert engine.compiled["montecarlo"][0] >= engine.compiled["lone"][1]
+    # The envelope steps share the scalar kernel with the history step, and each other's callees.
+    for step, first in (("envelopes", "history"), ("envelopes_montecarlo", "envelopes"),
+                        ("envelopes_fosm", "envelopes_montecarlo")):
+        assert engine.compiled[step][0] >= engine.compiled[first][1], step
     assert took < len(names) * COMPILE_S, took
     for step in warmup.STEPS:
         state = json.loads((tmp_path / f"sepengine-warmup-{step.name}.json").read_text())
@@ -98,11 +119,11 @@ def test_compiled_steps_are_loaded_without_locks_and_a_new_key_compiles_again(tm
     with warmup._lock(tmp_path, warmup.STEPS[0], wait=True):
         t0 = time.monotonic()
         again = FakeEngine()
-        warmup.warm_up_steps(again.__call__, None, tmp_path, "k1")
+        warmup.warm_up_steps(again.__call__, CASES, tmp_path, "k1")
         assert time.monotonic() - t0 < 5
     changed = FakeEngine()
     _run(changed, tmp_path, "k2", workers=1)
-    assert sorted(changed.compiled) == sorted(s.name for s in warmup.STEPS)
+    assert sorted(changed.compiled) == sorted(SPECIALISATIONS.values())
     # the measured time is what the next compilation announces
     assert warmup.expected_s(tmp_path, warmup.STEPS[0]) >= COMPILE_S - 0.05
 
@@ -141,8 +162,8 @@ def test_a_stand_in_engine_records_nothing(tmp_path: Path, monkeypatch: pytest.M
     """Workers under test pass their own ``analyze``: it compiles nothing, so nothing is marked."""
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     engine = FakeEngine()
-    warmup.warm_up(engine)
-    assert len(engine.calls) == len(warmup.STEPS)
+    warmup.warm_up(engine)  # with the warm-up's real cases
+    assert sorted(n for n, _ in engine.calls) == sorted(SPECIALISATIONS.values())
     assert not list(tmp_path.glob("sepengine-warmup-*"))
 
 
