@@ -35,9 +35,10 @@ from .stepping import step_for
 
 #: Lower and upper tail probability of a band (the normal mass outside +-3 sigma).
 TAIL_P = 0.0013498980316301035
-#: Draws of the Gaussian component vector behind a norm requirement's FOSM verdict
-#: (``requirements``; the band itself is computed by quadrature, ``norm_of_gaussian``), and their
-#: fixed seed.  The 0.135 % point of 2^18 draws has a standard error of about 0.016 sigma of the
+#: Draws of a norm's component Gaussian (``norm_draws``) and their fixed seed: what the norm bands
+#: and the norm requirements' FOSM verdicts used before both moved to quadrature
+#: (``norm_of_gaussian``, ``requirements.norm_violations``); kept for the test that compares the
+#: quadrature band with them (tests/statistics/test_norm_band.py).  The 0.135 % point of 2^18 draws has a standard error of about 0.016 sigma of the
 #: norm (order statistics), the mean about 0.002 sigma.
 NORM_DRAWS = 1 << 18
 NORM_SEED = 2006
@@ -259,8 +260,8 @@ def _standard_normals(components: int, draws: int, seed: int) -> np.ndarray:
 
 
 def norm_draws(mu: np.ndarray, cov: np.ndarray, draws: int = NORM_DRAWS, seed: int = NORM_SEED) -> np.ndarray:
-    """``draws`` samples of |X| for X ~ N(mu, cov) (X = mu + L z, fixed seed): the sample behind
-    ``norm_of_gaussian``'s band, and behind a norm requirement's FOSM verdict (``requirements``)."""
+    """``draws`` samples of |X| for X ~ N(mu, cov) (X = mu + L z, fixed seed): the sample the norm
+    bands and verdicts used before the quadrature (``NORM_DRAWS``); the engine no longer uses it."""
     mu = np.asarray(mu, dtype=float)
     cov = np.asarray(cov, dtype=float)
     lo = _cholesky(0.5 * (cov + cov.T))

@@ -22,11 +22,13 @@ disjoint), the probability of holding its complement, and the verdict is met whe
 probability >= P - for a one-sided requirement the same as beta >= Phi^-1(P) (3 for the default
 P).  A norm output (|omega|, v_R, d_R) is not Gaussian where it is near zero (the spent |omega|
 of the paper's case is skewed: its 99.865 % point is 2.16 deg/s where mean + 3 std is 1.70), so
-its violation probability is counted on the 2^20 draws of |X|, X the components' FOSM Gaussian,
-that give its band (``fosm.norm_draws``, ``norm_counts``); beta is then the generalised index
-Phi^-1(1 - p_violation) (= margin / sigma for a Gaussian), and the moments' margin / sigma is kept
-as ``beta_moments``.  When no draw violates and 1 - P is below 3 / 2^20 (the draws cannot resolve
-it) the moments' Gaussian decides.  The row's ``fosm_reliable`` flag and caveat are carried into
+its violation probability is that of |X|, X the components' FOSM Gaussian (eqs 21-22 with their
+cross terms), by the quadrature that gives its band (``norm_band.NormDistribution``,
+``norm_violations``): P(|X| > max) = 1 - F(max), P(|X| < min) = F(min), F the CDF of |X| - so a
+requirement whose bound is an end of the band violates with the band's tail probability, and a
+verdict cannot disagree with the band shown beside it.  beta is then the generalised index
+Phi^-1(1 - p_violation) (= margin / sigma for a Gaussian), and the moments' margin / sigma is
+kept as ``beta_moments``.  The row's ``fosm_reliable`` flag and caveat are carried into
 the verdict.
 
 A Monte Carlo run has both: its verdict is the Monte Carlo's, ``disagree`` is True when the
@@ -47,7 +49,8 @@ from scipy.stats import norm
 from . import dispersion
 from . import layout as L
 from .case import Requirement
-from .fosm import NORM_OUTPUTS, EngineFosm, component_gaussian, norm_draws
+from .fosm import NORM_OUTPUTS, EngineFosm, component_gaussian
+from .norm_band import NormDistribution
 
 MET, NOT_MET, UNDECIDED = "met", "not met", "undecided"
 
@@ -156,13 +159,14 @@ def count_violations(psi: np.ndarray, j: np.ndarray, lo: np.ndarray, hi: np.ndar
     return out
 
 
-def norm_counts(f: EngineFosm, requirements: Sequence[Requirement]) -> list[list[int] | None]:
-    """Per requirement on a norm output: [draws, violating draws] of |X| for X the components'
-    FOSM Gaussian (the draws of the row's band); None for other outputs or a failed FOSM."""
+def norm_violations(f: EngineFosm, requirements: Sequence[Requirement]) -> list[float | None]:
+    """Per requirement on a norm output: the probability that |X| lies outside [min, max], X the
+    components' FOSM Gaussian, by the quadrature of the row's band (module doc); None for other
+    outputs or a failed FOSM."""
     idx = {n: k for k, n in enumerate(f.names)}
     variance = dispersion.variances(f.params)
-    out: list[list[int] | None] = []
-    cache: dict[str, np.ndarray] = {}
+    out: list[float | None] = []
+    cache: dict[str, NormDistribution] = {}
     for r in requirements:
         comps = NORM_OUTPUTS.get(r.output)
         if comps is None or not f.ok or not all(p in idx and (m is None or m in idx) for p, m in comps):
@@ -170,11 +174,11 @@ def norm_counts(f: EngineFosm, requirements: Sequence[Requirement]) -> list[list
             continue
         if r.output not in cache:
             mu, cov, _ = component_gaussian(f.result, idx, comps, variance)
-            cache[r.output] = norm_draws(mu, cov)
-        x = cache[r.output]
-        lo = -math.inf if r.min is None else r.min
-        hi = math.inf if r.max is None else r.max
-        out.append([int(x.size), int(np.count_nonzero((x < lo) | (x > hi)))])
+            cache[r.output] = NormDistribution(mu, cov)
+        d = cache[r.output]
+        below = 0.0 if r.min is None else d.cdf(r.min)
+        above = 0.0 if r.max is None else 1.0 - d.cdf(r.max)
+        out.append(min(max(below + above, 0.0), 1.0))
     return out
 
 
@@ -205,34 +209,30 @@ def _head(r: Requirement, result: dict[str, Any]) -> dict[str, Any]:
             "confidence": r.confidence, "nominal": nominal_value(result, r.output)}
 
 
-def _fosm(r: Requirement, row: dict[str, Any] | None, drawn: Sequence[int] | None) -> dict[str, Any]:
+def _fosm(r: Requirement, row: dict[str, Any] | None, norm_p: float | None) -> dict[str, Any]:
     if not row or row.get("mean") is None or row.get("std") is None:
         return {"verdict": UNDECIDED, "note": "no FOSM mean and standard deviation for this output",
                 "fosm_reliable": False}
     out = gaussian_verdict(float(row["mean"]), float(row["std"]), r.min, r.max, r.probability)
     out.update(mean=row["mean"], std=row["std"], fosm_reliable=row.get("fosm_reliable"),
                fosm_caveat=row.get("fosm_caveat"), gaussian="eqs 21-22: E and sqrt(Var)")
-    if drawn is None:
+    if norm_p is None:
         return out
-    n, k = int(drawn[0]), int(drawn[1])
+    p = float(norm_p)
     out["beta_moments"] = out["beta"]
-    if k == 0 and 1.0 - r.probability < 3.0 / n:
-        out["gaussian"] = ("norm of the components' FOSM Gaussian: no draw of its band violates but the draws "
-                           "cannot resolve 1 - probability, so the Gaussian of its mean and std decides")
-        return out
-    p = k / n
     out.update(verdict=MET if p <= 1.0 - r.probability else NOT_MET, violation_probability=p,
-               probability=1.0 - p, beta=float(norm.isf(p)) if 0 < k < n else None, draws=n,
-               gaussian="norm of the components' FOSM Gaussian: the violating share of its band's draws")
+               probability=1.0 - p, beta=float(norm.isf(p)) if 0.0 < p < 1.0 else None,
+               gaussian="norm of the components' FOSM Gaussian: its band's distribution (quadrature) "
+                        "outside the bounds")
     return out
 
 
 def verdicts(result: dict[str, Any], requirements: Sequence[Requirement],
              counts: Sequence[Sequence[int]] | None = None,
-             norms: Sequence[Sequence[int] | None] | None = None) -> list[dict[str, Any]]:
+             norms: Sequence[float | None] | None = None) -> list[dict[str, Any]]:
     """The ``requirements`` part of a result: one verdict per requirement (module doc).
     ``counts`` = [finite samples, violations] per requirement of a Monte Carlo run; ``norms`` =
-    ``norm_counts`` (None: the FOSM of a norm falls back to its moments' Gaussian)."""
+    ``norm_violations`` (None: the FOSM of a norm falls back to its moments' Gaussian)."""
     method = result.get("method")
     out = []
     for i, r in enumerate(requirements):

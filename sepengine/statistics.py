@@ -122,8 +122,10 @@ from .nominal import run_nominal
 #: Comparison flag: a band end may differ from the Monte Carlo's by this fraction of the Monte
 #: Carlo band width (upper - lower), plus 3 standard errors of that quantile.
 BAND_MARGIN = 0.10
-#: Where a Monte Carlo head keeps the norm requirements' FOSM draw counts (not part of the result).
-_NORM_COUNTS = "requirement_norm_counts"
+#: Where a Monte Carlo head keeps the norm requirements' FOSM violation probabilities (not part of the
+#: result; a head stored with the former draw counts, "requirement_norm_counts", falls back to the
+#: moments' Gaussian).
+_NORM_VIOLATIONS = "requirement_norm_violations"
 
 
 # ----------------------------------------------------------------------------- comparison
@@ -247,7 +249,7 @@ def prepare_montecarlo(case: SeparationCase, spec: AnalysisSpec) -> MonteCarloSe
     head, f, rep = _analysis_head(case, spec, choice)
     head["fosm"] = {"statistics": rep["statistics"], "statistics_postprocessed": rep["statistics_postprocessed"]}
     if spec.requirements:  # the FOSM of norm requirements needs the component Gaussians: kept with the head
-        head["fosm"][_NORM_COUNTS] = requirements.norm_counts(f, spec.requirements)
+        head["fosm"][_NORM_VIOLATIONS] = requirements.norm_violations(f, spec.requirements)
     return MonteCarloSetup(head, f.ok, plan_montecarlo(case, spec.samples, spec.seed, spec.sampling, f,
                                                        invalid_samples=spec.invalid_samples,
                                                        requirements=spec.requirements))
@@ -256,7 +258,7 @@ def prepare_montecarlo(case: SeparationCase, spec: AnalysisSpec) -> MonteCarloSe
 def montecarlo_result(head: dict[str, Any], fosm_ok: bool, mc: dict[str, Any]) -> dict[str, Any]:
     """The Monte Carlo analysis result from its ``head`` (``MonteCarloSetup``) and ``finalize``'s
     output ``mc``: sampling statistics, histograms and the FOSM-vs-Monte-Carlo comparisons."""
-    fosm_part = {k: v for k, v in head["fosm"].items() if k != _NORM_COUNTS}
+    fosm_part = {k: v for k, v in head["fosm"].items() if k != _NORM_VIOLATIONS}
     out = {k: v for k, v in head.items() if k != "fosm"}
     out.update({k: mc[k] for k in ("seed", "samples", "sampling", "block_size", "valid_samples", "invalid_samples",
                                    "invalid_reasons", "rejected", "failed_samples", "histograms")})
@@ -276,7 +278,7 @@ def montecarlo_result(head: dict[str, Any], fosm_ok: bool, mc: dict[str, Any]) -
     if counted:
         out["requirements"] = requirements.verdicts(out, [Requirement.model_validate(c["requirement"]) for c in counted],
                                                     [(c["n"], c["violations"]) for c in counted],
-                                                    head["fosm"].get(_NORM_COUNTS))
+                                                    head["fosm"].get(_NORM_VIOLATIONS))
     return out
 
 
@@ -302,7 +304,7 @@ def analyze(case: SeparationCase, spec: AnalysisSpec, progress: Progress | None 
         out["comparison"] = None
         if spec.requirements:
             out["requirements"] = requirements.verdicts(out, spec.requirements,
-                                                        norms=requirements.norm_counts(f, spec.requirements))
+                                                        norms=requirements.norm_violations(f, spec.requirements))
         return out
     setup = prepare_montecarlo(case, spec)
     if progress is not None:

@@ -11,11 +11,11 @@ import pytest
 from pydantic import ValidationError
 from scipy.stats import binom, norm
 
-from sepengine import fosm as fosm_module
 from sepengine import requirements as R
 from sepengine import statistics as S
 from sepengine.analysis import AnalysisSpec, run_analysis
 from sepengine.case import Requirement
+from sepengine.norm_band import NormDistribution
 from sepengine.report import parse_report, report_json
 
 
@@ -149,10 +149,10 @@ def test_verdicts_of_each_method(paper_case) -> None:
         row = fosm["statistics"][r.output]
         margins = [m for m in ((row["mean"] - r.min) if r.min is not None else None,
                                (r.max - row["mean"]) if r.max is not None else None) if m is not None]
-        if row["band_method"] == S.BAND_NORM:  # a norm: the generalised index of its band's draws
+        if row["band_method"] == S.BAND_NORM:  # a norm: the generalised index of its band's distribution
             assert vf["fosm"]["beta_moments"] == pytest.approx(min(margins) / row["std"], rel=1e-12)
             p = vf["fosm"]["violation_probability"]
-            assert vf["fosm"]["draws"] == fosm_module.NORM_DRAWS and vf["fosm"]["probability"] == 1 - p
+            assert "quadrature" in vf["fosm"]["gaussian"] and vf["fosm"]["probability"] == 1 - p
             assert vf["fosm"]["beta"] is None or vf["fosm"]["beta"] == pytest.approx(norm.isf(p), rel=1e-12)
         else:
             assert vf["fosm"]["beta"] == pytest.approx(min(margins) / row["std"], rel=1e-12)
@@ -161,12 +161,34 @@ def test_verdicts_of_each_method(paper_case) -> None:
     assert [v["verdict"] for v in fosm["requirements"]] == [R.NOT_MET, R.NOT_MET, R.MET]
 
 
-def test_norm_draws_give_the_closed_form_tail() -> None:
-    # a one-component "norm" |X|, X ~ N(1, 0.5^2): P(|X| > 1.9) = Phi(-1.8) + Phi(-5.8)
-    x = fosm_module.norm_draws(np.array([1.0]), np.array([[0.25]]))
-    p = float(norm.sf(1.8) + norm.cdf(-5.8))
-    k = np.count_nonzero(x > 1.9)
-    assert abs(k / x.size - p) < 4.0 * math.sqrt(p * (1 - p) / x.size)
+def test_the_norm_distribution_gives_the_closed_form_tail() -> None:
+    # a one-component "norm" |X|, X ~ N(1, 0.5^2): P(|X| > 1.9) = Phi(-1.8) + Phi(-5.8),
+    # P(|X| < 0.2) = Phi(-1.6) - Phi(-2.4)
+    d = NormDistribution(np.array([1.0]), np.array([[0.25]]))
+    assert 1.0 - d.cdf(1.9) == pytest.approx(float(norm.sf(1.8) + norm.cdf(-5.8)), rel=1e-9)
+    assert d.cdf(0.2) == pytest.approx(float(norm.cdf(-1.6) - norm.cdf(-2.4)), rel=1e-9)
+
+
+def test_a_norm_verdict_at_the_band_edge_violates_with_the_band_tail(paper_case) -> None:
+    """The verdict and the band beside it come from one distribution: a requirement whose bound is
+    an end of the norm's FOSM band violates with the band's tail probability TAIL_P, to the
+    quadrature's root tolerance (2^18 draws would be off by their sampling error, ~7e-5, and
+    could not resolve it finer than 1 / 2^18 = 3.8e-6)."""
+    rows = run_analysis(paper_case, AnalysisSpec(method="fosm"))["statistics"]
+    for output in ("body_rate_deg_s.spent", "relative_velocity_m_s"):
+        band = rows[output]
+        assert band["band_method"] == S.BAND_NORM
+        reqs = [Requirement(output=output, max=band["upper"]), Requirement(output=output, min=band["lower"]),
+                Requirement(output=output, min=band["lower"], max=band["upper"])]
+        doc = run_analysis(paper_case, AnalysisSpec(method="fosm", requirements=reqs))
+        assert doc["statistics"][output]["upper"] == band["upper"]
+        upper, lower, both = (v["fosm"] for v in doc["requirements"])
+        assert upper["violation_probability"] == pytest.approx(S.TAIL_P, abs=1e-8), output
+        assert lower["violation_probability"] == pytest.approx(S.TAIL_P, abs=1e-8), output
+        assert both["violation_probability"] == pytest.approx(2 * S.TAIL_P, abs=2e-8), output
+        assert upper["beta"] == pytest.approx(float(norm.isf(S.TAIL_P)), abs=1e-5)  # 3 sigma
+        # P = 1 - TAIL_P: the band's end is where the requirement is just met
+        assert upper["probability"] == pytest.approx(1 - S.TAIL_P, abs=1e-8)
 
 
 def test_a_skewed_norm_is_judged_on_its_draws_not_its_moments(paper_case) -> None:
