@@ -189,8 +189,9 @@ def apply(base: CaseArrays, params: Sequence[Parameter], values: np.ndarray) -> 
     # the same values as batch.tile (np.repeat), written by a broadcast copy (3x faster)
     # the envelopes are shared, not dispersed (batch.CaseArrays); without them an envelope case's
     # FOSM and Monte Carlo lose their clearance outputs
-    arrays = CaseArrays(*(np.broadcast_to(a, (m,) + a.shape[1:]).copy() for a in (base.params, base.springs, base.points)),
-                        base.envelopes)
+    params_, springs_, points_ = (np.broadcast_to(a, (m,) + a.shape[1:]).copy()
+                                  for a in (base.params, base.springs, base.points))
+    arrays = CaseArrays(params_, springs_, points_, base.envelopes)
     for i, p in enumerate(params):
         batch.set_parameter(arrays, p.path, values[:, i], p.nominal)
     return arrays
