@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from sepengine import batch, dispersion
+from sepengine import batch, dispersion, stepping
 from sepengine.case import SeparationCase
 from sepengine.examples import jeyakumar2006_envelopes
 from sepengine.separation import simulate
@@ -58,7 +58,7 @@ def main() -> None:
     values = dispersion.values_from_scores(params, dispersion.standard_scores(rng, args.samples, len(params)))
     ok, _ = dispersion.validity(case, params, values)
     a = dispersion.apply(batch.pack(case), params, values[ok])
-    step = case.integration.step
+    step = stepping.step_for(case)
     n = a.size
     runs = {
         "with envelopes (scalar kernel)": lambda: simulate(a.params, a.springs, a.points, step, envelopes=a.envelopes),

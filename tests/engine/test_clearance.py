@@ -16,6 +16,7 @@ from sepengine.case import SeparationCase, validation_problems
 from sepengine.examples import jeyakumar2006, jeyakumar2006_envelopes
 from sepengine.nominal import run_nominal
 from sepengine.separation import simulate
+from sepengine.stepping import step_for
 
 pytestmark = pytest.mark.timeout(900)
 
@@ -97,7 +98,7 @@ def test_refined_minimum_agrees_with_a_finer_step() -> None:
     case = _tipoff(3.0)
     coarse = run_nominal(case)
     fine_case = case.model_copy(deep=True)
-    fine_case.integration.step = case.integration.step / 8
+    fine_case.integration.step = step_for(case) / 8  # the step the accuracy target chooses, / 8
     fine = run_nominal(fine_case, history=False)
     c, f = coarse["metrics"]["envelope"], fine["metrics"]["envelope"]
     assert 0.0 < c["min_clearance_m"] < c["initial_clearance_m"] - 0.005  # an interior minimum
@@ -112,7 +113,7 @@ def test_skipping_evaluations_finds_the_same_minimum() -> None:
     minimum is that of evaluating every step (a history run)."""
     case = _tipoff(3.0)
     a = batch.pack(case)
-    step = case.integration.step
+    step = step_for(case)
     every = simulate(a.params, a.springs, a.points, step, history_rows=4000, envelopes=a.envelopes)
     skip = simulate(a.params, a.springs, a.points, step, envelopes=a.envelopes)
     assert skip.clearance is not None and every.clearance is not None
