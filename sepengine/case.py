@@ -244,8 +244,8 @@ class SphereShape(_Shape):
 
 class MeshShape(_Shape):
     """A triangle mesh given inline: vertices as (x_m, y_m, station_m) in the case's conventions,
-    faces as 0-based vertex index triples.  The fast path measures its convex hull
-    (``docs/validation.md``, clearance).  Files (STL/OBJ) are read at the edges only: the CLI
+    faces as 0-based vertex index triples.  The kernel measures its convex hull unless ``exact``
+    (then each triangle; ``docs/validation.md``, clearance).  Files (STL/OBJ) are read at the edges only: the CLI
     resolves ``{"kind": "mesh", "file": "x.stl"}`` relative to the case file; the service takes
     inline meshes only."""
 
@@ -254,6 +254,9 @@ class MeshShape(_Shape):
                                    description="vertices (x_m, y_m, station_m), m")
     faces: list[tuple[int, int, int]] = Field(min_length=4, max_length=MAX_MESH_FACES,
                                               description="triangles as 0-based vertex index triples")
+    exact: bool = Field(False, description=(
+        "measure the mesh itself, triangle by triangle (a concave mesh's true clearance), instead of "
+        "its convex hull (the default: conservative, faster); honoured by every method, Monte Carlo too"))
 
     @model_validator(mode="after")
     def _mesh(self) -> MeshShape:

@@ -11,9 +11,13 @@ at ``CG + T^T arm`` for that case's CG (``kernel/scalar_run``) and measures the 
 same distances as rows packed per case about its CG (``rows_about_cg`` gives those for pictures and
 tests), with one copy of the rows for a whole Monte Carlo batch.
 
-Meshes enter the fast path as their convex hull (a HULL row and its vertices in the shape frame,
-origin at the hull's vertex centroid): a conservative envelope (never a larger clearance than the
-mesh itself); docs/validation.md says so.
+Meshes enter the kernel as their convex hull by default (a HULL row and its vertices in the shape
+frame, origin at the hull's vertex centroid): a conservative envelope (never a larger clearance
+than the mesh itself).  A mesh with ``exact: true`` becomes a MESH row instead: the same hull
+vertices (its support function, bounds and pictures) followed in the body's vertex array by its
+triangle block (``geometry.MESH``: the triangle soup, per-triangle bounding spheres, the bounding
+box; 5 nt + 2 rows), all in the same arrays the kernel already takes; the kernel then measures
+each triangle (``geometry._mesh_pair``).  docs/validation.md (clearance) says so.
 """
 
 from __future__ import annotations
@@ -120,12 +124,22 @@ def shape_rows(shapes: list, verts: list[np.ndarray], start: int) -> list[np.nda
         elif isinstance(s, SphereShape):
             rows.append(_row(g.SPHERE, (s.x_m, s.y_m, -s.station_m), np.eye(3), (s.radius_m,)))
         elif isinstance(s, MeshShape):
-            hv = _hull(mesh_body_vertices(s))
+            bv = mesh_body_vertices(s)
+            hv = _hull(bv)
             centre = hv.mean(axis=0)
             verts.append(hv - centre)
-            rows.append(_row(g.HULL, (float(centre[0]), float(centre[1]), float(centre[2])), np.eye(3),
-                             (float(nv), float(hv.shape[0]))))
-            nv += hv.shape[0]
+            origin = (float(centre[0]), float(centre[1]), float(centre[2]))
+            if s.exact:
+                block = g.mesh_block(bv, np.asarray(s.faces, dtype=np.int64), centre)
+                verts.append(block)
+                r = _row(g.MESH, origin, np.eye(3), (float(nv), float(hv.shape[0]), float(nv + hv.shape[0]),
+                                                     float(len(s.faces))))
+                r[18] = 1.0 if g.mesh_topology(np.asarray(s.faces))["closed"] else 0.0
+                rows.append(r)
+                nv += hv.shape[0] + block.shape[0]
+            else:
+                rows.append(_row(g.HULL, origin, np.eye(3), (float(nv), float(hv.shape[0]))))
+                nv += hv.shape[0]
         else:  # pragma: no cover - the schema's union is closed
             raise TypeError(f"unknown shape {type(s).__name__}")
     return rows

@@ -19,8 +19,12 @@ Row layout (one shape)::
                BOX      a, b, c = half-extents along shape x, y, z
                HULL     a = first vertex index into the hull vertex array, b = vertex count
                         (vertices in the shape frame)
+               MESH     a, b as HULL (the mesh's convex hull: its support function, bound and
+                        pictures), c = first row of its triangle block in the same vertex array,
+                        d = triangle count (block layout at ``MESH``)
     17       bounding-sphere radius about the origin (culling), filled by ``finish_rows``
-    18..19   reserved (0)
+    18       MESH: 1 if the mesh is closed (inside/outside defined), else 0; other kinds 0
+    19       reserved (0)
 
 Method.  Every shape is a convex *core* dilated by a *margin*: a sphere is a point dilated by its
 radius, a capsule a segment dilated by its radius, every other kind has margin 0.  The distance of
@@ -51,7 +55,16 @@ from numba import njit
 
 # -- the interface (GEOMETRY_INTERFACE.md) ---------------------------------------------------
 SPHERE, CAPSULE, CYLINDER, FRUSTUM, BOX, HULL = 0, 1, 2, 3, 4, 5
-KIND_NAMES = ("sphere", "capsule", "cylinder", "frustum", "box", "hull")
+#: A triangle mesh measured exactly (per triangle, ``_mesh_pair``).  Its rows in the vertex array,
+#: from dims c (nt = dims d triangles), all in the shape frame:
+#:   c + 3t .. c + 3t + 2   triangle t's three corners (a triangle soup: each triangle is a
+#:                          3-vertex HULL over these rows, no copy)
+#:   c + 3 nt + t           triangle t's bounding-sphere centre
+#:   c + 4 nt + t           (triangle t's bounding-sphere radius, 0, 0)
+#:   c + 5 nt, c + 5 nt + 1 the mesh's bounding box (min corner, max corner)
+#: i.e. 5 nt + 2 rows (``mesh_block``); dims a, b point at its hull vertices (packed before).
+MESH = 6
+KIND_NAMES = ("sphere", "capsule", "cylinder", "frustum", "box", "hull", "mesh")
 ROW_COLS = 20
 COL_KIND = 0
 COL_ORIGIN = 1
@@ -103,7 +116,8 @@ def bounding_radius(row: np.ndarray, hull_vertices: np.ndarray) -> float:
         return float(math.hypot(max(a, c), b))
     if kind == BOX:
         return float(math.sqrt(a * a + b * b + c * c))
-    if kind == HULL:
+    if kind == HULL or kind == MESH:
+        # a MESH's farthest point from its origin is a vertex of its hull
         i0, n = int(a), int(b)
         v = np.asarray(hull_vertices, dtype=float)[i0:i0 + n]
         return float(np.sqrt((v * v).sum(axis=1)).max()) if n else 0.0
@@ -138,7 +152,7 @@ def check_rows(rows: np.ndarray, hull_vertices: np.ndarray | None = None) -> lis
             out.append(f"row {i}: non-finite value")
             continue
         kind = int(row[COL_KIND])
-        if kind != row[COL_KIND] or kind not in range(6):
+        if kind != row[COL_KIND] or kind not in range(7):
             out.append(f"row {i}: unknown kind {row[COL_KIND]}")
             continue
         rot = row[COL_ROT:COL_ROT + 9].reshape(3, 3)
@@ -154,11 +168,17 @@ def check_rows(rows: np.ndarray, hull_vertices: np.ndarray | None = None) -> lis
             out.append(f"row {i} ({name}): half-length > 0, radii >= 0, one radius > 0")
         elif kind == BOX and not (a > 0 and b > 0 and c > 0):
             out.append(f"row {i} ({name}): half-extents must be > 0")
-        elif kind == HULL:
+        elif kind in (HULL, MESH):
             i0, n = int(a), int(b)
             if i0 != a or n != b or i0 < 0 or n < 4 or i0 + n > verts.shape[0]:
                 out.append(f"row {i} ({name}): vertex range [{a}, {a}+{b}) not within {verts.shape[0]} vertices"
                            " (at least 4)")
+            if kind == MESH:
+                d = row[COL_DIMS + 3]
+                t0, nt = int(c), int(d)
+                if t0 != c or nt != d or t0 < 0 or nt < 1 or t0 + 5 * nt + 2 > verts.shape[0]:
+                    out.append(f"row {i} ({name}): triangle block of {d} triangles from row {c} not within"
+                               f" {verts.shape[0]} vertices")
     return out
 
 
@@ -1013,9 +1033,148 @@ def _pair(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, witness, cutoff=n
     return -(depth + ma + mb)
 
 
+@njit(cache=True)
+def _soup_parity_inside(verts, t0, nt, px, py, pz):
+    """``_ray_parity_inside`` over a MESH row's triangle soup (rows t0 .. t0 + 3 nt)."""
+    dx = 0.5773502691896258 + 0.0123
+    dy = 0.5773502691896258 - 0.0311
+    dz = 0.5773502691896258 + 0.0077
+    count = 0
+    for t in range(nt):
+        i = t0 + 3 * t
+        ax = verts[i, 0]
+        ay = verts[i, 1]
+        az = verts[i, 2]
+        e1x = verts[i + 1, 0] - ax
+        e1y = verts[i + 1, 1] - ay
+        e1z = verts[i + 1, 2] - az
+        e2x = verts[i + 2, 0] - ax
+        e2y = verts[i + 2, 1] - ay
+        e2z = verts[i + 2, 2] - az
+        hx = dy * e2z - dz * e2y
+        hy = dz * e2x - dx * e2z
+        hz = dx * e2y - dy * e2x
+        det = e1x * hx + e1y * hy + e1z * hz
+        if det == 0.0:
+            continue
+        inv = 1.0 / det
+        sx = px - ax
+        sy = py - ay
+        sz = pz - az
+        u = (sx * hx + sy * hy + sz * hz) * inv
+        if u < 0.0 or u > 1.0:
+            continue
+        qx = sy * e1z - sz * e1y
+        qy = sz * e1x - sx * e1z
+        qz = sx * e1y - sy * e1x
+        w = (dx * qx + dy * qy + dz * qz) * inv
+        if w < 0.0 or u + w > 1.0:
+            continue
+        if (e2x * qx + e2y * qy + e2z * qz) * inv > 0.0:
+            count += 1
+    return count % 2 == 1
+
+
+@njit(cache=True)
+def _mesh_pair(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, cutoff):
+    """Signed distance of a MESH row (frame fm) and one shape of B (frame fb; a MESH row of B acts
+    as its hull here): ``mesh_distance``'s per-triangle method on the packed triangle block, with
+    the union's best so far as ``cutoff`` (a result >= cutoff means: this pair cannot win, the
+    witness left as it was).  witness[0] on the mesh, witness[1] on B.  ``trow`` (ROW_COLS) is
+    scratch: each triangle is measured as a 3-vertex HULL over its rows of the soup, no copy.
+
+    Sign as ``mesh_distance``: positive exact (GJK's tolerance); B meeting a triangle gives minus
+    that triangle's depth (sign exact, magnitude indicative); B wholly inside a closed mesh gives
+    minus the least triangle distance found (a lower bound on the depth, or the cutoff's)."""
+    t0 = int(row_m[15])
+    nt = int(row_m[16])
+    cen = t0 + 3 * nt
+    rad = t0 + 4 * nt
+    # B's origin in the mesh frame
+    ex = fb[9] - fm[9]
+    ey = fb[10] - fm[10]
+    ez = fb[11] - fm[11]
+    cx = fm[0] * ex + fm[3] * ey + fm[6] * ez
+    cy = fm[1] * ex + fm[4] * ey + fm[7] * ez
+    cz = fm[2] * ex + fm[5] * ey + fm[8] * ez
+    rb = row_b[17]
+    first = 0
+    lb_first = np.inf
+    for t in range(nt):
+        lb = math.sqrt((verts_m[cen + t, 0] - cx) ** 2 + (verts_m[cen + t, 1] - cy) ** 2
+                       + (verts_m[cen + t, 2] - cz) ** 2) - verts_m[rad + t, 0] - rb
+        if lb < lb_first:
+            lb_first = lb
+            first = t
+    for c in range(ROW_COLS):
+        trow[c] = 0.0
+    trow[0] = HULL
+    trow[14] = 3.0
+    best = cutoff
+    ma = _margin(row_b)
+    for k in range(nt + 1):
+        t = first if k == 0 else k - 1
+        if k > 0 and t == first:
+            continue
+        # the sphere bound again (cheaper than a workspace of nt bounds)
+        nx = verts_m[cen + t, 0] - cx
+        ny = verts_m[cen + t, 1] - cy
+        nz = verts_m[cen + t, 2] - cz
+        ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if ln - verts_m[rad + t, 0] - rb >= best:
+            continue
+        if k > 0 and ln > 0.0:
+            # the plane normal to n (B's origin -> the triangle's centre) through B's farthest
+            # point along n: the triangle is beyond it by min_i n.v_i
+            nx /= ln
+            ny /= ln
+            nz /= ln
+            lo = np.inf
+            for i in range(3):
+                j = t0 + 3 * t + i
+                q = nx * verts_m[j, 0] + ny * verts_m[j, 1] + nz * verts_m[j, 2]
+                if q < lo:
+                    lo = q
+            wx = fm[0] * nx + fm[1] * ny + fm[2] * nz
+            wy = fm[3] * nx + fm[4] * ny + fm[5] * nz
+            wz = fm[6] * nx + fm[7] * ny + fm[8] * nz
+            sx, sy, sz = _support_world(row_b, verts_b, fb, wx, wy, wz)
+            hb = wx * (sx - fm[9]) + wy * (sy - fm[10]) + wz * (sz - fm[11]) + ma
+            if lo - hb >= best:
+                continue
+        trow[13] = t0 + 3 * t
+        status, n, dcore = _gjk(trow, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, best + ma)
+        if status == 2:
+            continue  # proved no closer than the best so far
+        if status == 1 or dcore - ma <= 0.0:
+            # B meets this triangle: the sign is settled; the triangle's own depth for a magnitude
+            d = _pair(trow, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness)
+            return min(d, 0.0)
+        d = dcore - ma
+        if d < best:
+            best = d
+            ux = (tmp[3] - tmp[0]) / dcore
+            uy = (tmp[4] - tmp[1]) / dcore
+            uz = (tmp[5] - tmp[2]) / dcore
+            witness[0, 0] = tmp[0]
+            witness[0, 1] = tmp[1]
+            witness[0, 2] = tmp[2]
+            witness[1, 0] = tmp[3] - ma * ux
+            witness[1, 1] = tmp[4] - ma * uy
+            witness[1, 2] = tmp[5] - ma * uz
+    if row_m[18] > 0.5:
+        # apart from every triangle: B is wholly inside the closed mesh or wholly outside
+        bx = t0 + 5 * nt
+        if (verts_m[bx, 0] <= cx <= verts_m[bx + 1, 0] and verts_m[bx, 1] <= cy <= verts_m[bx + 1, 1]
+                and verts_m[bx, 2] <= cz <= verts_m[bx + 1, 2]
+                and _soup_parity_inside(verts_m, t0, nt, cx, cy, cz)):
+            return -abs(best)
+    return best
+
+
 def workspace_size(n_a: int, n_b: int) -> int:
     """Length of the float64 workspace ``envelope_distance_ws`` needs for n_a and n_b shapes."""
-    return 12 * (n_a + n_b) + 2 * n_a * n_b + 36 + 4 + 8 + 6
+    return 12 * (n_a + n_b) + 2 * n_a * n_b + 36 + 4 + 8 + 6 + 6 + ROW_COLS
 
 
 @njit(cache=True)
@@ -1035,6 +1194,8 @@ def envelope_distance_ws(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, w
     lam = ws[o + 36:o + 40]
     tmp = ws[o + 40:o + 48]
     wk = ws[o + 48:o + 54].reshape((2, 3))
+    wk2 = ws[o + 54:o + 60].reshape((2, 3))
+    trow = ws[o + 60:o + 60 + ROW_COLS]
     for i in range(na):
         _shape_frame(rows_a[i], r_a, p_a, fr[i])
     for j in range(nb):
@@ -1062,7 +1223,27 @@ def envelope_distance_ws(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, w
             break  # every later pair is at least this far apart
         i = q // nb
         j = q - i * nb
-        d = _pair(rows_a[i], verts_a, fr[i], rows_b[j], verts_b, fr[na + j], S, lam, tmp, wk, best)
+        ka = int(rows_a[i, 0])
+        kb = int(rows_b[j, 0])
+        if ka == MESH:
+            d = _mesh_pair(rows_a[i], verts_a, fr[i], rows_b[j], verts_b, fr[na + j], S, lam, tmp, wk, trow, best)
+            if kb == MESH and d < best:
+                # two exact meshes: each measured against the other's hull gives a lower bound on
+                # their distance (a hull holds its mesh); the larger of the two is kept
+                d2 = _mesh_pair(rows_b[j], verts_b, fr[na + j], rows_a[i], verts_a, fr[i], S, lam, tmp, wk2, trow,
+                                best)
+                if d2 > d:
+                    d = d2
+                    for c in range(3):
+                        wk[0, c] = wk2[1, c]
+                        wk[1, c] = wk2[0, c]
+        elif kb == MESH:
+            d = _mesh_pair(rows_b[j], verts_b, fr[na + j], rows_a[i], verts_a, fr[i], S, lam, tmp, wk2, trow, best)
+            for c in range(3):
+                wk[0, c] = wk2[1, c]
+                wk[1, c] = wk2[0, c]
+        else:
+            d = _pair(rows_a[i], verts_a, fr[i], rows_b[j], verts_b, fr[na + j], S, lam, tmp, wk, best)
         if d < best:
             best = d
             bi = i
@@ -1085,7 +1266,8 @@ def envelope_distance(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, witn
     farther apart than the best distance so far are skipped.  (-1, -1) and +inf when a body has
     no shape.
     """
-    ws = np.empty(12 * (rows_a.shape[0] + rows_b.shape[0]) + 2 * rows_a.shape[0] * rows_b.shape[0] + 54)
+    ws = np.empty(12 * (rows_a.shape[0] + rows_b.shape[0]) + 2 * rows_a.shape[0] * rows_b.shape[0] + 60
+                  + ROW_COLS)
     return envelope_distance_ws(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, witness, ws)
 
 
@@ -1219,6 +1401,20 @@ def prepare_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     centre = tri.mean(axis=1)
     radius = np.sqrt(((tri - centre[:, None, :]) ** 2).sum(axis=2)).max(axis=1)
     return v, f, np.ascontiguousarray(np.c_[centre, radius])
+
+
+def mesh_block(vertices, faces, origin) -> np.ndarray:
+    """A MESH row's triangle block (layout at ``MESH``: 5 nt + 2 rows) for a mesh whose vertices
+    are given in the frame its row places, less ``origin`` (the row's origin)."""
+    v = np.asarray(vertices, dtype=np.float64) - np.asarray(origin, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    tri = v[f]  # (nt, 3, 3)
+    centre = tri.mean(axis=1)
+    radius = np.sqrt(((tri - centre[:, None, :]) ** 2).sum(axis=2)).max(axis=1)
+    rad_rows = np.zeros((f.shape[0], 3))
+    rad_rows[:, 0] = radius
+    return np.ascontiguousarray(np.concatenate([tri.reshape(-1, 3), centre, rad_rows,
+                                                v.min(axis=0)[None], v.max(axis=0)[None]]))
 
 
 @njit(cache=True)
