@@ -187,7 +187,8 @@ def apply(base: CaseArrays, params: Sequence[Parameter], values: np.ndarray) -> 
     values written in (``batch.set_parameter``; shared spring values act relative to nominal)."""
     m = values.shape[0]
     # the same values as batch.tile (np.repeat), written by a broadcast copy (3x faster)
-    arrays = CaseArrays(*(np.broadcast_to(a, (m,) + a.shape[1:]).copy() for a in (base.params, base.springs, base.points)))
+    par, spr, pts = (np.broadcast_to(a, (m,) + a.shape[1:]).copy() for a in (base.params, base.springs, base.points))
+    arrays = CaseArrays(par, spr, pts, base.envelopes)  # the envelopes are shared (shapes are not dispersed)
     for i, p in enumerate(params):
         batch.set_parameter(arrays, p.path, values[:, i], p.nominal)
     return arrays
