@@ -64,6 +64,9 @@ SPHERE, CAPSULE, CYLINDER, FRUSTUM, BOX, HULL = 0, 1, 2, 3, 4, 5
 #:   c + 5 nt, c + 5 nt + 1 the mesh's bounding box (min corner, max corner)
 #: i.e. 5 nt + 2 rows (``mesh_block``); dims a, b point at its hull vertices (packed before).
 MESH = 6
+#: An exact mesh's triangle is skipped when a bound proves it no closer than the best so far less
+#: this (m): triangles that tie with the minimum (a flat wall beside a body) are not each measured.
+MESH_TIE_M = 1e-12
 KIND_NAMES = ("sphere", "capsule", "cylinder", "frustum", "box", "hull", "mesh")
 ROW_COLS = 20
 COL_KIND = 0
@@ -1140,10 +1143,37 @@ def _mesh_pair(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, tro
             wz = fm[6] * nx + fm[7] * ny + fm[8] * nz
             sx, sy, sz = _support_world(row_b, verts_b, fb, wx, wy, wz)
             hb = wx * (sx - fm[9]) + wy * (sy - fm[10]) + wz * (sz - fm[11]) + ma
-            if lo - hb >= best:
+            if lo - hb >= best - MESH_TIE_M:
                 continue
+            # the same bound along the triangle's own normal (turned toward the triangle from B's
+            # origin): tight for a flat face beside B, where many triangles tie at the minimum
+            j = t0 + 3 * t
+            e1x = verts_m[j + 1, 0] - verts_m[j, 0]
+            e1y = verts_m[j + 1, 1] - verts_m[j, 1]
+            e1z = verts_m[j + 1, 2] - verts_m[j, 2]
+            e2x = verts_m[j + 2, 0] - verts_m[j, 0]
+            e2y = verts_m[j + 2, 1] - verts_m[j, 1]
+            e2z = verts_m[j + 2, 2] - verts_m[j, 2]
+            gx = e1y * e2z - e1z * e2y
+            gy = e1z * e2x - e1x * e2z
+            gz = e1x * e2y - e1y * e2x
+            lg = math.sqrt(gx * gx + gy * gy + gz * gz)
+            if lg > 0.0:
+                if gx * nx + gy * ny + gz * nz < 0.0:
+                    lg = -lg
+                gx /= lg
+                gy /= lg
+                gz /= lg
+                lo = gx * verts_m[j, 0] + gy * verts_m[j, 1] + gz * verts_m[j, 2]
+                wx = fm[0] * gx + fm[1] * gy + fm[2] * gz
+                wy = fm[3] * gx + fm[4] * gy + fm[5] * gz
+                wz = fm[6] * gx + fm[7] * gy + fm[8] * gz
+                sx, sy, sz = _support_world(row_b, verts_b, fb, wx, wy, wz)
+                hb = wx * (sx - fm[9]) + wy * (sy - fm[10]) + wz * (sz - fm[11]) + ma
+                if lo - hb >= best - MESH_TIE_M:
+                    continue
         trow[13] = t0 + 3 * t
-        status, n, dcore = _gjk(trow, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, best + ma)
+        status, n, dcore = _gjk(trow, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, best + ma - MESH_TIE_M)
         if status == 2:
             continue  # proved no closer than the best so far
         if status == 1 or dcore - ma <= 0.0:
