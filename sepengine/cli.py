@@ -166,8 +166,9 @@ def _cmd_example(args: argparse.Namespace) -> int:
     from .examples import EXAMPLES
 
     if args.list:
-        for name in sorted(EXAMPLES):
-            print(f"{name:16s} {(EXAMPLES[name].__doc__ or '').strip()}")
+        width = max(len(n) for n in EXAMPLES)
+        for name in sorted(EXAMPLES):  # one line each (a docstring may wrap), names aligned
+            print(f"{name:{width}s}  {' '.join((EXAMPLES[name].__doc__ or '').split())}")
         return EXIT_OK
     if args.name is None:
         raise BadInput(f"name: give an example name or --list (known: {', '.join(sorted(EXAMPLES))})")
