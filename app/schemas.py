@@ -137,6 +137,12 @@ class DesignCreate(BaseModel):
     labels: Labels = Field(default_factory=dict)
     callback_url: str | None = Field(None, max_length=2000, description="as for POST /v1/runs")
 
+    @model_validator(mode="after")
+    def _one_case(self) -> DesignCreate:
+        if (self.case_id is None) == (self.case is None):
+            raise ValueError("case_id: give exactly one of case_id and case")
+        return self
+
     def run_request(self) -> RunCreate:
         analysis = {"method": "design", "design": self.design.model_dump(mode="json"), "samples": self.samples,
                     "seed": self.seed, "sampling": self.sampling, "history": False,
@@ -253,6 +259,14 @@ class Readiness(BaseModel):
 StudyStatus = Literal["queued", "running", "succeeded", "failed", "partial", "cancelled"]
 
 
+class StudyIn(StudySpec):
+    """A study as the service takes it: the engine's ``StudySpec`` with the service's analysis
+    (``RunAnalysis``: the server's sample limit), so no schema advertises the engine's own bound."""
+
+    analysis: RunAnalysis = Field(default_factory=RunAnalysis, description="what each point runs, with its "
+                                  "requirements")
+
+
 class StudyCreate(BaseModel):
     """A study request: a stored case by id or an inline case (stored as a new case), the study
     (design variables, design, analysis of each point with its requirements), labels and a
@@ -262,7 +276,7 @@ class StudyCreate(BaseModel):
 
     case_id: str | None = Field(None, description="id of a stored case")
     case: SeparationCase | None = Field(None, description="an inline case (stored, then studied)")
-    study: StudySpec = Field(description="the study: variables, design, points, analysis (sepengine.study)")
+    study: StudyIn = Field(description="the study: variables, design, points, analysis (sepengine.study)")
     labels: Labels = Field(default_factory=dict, exclude_if=lambda v: not v)
     callback_url: str | None = Field(
         None, max_length=2000, exclude_if=lambda v: v is None, examples=["http://127.0.0.1:9000/hooks/sepengine"],
@@ -307,7 +321,7 @@ class StudySummary(_Out):
 
 
 class StudyOut(StudySummary):
-    study: StudySpec = Field(description="the study as run (its seed chosen when omitted)")
+    study: StudyIn = Field(description="the study as run (its seed chosen when omitted)")
     counts: dict[str, int] = Field(description="the points' runs per status")
     callback_url: str | None = Field(None, description="the completion webhook's target; null: none")
     point_runs: list[StudyPoint] = Field(description="every point, in design order")

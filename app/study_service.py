@@ -48,6 +48,7 @@ from .schemas import (
     RunAnalysis,
     StudyColumn,
     StudyCreate,
+    StudyIn,
     StudyOut,
     StudyPage,
     StudyPoint,
@@ -375,7 +376,7 @@ def _study_out(row: Study, repo: StudyRepository) -> StudyOut:
                               run_id=p.id, case_id=p.case_id, status=p.status, error=p.error,  # type: ignore[arg-type]
                               verdict=engine_study.overall_verdict(verdicts) if verdicts else None,  # type: ignore[arg-type]
                               verdicts=verdicts))
-    return StudyOut(**summary.model_dump(), study=spec, counts=dict(counts), callback_url=row.callback_url,
+    return StudyOut(**summary.model_dump(), study=StudyIn.model_validate(spec.model_dump(mode="json")), counts=dict(counts), callback_url=row.callback_url,
                     point_runs=out)
 
 

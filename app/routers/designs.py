@@ -6,6 +6,8 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Header, Response, status
+from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
 
 from ..dependencies import Services, services
 from ..problems import responses
@@ -27,7 +29,11 @@ def submit_design(
     """Queue a design of a stored case (``case_id``) or an inline ``case``: exactly ``POST
     /v1/runs`` with ``analysis = {method: design, design, requirements, samples, seed}``.  The run's
     ``designed_case_id`` names the new case version once it succeeded."""
-    out, created = svc.runs.submit(req.run_request(), idempotency_key)
+    try:
+        run = req.run_request()
+    except ValidationError as exc:  # a rule of the run the design body did not check: still a 422
+        raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]) from exc
+    out, created = svc.runs.submit(run, idempotency_key)
     response.status_code = status.HTTP_202_ACCEPTED if created else status.HTTP_200_OK
     response.headers["Location"] = f"/v1/runs/{out.id}"
     return out
