@@ -21,7 +21,7 @@ from __future__ import annotations
 import sys
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from typing import Any, TypedDict, cast
 
 import httpx
@@ -192,21 +192,8 @@ class Client:
     def wait(self, run_id: str, *, timeout_s: float = 3600.0,
              progress: bool | Callable[[dict[str, Any]], None] = False) -> RunResource:
         """Poll until the run is terminal (backoff 0.1 s doubling to 2 s)."""
-        draw = _terminal_bar if progress is True else (progress or None)
-        deadline = time.monotonic() + timeout_s
-        delay = 0.1
-        while True:
-            run = self.get_run(run_id)
-            if draw:
-                draw(cast(dict[str, Any], run))
-            if run["status"] in TERMINAL:
-                if progress is True:
-                    _terminal_bar(None)
-                return run
-            if time.monotonic() > deadline:
-                raise RunTimeout(f"run {run_id} still {run['status']} after {timeout_s} s")
-            time.sleep(delay)
-            delay = min(2.0, delay * 2.0)
+        return cast(RunResource, _poll(lambda: cast(dict[str, Any], self.get_run(run_id)), TERMINAL,
+                                       f"run {run_id}", timeout_s, progress))
 
     def list_runs(self, *, labels: dict[str, str] | None = None, **filters: Any) -> dict[str, Any]:
         """One page of runs; filters as in ``GET /v1/runs`` (status, method, case_id, limit, cursor,
@@ -268,21 +255,7 @@ class Client:
     def wait_study(self, study_id: str, *, timeout_s: float = 3600.0,
                    progress: bool | Callable[[dict[str, Any]], None] = False) -> dict[str, Any]:
         """Poll until the study is terminal (succeeded, failed, partial, cancelled)."""
-        draw = _terminal_bar if progress is True else (progress or None)
-        deadline = time.monotonic() + timeout_s
-        delay = 0.1
-        while True:
-            s = self.get_study(study_id)
-            if draw:
-                draw(s)
-            if s["status"] in STUDY_TERMINAL:
-                if progress is True:
-                    _terminal_bar(None)
-                return s
-            if time.monotonic() > deadline:
-                raise RunTimeout(f"study {study_id} still {s['status']} after {timeout_s} s")
-            time.sleep(delay)
-            delay = min(2.0, delay * 2.0)
+        return _poll(lambda: self.get_study(study_id), STUDY_TERMINAL, f"study {study_id}", timeout_s, progress)
 
     def list_studies(self, *, labels: dict[str, str] | None = None, **filters: Any) -> dict[str, Any]:
         """One page of studies; filters as in ``GET /v1/studies`` (status, case_id, sort, limit, cursor)."""
@@ -309,6 +282,26 @@ class Client:
 def _label_params(labels: dict[str, str] | None) -> dict[str, list[str]]:
     """``{"mission": "x"}`` -> the ``label=mission:x`` query parameters of a list."""
     return {"label": [f"{k}:{v}" for k, v in labels.items()]} if labels else {}
+
+
+def _poll(fetch: Callable[[], dict[str, Any]], terminal: Collection[str], what: str, timeout_s: float,
+          progress: bool | Callable[[dict[str, Any]], None]) -> dict[str, Any]:
+    """Fetch until the resource's status is terminal, backing off 0.1 s -> 2 s (runs and studies)."""
+    draw = _terminal_bar if progress is True else (progress or None)
+    deadline = time.monotonic() + timeout_s
+    delay = 0.1
+    while True:
+        r = fetch()
+        if draw:
+            draw(r)
+        if r["status"] in terminal:
+            if progress is True:
+                _terminal_bar(None)
+            return r
+        if time.monotonic() > deadline:
+            raise RunTimeout(f"{what} still {r['status']} after {timeout_s} s")
+        time.sleep(delay)
+        delay = min(2.0, delay * 2.0)
 
 
 def _terminal_bar(run: dict[str, Any] | None) -> None:
