@@ -1036,12 +1036,40 @@ def _pair(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, witness, cutoff=n
     return -(depth + ma + mb)
 
 
+#: The parity tests' ray direction: no mesh of flat, axis-aligned faces lines up with it.
+_RAY = (0.5773502691896258 + 0.0123, 0.5773502691896258 - 0.0311, 0.5773502691896258 + 0.0077)
+
+
+@njit(cache=True, inline="always")
+def _ray_crosses(ax, ay, az, e1x, e1y, e1z, e2x, e2y, e2z, px, py, pz):
+    """Does the ray from p along ``_RAY`` cross the triangle (a, a + e1, a + e2): Moller-Trumbore,
+    shared by both parity tests (the mesh's faces and a MESH row's packed triangles)."""
+    dx, dy, dz = _RAY
+    hx = dy * e2z - dz * e2y
+    hy = dz * e2x - dx * e2z
+    hz = dx * e2y - dy * e2x
+    det = e1x * hx + e1y * hy + e1z * hz
+    if det == 0.0:
+        return False
+    inv = 1.0 / det
+    sx = px - ax
+    sy = py - ay
+    sz = pz - az
+    u = (sx * hx + sy * hy + sz * hz) * inv
+    if u < 0.0 or u > 1.0:
+        return False
+    qx = sy * e1z - sz * e1y
+    qy = sz * e1x - sx * e1z
+    qz = sx * e1y - sy * e1x
+    w = (dx * qx + dy * qy + dz * qz) * inv
+    if w < 0.0 or u + w > 1.0:
+        return False
+    return (e2x * qx + e2y * qy + e2z * qz) * inv > 0.0
+
+
 @njit(cache=True)
 def _soup_parity_inside(verts, t0, nt, px, py, pz):
     """``_ray_parity_inside`` over a MESH row's triangle soup (rows t0 .. t0 + 3 nt)."""
-    dx = 0.5773502691896258 + 0.0123
-    dy = 0.5773502691896258 - 0.0311
-    dz = 0.5773502691896258 + 0.0077
     count = 0
     for t in range(nt):
         i = t0 + 3 * t
@@ -1054,26 +1082,7 @@ def _soup_parity_inside(verts, t0, nt, px, py, pz):
         e2x = verts[i + 2, 0] - ax
         e2y = verts[i + 2, 1] - ay
         e2z = verts[i + 2, 2] - az
-        hx = dy * e2z - dz * e2y
-        hy = dz * e2x - dx * e2z
-        hz = dx * e2y - dy * e2x
-        det = e1x * hx + e1y * hy + e1z * hz
-        if det == 0.0:
-            continue
-        inv = 1.0 / det
-        sx = px - ax
-        sy = py - ay
-        sz = pz - az
-        u = (sx * hx + sy * hy + sz * hz) * inv
-        if u < 0.0 or u > 1.0:
-            continue
-        qx = sy * e1z - sz * e1y
-        qy = sz * e1x - sx * e1z
-        qz = sx * e1y - sy * e1x
-        w = (dx * qx + dy * qy + dz * qz) * inv
-        if w < 0.0 or u + w > 1.0:
-            continue
-        if (e2x * qx + e2y * qy + e2z * qz) * inv > 0.0:
+        if _ray_crosses(ax, ay, az, e1x, e1y, e1z, e2x, e2y, e2z, px, py, pz):
             count += 1
     return count % 2 == 1
 
@@ -1451,9 +1460,6 @@ def mesh_block(vertices, faces, origin) -> np.ndarray:
 def _ray_parity_inside(v, f, px, py, pz):
     """Is point p (mesh frame) inside the closed mesh: parity of the crossings of a ray from p
     (Moller-Trumbore), in a direction no mesh of flat, axis-aligned faces lines up with."""
-    dx = 0.5773502691896258 + 0.0123
-    dy = 0.5773502691896258 - 0.0311
-    dz = 0.5773502691896258 + 0.0077
     count = 0
     for t in range(f.shape[0]):
         ax = v[f[t, 0], 0]
@@ -1465,26 +1471,7 @@ def _ray_parity_inside(v, f, px, py, pz):
         e2x = v[f[t, 2], 0] - ax
         e2y = v[f[t, 2], 1] - ay
         e2z = v[f[t, 2], 2] - az
-        hx = dy * e2z - dz * e2y
-        hy = dz * e2x - dx * e2z
-        hz = dx * e2y - dy * e2x
-        det = e1x * hx + e1y * hy + e1z * hz
-        if det == 0.0:
-            continue
-        inv = 1.0 / det
-        sx = px - ax
-        sy = py - ay
-        sz = pz - az
-        u = (sx * hx + sy * hy + sz * hz) * inv
-        if u < 0.0 or u > 1.0:
-            continue
-        qx = sy * e1z - sz * e1y
-        qy = sz * e1x - sx * e1z
-        qz = sx * e1y - sy * e1x
-        w = (dx * qx + dy * qy + dz * qz) * inv
-        if w < 0.0 or u + w > 1.0:
-            continue
-        if (e2x * qx + e2y * qy + e2z * qz) * inv > 0.0:
+        if _ray_crosses(ax, ay, az, e1x, e1y, e1z, e2x, e2y, e2z, px, py, pz):
             count += 1
     return count % 2 == 1
 
