@@ -595,28 +595,18 @@ def envelope_view(report: Report, case: Any, view: str = "side", run_label: str 
     joined and the distance labelled."""
     import numpy as np
 
-    from . import batch
     from . import layout as L
-    from .results import body_poses
+    from .scene import poses_at_minimum
 
     env = report["metrics"]["envelope"]
-    arrays = batch.pack(case)
-    ea = arrays.envelopes
-    params = arrays.params
-    y = np.zeros((1, L.N_STATE))  # the pose part of the state at the minimum (positions, attitudes)
-    for b, body in enumerate(L.BODY_NAMES):
-        st = report["min_clearance_state"][body]
-        for i, k in ((L.X, "x_m"), (L.Y, "y_m"), (L.Z, "z_m")):
-            y[0, 12 * b + i] = st[k]
-        for i, k in ((L.PSI, "psi_deg"), (L.THETA, "theta_deg"), (L.PHI, "phi_deg")):
-            y[0, 12 * b + i] = np.radians(st[k])
-    rot, pos = body_poses(y, params)
-    o_s = L.BODY0 + L.SPENT * L.N_BODY_PARAMS
-    cg_s = params[0, [o_s + L.B_CGX, o_s + L.B_CGY, o_s + L.B_CGZ]]
+    poses = poses_at_minimum(report, case)  # the 3-D view's poses too (``scene``)
+    ea = poses.envelopes
+    rot, pos = poses.rot, poses.cg
 
     def spent_coords(x_cbi):  # (k, 3) CBI -> (x, y, station) in the spent frame
-        v = (x_cbi - pos[0, L.SPENT]) @ rot[0, L.SPENT]
-        return np.stack([v[:, 0] + cg_s[0], v[:, 1] + cg_s[1], cg_s[2] - v[:, 2]], axis=1)
+        v = (x_cbi - pos[L.SPENT]) @ rot[L.SPENT]
+        arm = poses.arm(L.SPENT)  # (-cg_x, -cg_y, cg_z)
+        return np.stack([v[:, 0] - arm[0], v[:, 1] - arm[1], arm[2] - v[:, 2]], axis=1)
 
     wit = {b: spent_coords(np.array([[env["witness_cbi_m"][b][k] for k in ("x_m", "y_m", "z_m")]]))[0]
            for b in ("ongoing", "spent")}
@@ -636,14 +626,11 @@ def envelope_view(report: Report, case: Any, view: str = "side", run_label: str 
 
     def draw(axis, names: bool) -> None:
         for b, body in ((L.SPENT, "spent"), (L.ONGOING, "ongoing")):  # the satellite drawn over the stage
-            o = L.BODY0 + b * L.N_BODY_PARAMS
-            arm = np.array([-params[0, o + L.B_CGX], -params[0, o + L.B_CGY], params[0, o + L.B_CGZ]])
             for k, row in enumerate(ea.rows(b)):
-                local = _shape_points(row, ea.verts(b)) + arm  # about the CG
-                world = local @ rot[0, b].T + pos[0, b]
+                world = poses.place(b, _shape_points(row, ea.verts(b)))
                 _outline(axis, project(spent_coords(world)), colors[b], f"{body} body" if k == 0 and names else None)
                 if names:
-                    c2 = project(spent_coords((row[1:4] + arm)[None, :] @ rot[0, b].T + pos[0, b]))[0]
+                    c2 = project(spent_coords(poses.place(b, row[None, 1:4])))[0]
                     axis.annotate(ea.names(b)[k], c2, fontsize=7, ha="center", color=colors[b], annotation_clip=True)
         axis.plot(w2[:, 0], w2[:, 1], "o-", color="tab:red", markersize=4, linewidth=1.5,
                   label=f"closest points: {d_mm:.2f} mm" if names else None)
