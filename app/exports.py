@@ -22,7 +22,9 @@ Plots: a plot not yet in the API process's cache (``app.ui_service.PlotCache``) 
 too - matplotlib and the PNG/SVG encoding, plus reading a nominal run's time history - by
 :func:`plot_bytes` / :func:`compare_plot_bytes`, which rebuild a ``UiService`` on this process's
 database and draw in it; the API process keeps the checks (visibility, plot name) and the cache.
-Plots take no export slot: each is one short task, queued in the pool behind the others.
+Plots take no export slot: each is one short task, queued in the pool behind the others.  The
+3-D clearance scene (``sepengine.scene``: packing the case, posing and tessellating its envelopes)
+is built here the same way, by :func:`scene_bytes`.
 """
 
 from __future__ import annotations
@@ -200,6 +202,12 @@ def compare_plot_bytes(settings: Settings, run_ids: list[str], name: str, fmt: F
     return ui.draw_compare_plot([ui.runs.get(i) for i in run_ids], name, fmt)
 
 
+def scene_bytes(settings: Settings, run_id: str) -> bytes:
+    """The JSON bytes of a run's clearance scene (``UiService.run_scene``), built here."""
+    ui = _plot_service(settings)
+    return ui.draw_scene(ui.runs.get(run_id))
+
+
 def _take(it: Iterator[T], n: int) -> Iterator[T]:
     for _, x in zip(range(n), it):
         yield x
@@ -315,6 +323,9 @@ class ExportPool:
 
     def compare_plot(self, run_ids: Sequence[str], name: str, fmt: Format) -> bytes:
         return self.call(compare_plot_bytes, self.settings, list(run_ids), name, fmt)
+
+    def run_scene(self, run_id: str) -> bytes:
+        return self.call(scene_bytes, self.settings, run_id)
 
     # time history --------------------------------------------------------------------------------
     def timeseries_response(self, runs: RunService, run_id: str, headers: dict[str, str]) -> StreamingResponse:

@@ -23,6 +23,9 @@ from .problems import PROBLEM_JSON, TYPE_BASE, PayloadTooLarge, ProblemDetail
 #: The /ui pages: their stylesheet, plot images and form targets are all this origin's.
 UI_CSP = ("default-src 'self'; script-src 'none'; object-src 'none'; base-uri 'none'; form-action 'self'; "
           "frame-ancestors 'none'")
+#: A run page with the 3-D clearance view (``app.ui.run_page`` sets it): the /ui policy plus this
+#: origin's scripts - the one file ``/ui/static/view3d.js`` - and never an inline one or eval.
+VIEWER_CSP = UI_CSP.replace("script-src 'none'", "script-src 'self'")
 #: The report is one self-contained file: an inline stylesheet and PNG plots as data: URIs, nothing
 #: fetched, no forms, no script.
 REPORT_CSP = ("default-src 'none'; style-src 'unsafe-inline'; img-src data:; base-uri 'none'; "

@@ -1,6 +1,8 @@
 """/ui: server-rendered pages for browsing runs, cases and comparisons (issue 6), and the
 renderer of the HTML report.  Jinja2 templates in app/templates, one stylesheet in app/static;
-no JavaScript.  Left out of the OpenAPI document: it is for people, not clients.
+no JavaScript but one self-hosted script, the run page's 3-D clearance view (``static/view3d.js``,
+loaded only on the page of a run that has the scene, under ``middleware.VIEWER_CSP``; the page
+reads fully without it).  Left out of the OpenAPI document: it is for people, not clients.
 
 Every page reads through the same services as the JSON API (``RunService.list`` with the API's
 own ``RunListQuery``, ``RunService.compare``, ``RunService.cancel``), so a filter, a comparison or
@@ -27,6 +29,7 @@ from sepengine import labels
 
 from .dependencies import Services, caller_ui, services
 from .exports import export_pool
+from .middleware import VIEWER_CSP
 from .problems import Problem
 from .queries import RunListQuery, StudyListQuery, label_pairs
 from .services import MAX_COMPARE
@@ -36,6 +39,7 @@ from .ui_service import Limits, UiService, case_parameters, plot_caption, study_
 
 HERE = Path(__file__).resolve().parent
 CSS_PATH = HERE / "static" / "ui.css"
+VIEWER_PATH = HERE / "static" / "view3d.js"
 
 router = APIRouter(include_in_schema=False)
 
@@ -91,6 +95,12 @@ def stylesheet() -> Response:
     return Response(CSS_PATH.read_text(), media_type="text/css", headers={"Cache-Control": "max-age=3600"})
 
 
+@router.get("/ui/static/view3d.js")
+def viewer_script() -> Response:
+    """The run page's 3-D view of the envelopes at the minimum clearance (self-hosted, no library)."""
+    return Response(VIEWER_PATH.read_text(), media_type="text/javascript", headers={"Cache-Control": "max-age=3600"})
+
+
 #: The list filters the form offers, in order (the API's RunListQuery fields).
 THRESHOLDS = ("max_body_rate_deg_s", "relative_velocity_m_s", "relative_distance_m", "gap_m")
 
@@ -128,9 +138,12 @@ def run_page(run_id: str, ui: Annotated[UiService, Depends(caller_ui)]) -> HTMLR
     except Problem as e:
         return error_page(e)
     live = view.run.status in ("queued", "running")
-    return page("run.html", v=view, report_query=urlencode({"max_body_rate_deg_s": 2, "min_clearance_m": 0.05}),
-                refresh_seconds=REFRESH_SECONDS if live else None,
-                can_cancel=live and not view.run.cancel_requested)
+    out = page("run.html", v=view, report_query=urlencode({"max_body_rate_deg_s": 2, "min_clearance_m": 0.05}),
+               refresh_seconds=REFRESH_SECONDS if live else None,
+               can_cancel=live and not view.run.cancel_requested)
+    if view.scene:  # the page loads the 3-D viewer's script (this origin's file only)
+        out.headers["Content-Security-Policy"] = VIEWER_CSP
+    return out
 
 
 def same_origin(request: Request) -> bool:

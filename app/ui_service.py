@@ -24,7 +24,7 @@ from typing import Any, Literal, Protocol
 from fastapi import Request
 from matplotlib.figure import Figure
 
-from sepengine import batch, dispersion, labels, plots, statistics
+from sepengine import batch, dispersion, labels, plots, scene, statistics
 from sepengine.case import SeparationCase
 
 from .compare import finite_number as _number
@@ -49,6 +49,8 @@ class PlotRenderer(Protocol):
     def run_plot(self, run_id: str, name: str, fmt: Format) -> bytes: ...
 
     def compare_plot(self, run_ids: Sequence[str], name: str, fmt: Format) -> bytes: ...
+
+    def run_scene(self, run_id: str) -> bytes: ...
 
 
 class PlotCache:
@@ -164,6 +166,7 @@ class RunView:
     rejected: dict[str, Any] | None = None  # Monte Carlo: the draws rejected (``UiService.rejected``)
     requirements: list[dict[str, Any]] = field(default_factory=list)  # ``UiService.requirement_rows``
     design: dict[str, Any] | None = None  # a design run: ``UiService.design_view``
+    scene: bool = False  # the run has the 3-D clearance scene (``UiService.has_scene``)
 
     @property
     def title(self) -> str:
@@ -308,6 +311,33 @@ class UiService:
                    self.runs.timeseries(run.id)) for run in runs]
         return _render(plots.COMPARE_PLOTS[name](series), fmt)
 
+    # the 3-D scene at the minimum clearance (issue 15 item 4) ----------------------------------
+    @staticmethod
+    def has_scene(run: RunOut) -> bool:
+        """A succeeded nominal run whose case has envelopes (its result has the state at the
+        minimum clearance) has a scene; no other run does."""
+        res = run.result or {}
+        return (run.status == "succeeded" and run.method == "nominal" and res.get("status") == "ok"
+                and "min_clearance_state" in res)
+
+    def run_scene(self, run_id: str) -> bytes:
+        """The JSON bytes of ``sepengine.scene.ClearanceScene`` of a run; NotFound for an unknown
+        run, one that has not succeeded, or one without envelopes.  Checked here, cached like the
+        plots (a succeeded run never changes), built by the renderer (the export pool) if given."""
+        run = self._succeeded(run_id)
+        if not self.has_scene(run):
+            raise NotFound(f"run {run_id} ({run.method}) has no clearance scene: only a succeeded nominal run of a "
+                           "case with envelopes on both bodies has one")
+        renderer = self.renderer
+        if renderer is None:
+            return self.cache.get_or_render(("scene", run_id), lambda: self.draw_scene(run))
+        return self.cache.get_or_render(("scene", run_id), lambda: renderer.run_scene(run_id))
+
+    def draw_scene(self, run: RunOut) -> bytes:
+        """The scene itself (tessellation and posing, ``sepengine.scene``), here, without the cache."""
+        assert run.result is not None
+        return scene.clearance_scene(run.result, self.cases.get(run.case_id).case).model_dump_json().encode()
+
     # Monte Carlo samples ----------------------------------------------------------------------
     def samples_csv(self, run_id: str, offset: int, limit: int) -> str:
         """Samples [offset, offset + limit) of a succeeded Monte Carlo run as CSV, regenerated
@@ -343,7 +373,7 @@ class UiService:
     def run_view(self, run_id: str) -> RunView:
         run = self.runs.get(run_id)
         case = self.cases.get(run.case_id)
-        view = RunView(run=run, case=case, plots=self.plot_names(run))
+        view = RunView(run=run, case=case, plots=self.plot_names(run), scene=self.has_scene(run))
         res = run.result or {}
         view.requirements = self.requirement_rows(res)
         if run.method in ("nominal", "design"):

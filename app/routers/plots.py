@@ -1,4 +1,6 @@
-"""/v1/runs/{id}/plots and /v1/compare/plots: figures of runs as PNG or SVG (issue 6).
+"""/v1/runs/{id}/plots and /v1/compare/plots: figures of runs as PNG or SVG (issue 6); and
+/v1/runs/{id}/clearance/scene, the 3-D scene at the minimum envelope clearance (issue 15) the run
+page's viewer draws.
 
 Thin: the plot names a run has, the rendering and the cache are ``app.ui_service.UiService``."""
 
@@ -7,6 +9,8 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Response
+
+from sepengine.scene import ClearanceScene
 
 from ..dependencies import caller_ui
 from ..problems import responses
@@ -48,4 +52,16 @@ def compare_plot(
     """The time histories of several nominal runs overlaid: ``distance``, ``velocity``,
     ``body_rates`` or ``clearance``."""
     return Response(ui.compare_plot(run_id, name, fmt), media_type=MEDIA[fmt],
+                    headers={"Cache-Control": _CACHE_CONTROL})
+
+
+@router.get("/v1/runs/{run_id}/clearance/scene", response_model=ClearanceScene, tags=["runs"],
+            responses=responses(404))
+def clearance_scene(run_id: str, ui: Annotated[UiService, Depends(caller_ui)]) -> Response:
+    """Both bodies' envelopes at the moment of minimum clearance as triangle meshes posed in the
+    CBI frame (eqs 9-10), metres, with each shape's name, the witness points and the distance
+    (``sepengine.scene.ClearanceScene``): what the run page's 3-D view draws.  Curved shapes are
+    tessellated to 1 mm (each shape states its bound); meshes are as given.  404 for an unknown
+    run, a run that has not succeeded, or one that is not a nominal run of a case with envelopes."""
+    return Response(ui.run_scene(run_id), media_type="application/json",
                     headers={"Cache-Control": _CACHE_CONTROL})

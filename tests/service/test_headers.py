@@ -71,10 +71,17 @@ def test_a_refused_oversized_body_has_the_headers(client: TestClient) -> None:
     assert r.status_code == 413 and r.headers["x-content-type-options"] == "nosniff"
 
 
+#: The one script a template may load: the run page's 3-D view, this origin's file, never inline
+#: (the page that loads it answers ``VIEWER_CSP``: script-src 'self').
+VIEWER_TAG = '<script src="/ui/static/view3d.js" defer></script>'
+
+
 def test_the_templates_need_no_script() -> None:
-    """What lets the /ui and report policies forbid script: no element, handler or URL runs any."""
+    """What lets the /ui and report policies forbid script: no element, handler or URL runs any,
+    but the 3-D viewer's own file on the run page."""
+    assert VIEWER_TAG in (TEMPLATES / "run.html").read_text()
     for path in TEMPLATES.glob("*.html"):
-        text = path.read_text()
+        text = path.read_text().replace(VIEWER_TAG, "") if path.name == "run.html" else path.read_text()
         assert not re.search(r"<script|\son[a-z]+\s*=|javascript:", text, re.IGNORECASE), path.name
 
 
