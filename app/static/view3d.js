@@ -41,14 +41,35 @@
     this.canvas = canvas;
     this.ctx = canvas.getContext("2d");
     this.scene = scene;
-    var pts = [], tris = [];
+    var pts = [], faces = [];
     scene.bodies.forEach(function (body) {
       body.shapes.forEach(function (shape) {
         var base = pts.length;
         shape.vertices_m.forEach(function (v) { pts.push(v); });
-        shape.faces.forEach(function (f) { tris.push([base + f[0], base + f[1], base + f[2], body.body]); });
+        shape.faces.forEach(function (f) { faces.push([base + f[0], base + f[1], base + f[2], body.body]); });
       });
     });
+    var lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+    pts.forEach(function (p) { for (var i = 0; i < 3; i++) { lo[i] = Math.min(lo[i], p[i]); hi[i] = Math.max(hi[i], p[i]); } });
+    var size = Math.sqrt(dot(sub(hi, lo), sub(hi, lo))) || 1;
+    // The painter's algorithm sorts whole triangles by their centroid, which misorders a long sliver
+    // (a cylinder's side) against a small neighbour: bisect every edge longer than a tenth of
+    // the scene, so that no triangle spans much of it (a few thousand triangles more at most).
+    var tris = [], limit = size / 10, budget = 60000;
+    function split(t) {
+      var e = [[0, 1], [1, 2], [2, 0]].map(function (ij) {
+        var d = sub(pts[t[ij[1]]], pts[t[ij[0]]]);
+        return dot(d, d);
+      });
+      var m = e.indexOf(Math.max(e[0], e[1], e[2]));
+      if (e[m] <= limit * limit || tris.length + faces.length > budget) { tris.push(t); return; }
+      var a = t[m], b = t[(m + 1) % 3], c = t[(m + 2) % 3];
+      pts.push(scale([pts[a][0] + pts[b][0], pts[a][1] + pts[b][1], pts[a][2] + pts[b][2]], 0.5));
+      var mid = pts.length - 1;
+      split([a, mid, c, t[3]]);
+      split([mid, b, c, t[3]]);
+    }
+    faces.forEach(split);
     this.points = pts;
     this.triangles = tris;
     // world normals once; the view rotation turns them (orthographic: no per-frame cross products)
@@ -57,11 +78,8 @@
     });
     var wa = scene.witness.ongoing.point_m, wb = scene.witness.spent.point_m;
     this.witness = [wa, wb];
+    // rotation and zoom keep the closest points where they are on the canvas
     this.pivot = scale([wa[0] + wb[0], wa[1] + wb[1], wa[2] + wb[2]], 0.5);
-    var reach = 0;
-    var pivot = this.pivot;
-    pts.forEach(function (p) { var d = sub(p, pivot); reach = Math.max(reach, Math.sqrt(dot(d, d))); });
-    this.reach = reach || 1;
     this.reset();
   }
 
@@ -75,12 +93,21 @@
     var up = normalize(sub(w, scale(axis, dot(w, axis))));
     if (dot(up, up) === 0) { up = normalize(cross(axis, Math.abs(axis[0]) < 0.9 ? [1, 0, 0] : [0, 1, 0])); }
     this.rot = [axis, up, cross(axis, up)]; // rows: the view's x (right), y (up), z (toward the eye)
+    // fit the whole scene, centred; the pivot's place on the canvas (the anchor) follows from it
+    var rot = this.rot, pivot = this.pivot, x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
+    this.points.forEach(function (p) {
+      var v = apply(rot, sub(p, pivot));
+      x0 = Math.min(x0, v[0]); x1 = Math.max(x1, v[0]); y0 = Math.min(y0, v[1]); y1 = Math.max(y1, v[1]);
+    });
+    var cw = this.canvas.width, ch = this.canvas.height;
+    this.fit = 0.85 * Math.min(cw / Math.max(x1 - x0, 1e-9), ch / Math.max(y1 - y0, 1e-9));
+    this.anchor = [cw / 2 - this.fit * 0.5 * (x0 + x1), ch / 2 + this.fit * 0.5 * (y0 + y1)];
     this.zoom = 1;
     this.draw();
   };
 
   Viewer.prototype.pixelsPerMetre = function () {
-    return this.zoom * 0.45 * Math.min(this.canvas.width, this.canvas.height) / this.reach;
+    return this.zoom * this.fit;
   };
 
   Viewer.prototype.draw = function () {
@@ -90,8 +117,8 @@
     var n = this.points.length, sx = new Float64Array(n), sy = new Float64Array(n), sz = new Float64Array(n);
     for (var i = 0; i < n; i++) {
       var v = apply(rot, sub(this.points[i], pivot));
-      sx[i] = cw / 2 + k * v[0];
-      sy[i] = ch / 2 - k * v[1];
+      sx[i] = this.anchor[0] + k * v[0];
+      sy[i] = this.anchor[1] - k * v[1];
       sz[i] = v[2];
     }
     var tris = this.triangles, m = tris.length, depth = new Float64Array(m), order = new Array(m);
@@ -126,10 +153,10 @@
   };
 
   Viewer.prototype.drawWitness = function (ctx, k, dpr) {
-    var cw = this.canvas.width, ch = this.canvas.height, rot = this.rot, pivot = this.pivot;
+    var rot = this.rot, pivot = this.pivot, anchor = this.anchor;
     var p = this.witness.map(function (w) {
       var v = apply(rot, sub(w, pivot));
-      return [cw / 2 + k * v[0], ch / 2 - k * v[1]];
+      return [anchor[0] + k * v[0], anchor[1] - k * v[1]];
     });
     ctx.lineCap = "round";
     ctx.strokeStyle = "#ffffff";
