@@ -24,9 +24,10 @@ with Cody-Waite reduction, within an ulp or two of libm), and every per-case dec
   springs or tabulated PCHIP curves (the curve block of ``packing``).
 
 Each lane evaluates the scalar kernel's expressions in the same order, except that the
-gravity-gradient unit vector takes one reciprocal instead of three divisions; with the trig
-these are rounding-level differences, and the two kernels agree to ~1e-14 of each output's scale
-(tests/engine/test_lanes.py requires 1e-12 and equal discrete outputs; docs/performance.md).
+gravity-gradient unit vector takes one reciprocal instead of three divisions and that products
+are fused into the sums that take them (``_FM``); with the trig these are rounding-level
+differences, and the two kernels agree to ~1e-14 of each output's scale (tests/engine/test_lanes.py
+requires 1e-12 and equal discrete outputs; docs/performance.md).
 Every operation and decision is per lane, so a case's result does not depend on the cases that
 share its group, nor on the batch or the thread (tested bit for bit).
 
@@ -81,12 +82,15 @@ from .packing import (
 #: vectoriser either).  On this CPU LLVM uses 4-double (256-bit) vectors.
 LANES = 16
 
-#: No fast-math, not even contraction into fused multiply-adds: with contraction allowed (1.25x
-#: faster) the kernel freshly compiled in a process and the same kernel loaded from numba's
-#: on-disk cache gave results differing in the last bit (measured: 9e-19 on the final states), so
-#: a worker's result depended on whether it had compiled the kernel itself.  Set explicitly so
-#: that callees compiled from here inherit it (see packing._case_constants).
-_FM = False
+#: Contraction of a multiplication and an addition into one fused multiply-add, and no other
+#: fast-math licence (no reassociation, no approximate reciprocals, NaN and inf kept): 1.2-1.3x on
+#: this kernel.  Every process computes the same bits with it because every compiled function the
+#: kernels reach sets its float flags itself: numba compiles a callee that sets none with its
+#: first caller's flags and keys neither its overloads nor its on-disk cache by flags, so a shared
+#: callee would carry whichever kernel compiled it first (docs/performance.md, "Fused multiply-adds,
+#: reproducibly").  The inlined helpers below take the flags of the function they are inlined
+#: into.  tests/engine/test_lane_reproducibility.py holds both (a fresh compile against a cache load).
+_FM = {"contract"}
 
 #: A spring's curve record (its row from layout.S_CURVE_N on, copied into packing's curve block):
 #: offsets of its curve factor, its housing and its first interval, from the layout.
@@ -154,7 +158,7 @@ def _sincos(x: float) -> tuple[float, float]:
     return sn, cs
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def sincos(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The kernel's sin and cos of an array of angles (rad), for tests."""
     s = np.empty_like(x)
@@ -1327,7 +1331,7 @@ def _run_group_c(model, p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_o
         flags_out[l, 2] = nsteps[l]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def _group(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags, a, b) -> None:
     """Cases [a, b) as one group, on the group loop of their spring model (one model per call:
     ``run_lanes`` checks)."""
@@ -1340,7 +1344,7 @@ def _group(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs
                      times[a:b], status[a:b], pairs[a:b], gaps[a:b], flags[a:b])
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def _one_model(params) -> bool:
     m = math.floor(params[0, L.SPRING_MODEL] + 0.5) if params.shape[0] else 0.0
     for i in range(params.shape[0]):
@@ -1349,7 +1353,7 @@ def _one_model(params) -> bool:
     return True
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=False)
 def run_lanes(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags) -> None:
     """Integrate a batch of cases of one spring model of LANE_SPRING_MODELS (scalar_run._run_batch's
     arrays, no history); ``separation`` splits a mixed batch by model."""
@@ -1362,7 +1366,7 @@ def run_lanes(params, springs, points, step, y0, y_rel, y_fin, times, status, pa
                min(n, a + LANES))
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def run_lanes_serial(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags) -> None:
     """run_lanes on the calling thread, for a batch of one group (a lone nominal case).  One group
     cannot be shared out, and a parallel region costs more than its launch: the OpenMP threads

@@ -114,7 +114,7 @@ def _att_fill(w: np.ndarray, a: int, cp: float, sp: float, ct: float, st: float,
     w[a + _AT_ST] = st
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _att(w: np.ndarray, yo: int, ao: int, cx: np.ndarray) -> None:
     """Attitude records of both bodies of the state at w[yo:yo+24] into w[ao:ao+2*_N_ATT]."""
     for b in range(2):
@@ -144,7 +144,7 @@ def _cos_sin_near(x: float, x0: float, c0: float, s0: float) -> tuple[float, flo
     return c0 + (c0 * cm1 - s0 * sd), s0 + (s0 * cm1 + c0 * sd)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _att_near(w: np.ndarray, yo: int, ao: int, byo: int, bao: int, cx: np.ndarray) -> None:
     """As _att for a state close to the base state w[byo:] whose record is w[bao:] (an RK stage
     from the step's start state): no libm call for small angle increments."""
@@ -192,7 +192,7 @@ def _plunger_reach_w(w: np.ndarray, yo: int, ao: int, cx: np.ndarray, ns: int, j
     return s, bx, by, bz, ux, uy, uz, hb
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _compressions_w(w: np.ndarray, yo: int, ao: int, cx: np.ndarray, out: np.ndarray) -> None:
     """L_free_j - L_j for every spring (positive while the spring is compressed), m; for the
     plunger model L_j is the plunger's reach along its housing axis (_plunger_reach_w)."""
@@ -209,7 +209,7 @@ def _compressions_w(w: np.ndarray, yo: int, ao: int, cx: np.ndarray, out: np.nda
         out[j] = cx[_CX_ARMS + 7 * ns + j] - math.sqrt((ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _pair_distance_w(w: np.ndarray, yo: int, ao: int, pt_arms: np.ndarray, k: int) -> float:
     ax, ay, az = _seat_w(w, yo, ao, 0, pt_arms[k, 0, 0], pt_arms[k, 0, 1], pt_arms[k, 0, 2])
     bx, by, bz = _seat_w(w, yo, ao, 1, pt_arms[k, 1, 0], pt_arms[k, 1, 1], pt_arms[k, 1, 2])
@@ -354,7 +354,7 @@ def _springs_paper_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) 
 
 # Not inlined (nor _springs_plunger_w): compiled once, not into each _rhs_w specialisation (they
 # doubled the scalar kernel's cold compile); a call costs ~ns, paid only by curve springs and plungers.
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _curve_force_w(cx: np.ndarray, o: int, x: float) -> float:
     """A spring's tabulated force at compression x, N: its PCHIP cubic (springs.pchip_table) on the
     interval holding x, the first or last interval's cubic extended beyond the table; the curve
@@ -435,7 +435,7 @@ def _point_velocity_w(w: np.ndarray, yo: int, ao: int, b: int, ex: float, ey: fl
 
 
 # Not inlined: compiled once, called only for springs with pad friction.
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _pad_friction_w(w: np.ndarray, yo: int, ao: int, hb: int, ex: float, ey: float, ez: float, ux: float,
                     uy: float, uz: float, mu: float, load: float) -> tuple[float, float, float]:
     """The pad friction of one plunger on the ongoing body, CBI, N (springs.pad_slip_cbi and
@@ -452,7 +452,7 @@ def _pad_friction_w(w: np.ndarray, yo: int, ao: int, hb: int, ex: float, ey: flo
     return k * sx, k * sy, k * sz
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _springs_plunger_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) -> tuple[
         float, float, float, float, float, float, float, float, float, float, float, float]:
     """The guided-plunger model (springs.plunger_force_cbi): each engaged plunger pushes the other
@@ -518,7 +518,7 @@ def _springs_w(t: float, w: np.ndarray, yo: int, ao: int, cx: np.ndarray) -> tup
 # ----------------------------------------------------------------------------- right-hand side and step
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _rhs_w(t: float, w: np.ndarray, yo: int, ao: int, ko: int, cx: np.ndarray) -> None:
     """dy/dt of the 24-state at w[yo:] into w[ko:], given its attitude record at w[ao:] (the kernel's
     right-hand side: forces and moments of eqs 16-17, bodies by eqs 4-6)."""
@@ -537,7 +537,7 @@ assert np.array_equal(_A, np.array([[0, 0, 0, 0], [0.5, 0, 0, 0], [0, 0.5, 0, 0]
     _C, np.array([0, 0.5, 0.5, 1.0])), "the unrolled step below is the classical RK4 tableau"
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _rk4_w(t: float, h: float, w: np.ndarray, cx: np.ndarray, reuse_k0: bool) -> None:
     """One classical RK4 step (integrator.RK4, unrolled; same summation order as the generic tableau
     loop) from (t, w[_W_Y]) with its attitude record w[_W_ATY] to w[_W_YN].  ``reuse_k0`` keeps

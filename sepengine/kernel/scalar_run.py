@@ -45,7 +45,7 @@ from .packing import (
 from .scalar import _att, _compressions_w, _pair_distance_w, _rhs_w, _rk4_w
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _ok_w(w: np.ndarray) -> int:
     for i in range(24):
         if not math.isfinite(w[_W_Y + i]):
@@ -55,7 +55,7 @@ def _ok_w(w: np.ndarray) -> int:
     return L.STATUS_OK
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _accept(w: np.ndarray) -> None:
     """y <- ynew with its attitude record."""
     for i in range(24):
@@ -96,7 +96,7 @@ CLEARANCE_TIME_TOL = 1e-4
 _GOLD = 0.3819660112501051  # 2 - golden ratio
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _poses_w(w, yo, ao, arms, ra, pa, rb, pb) -> None:
     """Both bodies' body -> CBI rotations and reference-point positions at the state w[yo:]."""
     for b in range(2):
@@ -111,7 +111,7 @@ def _poses_w(w, yo, ao, arms, ra, pa, rb, pb) -> None:
             pp[i] = w[o + L.X + i] + r[i, 0] * arms[b, 0] + r[i, 1] * arms[b, 1] + r[i, 2] * arms[b, 2]
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _rate_bound_w(w, yo, ao, rad) -> float:
     """L of the module comment at the state w[yo:]: a bound on |d clearance / dt|, m/s."""
     dv0 = 0.0
@@ -132,14 +132,14 @@ def _rate_bound_w(w, yo, ao, rad) -> float:
     return out
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _clearance_at(w, yo, ao, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws) -> tuple[float, int, int]:
     _poses_w(w, yo, ao, arms, ra, pa, rb, pb)
     return envelope_distance_ws(env_a, va, ra, pa, env_b, vb, rb, pb, wit, ws)
 
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _clearance_keep(clr, d, t, ia, ib, wit, w, yo) -> None:
     """Record a new minimum (layout.C_*)."""
     clr[L.C_MIN] = d
@@ -153,7 +153,7 @@ def _clearance_keep(clr, d, t, ia, ib, wit, w, yo) -> None:
         clr[L.C_STATE + i] = w[yo + i]
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _clearance_probe(tau, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws,
                      clr) -> float:
     """The clearance at time tau by one RK4 sub-step from (t_a, y_a) (tau <= t_b) or from
@@ -180,7 +180,7 @@ def _clearance_probe(tau, t_a, y_a, t_b, y_b, w, cx, arms, env_a, va, env_b, vb,
     return d
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _clearance_refine(lo, t_a, y_a, t_b, y_b, hi, x0, f0, h, w, cx, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit,
                       ws, clr, save) -> None:
     """Brent's minimisation (golden section with parabolic steps; Brent 1973, Numerical Recipes
@@ -258,7 +258,7 @@ def _clearance_refine(lo, t_a, y_a, t_b, y_b, hi, x0, f0, h, w, cx, arms, env_a,
         w[_W_ATY + i] = save[24 + i]
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _run_case(p, spr, pts, env_a, va, env_b, vb, ws_n, step, output_every, y0_out, y_rel, y_fin, t_out, status_out,
               pair_out, gap_out, flags_out, hist, hist_n, clr, hist_clr) -> None:
     ns = spr.shape[0]
@@ -578,7 +578,7 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, ws_n, step, output_every, y0_ou
                 gap_out[j] = np.nan
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=False)
 def _run_batch(params, springs, points, env_a, va, env_b, vb, ws_n, step, output_every, y0, y_rel, y_fin, times, status,
                pairs, gaps, flags, hist, hist_n, clr, hist_clr) -> None:
     n = params.shape[0]
@@ -587,7 +587,7 @@ def _run_batch(params, springs, points, env_a, va, env_b, vb, ws_n, step, output
                   y_fin[i], times[i], status[i], pairs[i], gaps[i], flags[i], hist[i], hist_n[i], clr[i], hist_clr[i])
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def _run_batch_serial(params, springs, points, env_a, va, env_b, vb, ws_n, step, output_every, y0, y_rel, y_fin, times,
                       status, pairs, gaps, flags, hist, hist_n, clr, hist_clr) -> None:
     """_run_batch on the calling thread: for a handful of cases, waking the worker threads costs
@@ -598,7 +598,7 @@ def _run_batch_serial(params, springs, points, env_a, va, env_b, vb, ws_n, step,
 
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def _rhs_batch(t, y, params, springs, out) -> None:
     """separation.rhs: the right-hand side of a batch of states at one time (contact springs all
     engaged)."""
