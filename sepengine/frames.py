@@ -28,13 +28,13 @@ from numba import njit
 # ----------------------------------------------------------------------------- scalar kernels
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _geocentric_latitude(geodetic_rad: float, re_m: float, rp_m: float) -> float:
     # Inverse of Phi_GD = atan((R_E/R_P)^2 tan Phi_GC) (Sec. 2.2); atan2 keeps the poles finite.
     return math.atan2((rp_m / re_m) ** 2 * math.sin(geodetic_rad), math.cos(geodetic_rad))
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _t_eci_to_lpi_into(lon: float, lat_gc: float, az: float, out: np.ndarray) -> None:
     """Eq (9), T_EL: ECI -> LPI, from launch longitude Theta, geocentric latitude Phi_GC and
     azimuth A_z (rad)."""
@@ -52,7 +52,7 @@ def _t_eci_to_lpi_into(lon: float, lat_gc: float, az: float, out: np.ndarray) ->
     out[2, 2] = sl
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _t_lpi_to_body_into(psi: float, theta: float, phi: float, out: np.ndarray) -> None:
     """Eq (10), T_LB: LPI -> body for yaw psi, pitch theta, roll phi (rad).
 
@@ -73,14 +73,14 @@ def _t_lpi_to_body_into(psi: float, theta: float, phi: float, out: np.ndarray) -
     out[2, 2] = cp * ct
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _matmul3_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     for i in range(3):
         for j in range(3):
             out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _matmul3t_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """out = a @ b.T"""
     for i in range(3):
@@ -88,7 +88,7 @@ def _matmul3t_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
             out[i, j] = a[i, 0] * b[j, 0] + a[i, 1] * b[j, 1] + a[i, 2] * b[j, 2]
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _euler_rates(r: float, q: float, p: float, psi: float, phi: float) -> tuple[float, float, float]:
     """Eq (6): (psi_dot, theta_dot, phi_dot) from body rates (r, q, p), rad/s."""
     cf, sf = math.cos(phi), math.sin(phi)
@@ -100,7 +100,7 @@ def _euler_rates(r: float, q: float, p: float, psi: float, phi: float) -> tuple[
 # ----------------------------------------------------------------------------- batch API
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def geocentric_latitude(geodetic_latitude_rad: np.ndarray, re_m: np.ndarray, rp_m: np.ndarray) -> np.ndarray:
     """Geocentric latitude Phi_GC from geodetic Phi_GD (Sec. 2.2), rad, batch (B,)."""
     n = geodetic_latitude_rad.shape[0]
@@ -142,7 +142,7 @@ def position_geodesy(r_eci_m: np.ndarray, t_s: np.ndarray, re_m: np.ndarray, rp_
     }
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def t_eci_to_lpi(longitude_rad: np.ndarray, geocentric_latitude_rad: np.ndarray, azimuth_rad: np.ndarray) -> np.ndarray:
     """Eq (9), T_EL: ECI -> LPI, batch (B, 3, 3)."""
     n = longitude_rad.shape[0]
@@ -152,7 +152,7 @@ def t_eci_to_lpi(longitude_rad: np.ndarray, geocentric_latitude_rad: np.ndarray,
     return out
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def t_lpi_to_body(psi_rad: np.ndarray, theta_rad: np.ndarray, phi_rad: np.ndarray) -> np.ndarray:
     """Eq (10), T_LB: LPI -> body, batch (B, 3, 3)."""
     n = psi_rad.shape[0]
@@ -175,7 +175,7 @@ def t_cbi_to_body(psi_rad: np.ndarray, theta_rad: np.ndarray, phi_rad: np.ndarra
     return _t_cbi_to_body(*f).reshape(np.shape(psi_rad) + (3, 3))
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _t_cbi_to_body(psi: np.ndarray, theta: np.ndarray, phi: np.ndarray, psi0: np.ndarray, theta0: np.ndarray,
                    phi0: np.ndarray) -> np.ndarray:
     n = psi.shape[0]
@@ -196,7 +196,7 @@ def t_cbi_to_eci(t_eci_to_lpi_: np.ndarray, t_lpi_to_body0: np.ndarray) -> np.nd
     return np.swapaxes(t_lpi_to_body0 @ t_eci_to_lpi_, -1, -2)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def euler_rates(body_rates_rad_s: np.ndarray, euler_rad: np.ndarray) -> np.ndarray:
     """Eq (6): Euler-angle rates (psi_dot, theta_dot, phi_dot) from body rates (r, q, p), rad/s,
     batch (B, 3); ``euler_rad`` is (psi, theta, phi)."""

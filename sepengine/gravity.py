@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _potential(x: float, y: float, z: float, mu: float, re: float, j2: float, j3: float, j4: float) -> float:
     r = math.sqrt(x * x + y * y + z * z)
     eta = re / r
@@ -59,7 +59,7 @@ def _acceleration(x: float, y: float, z: float, mu: float, re: float, j2: float,
     return k * radial * x * inv_r, k * radial * y * inv_r, k * (radial * s + axial)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def potential(r_eci_m: np.ndarray, mu_m3_s2: np.ndarray, re_m: np.ndarray, j2: np.ndarray,
               j3: np.ndarray, j4: np.ndarray) -> np.ndarray:
     """Eq (8): gravitational potential U (m^2/s^2) at ECI positions (B, 3), batch (B,)."""
@@ -70,7 +70,7 @@ def potential(r_eci_m: np.ndarray, mu_m3_s2: np.ndarray, re_m: np.ndarray, j2: n
     return out
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def acceleration_eci(r_eci_m: np.ndarray, mu_m3_s2: np.ndarray, re_m: np.ndarray, j2: np.ndarray,
                      j3: np.ndarray, j4: np.ndarray) -> np.ndarray:
     """Eq (7): g = -grad U in ECI components (m/s^2) at ECI positions (B, 3), batch (B, 3)."""
@@ -84,7 +84,7 @@ def acceleration_eci(r_eci_m: np.ndarray, mu_m3_s2: np.ndarray, re_m: np.ndarray
     return out
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _gradient_torque(ux: float, uy: float, uz: float, r: float, mu: float, inertia: np.ndarray) -> tuple[float, float, float]:
     # M = 3 mu / r^3 (u x I u), u the unit vector from the Earth's centre to the CG in body axes.
     ix = inertia[0, 0] * ux + inertia[0, 1] * uy + inertia[0, 2] * uz

@@ -85,10 +85,10 @@ LANES = 16
 #: Contraction of a multiplication and an addition into one fused multiply-add, and no other
 #: fast-math licence (no reassociation, no approximate reciprocals, NaN and inf kept): 1.2-1.3x on
 #: this kernel.  Every process computes the same bits with it because every compiled function the
-#: kernels reach sets its float flags itself: numba compiles a callee that sets none with its
-#: first caller's flags and keys neither its overloads nor its on-disk cache by flags, so a shared
-#: callee would carry whichever kernel compiled it first (docs/performance.md, "Fused multiply-adds,
-#: reproducibly").  The inlined helpers below take the flags of the function they are inlined
+#: kernels reach sets its float flags and error model itself: numba compiles a callee that sets
+#: none with its first caller's and keys neither its overloads nor its on-disk cache by them, so a
+#: shared callee would carry whichever kernel (or Python call) compiled it first
+#: (docs/performance.md, "Fused multiply-adds, reproducibly").  The inlined helpers below take the flags of the function they are inlined
 #: into.  tests/engine/test_lane_reproducibility.py holds both (a fresh compile against a cache load).
 _FM = {"contract"}
 
@@ -158,7 +158,7 @@ def _sincos(x: float) -> tuple[float, float]:
     return sn, cs
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model='numpy')
 def sincos(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The kernel's sin and cos of an array of angles (rad), for tests."""
     s = np.empty_like(x)
@@ -1331,7 +1331,7 @@ def _run_group_c(model, p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_o
         flags_out[l, 2] = nsteps[l]
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _group(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags, a, b) -> None:
     """Cases [a, b) as one group, on the group loop of their spring model (one model per call:
     ``run_lanes`` checks)."""
@@ -1344,7 +1344,7 @@ def _group(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs
                      times[a:b], status[a:b], pairs[a:b], gaps[a:b], flags[a:b])
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _one_model(params) -> bool:
     m = math.floor(params[0, L.SPRING_MODEL] + 0.5) if params.shape[0] else 0.0
     for i in range(params.shape[0]):
@@ -1353,7 +1353,7 @@ def _one_model(params) -> bool:
     return True
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(parallel=True, cache=True, fastmath=False, error_model='numpy')
 def run_lanes(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags) -> None:
     """Integrate a batch of cases of one spring model of LANE_SPRING_MODELS (scalar_run._run_batch's
     arrays, no history); ``separation`` splits a mixed batch by model."""
@@ -1366,7 +1366,7 @@ def run_lanes(params, springs, points, step, y0, y_rel, y_fin, times, status, pa
                min(n, a + LANES))
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def run_lanes_serial(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs, gaps, flags) -> None:
     """run_lanes on the calling thread, for a batch of one group (a lone nominal case).  One group
     cannot be shared out, and a parallel region costs more than its launch: the OpenMP threads

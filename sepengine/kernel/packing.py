@@ -73,7 +73,7 @@ _N_W = 168 + 6 * _N_ATT
 # ----------------------------------------------------------------------------- case set-up
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _attitude(y: np.ndarray, t_lb0: np.ndarray, tlb: np.ndarray, tcb: np.ndarray) -> None:
     """T_LPI->body and T_CBI->body = T_LB T_LB0^T for both bodies at state y."""
     for b in range(2):
@@ -82,7 +82,7 @@ def _attitude(y: np.ndarray, t_lb0: np.ndarray, tlb: np.ndarray, tcb: np.ndarray
         _matmul3t_into(tlb[b], t_lb0, tcb[b])
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _seat(y: np.ndarray, tcb: np.ndarray, b: int, arm: np.ndarray) -> tuple[float, float, float]:
     """CBI position of a body-fixed point with body-axis arm ``arm`` from body b's CG."""
     o = 12 * b
@@ -94,7 +94,7 @@ def _seat(y: np.ndarray, tcb: np.ndarray, b: int, arm: np.ndarray) -> tuple[floa
     )
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _inv3_into(a: np.ndarray, out: np.ndarray) -> None:
     """Inverse of a 3x3 matrix by its adjugate (LAPACK's LU through np.linalg.inv costs ~1 us a
     call, a third of a case's set-up).  The case schema has already refused inertia tensors that
@@ -114,7 +114,7 @@ def _inv3_into(a: np.ndarray, out: np.ndarray) -> None:
     out[2, 2] = (a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]) * inv_det
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _setup(p: np.ndarray, spr: np.ndarray, pts: np.ndarray, y0: np.ndarray, mass: np.ndarray,
            inertia: np.ndarray, inv_inertia: np.ndarray, t_el: np.ndarray, t_lb0: np.ndarray,
            t_cbi_eci: np.ndarray, arms: np.ndarray, kap: np.ndarray, lfree: np.ndarray,
@@ -239,7 +239,7 @@ def _setup(p: np.ndarray, spr: np.ndarray, pts: np.ndarray, y0: np.ndarray, mass
         engaged[j] = 1.0 if spr[j, L.S_ENABLED] > 0.5 else 0.0
 
 
-@njit(cache=True, fastmath=False)  # called by the lane kernel: see _case_constants
+@njit(cache=True, fastmath=False, error_model='numpy')  # called by the lane kernel: see _case_constants
 def _n_cx(ns: int) -> int:
     return _CX_ARMS + 9 * ns
 
@@ -248,12 +248,12 @@ def _n_cx(ns: int) -> int:
 # allocates _n_cx): at cb = _n_cx(ns), cx[cb] = tw, the floats per spring, then spring j's
 # spr[j, S_CURVE_N:] at cb + 1 + tw j: its interval count (0: linear), its curve factor and its
 # intervals (layout.S_CURVE0).
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _n_cx_curves(ns: int, ncol: int) -> int:
     return _CX_ARMS + 9 * ns + 1 + ns * (ncol - L.S_CURVE_N)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfree, engaged, fcoef, mcoef, sc,
              cx) -> None:
     ns = kap.shape[0]
@@ -288,9 +288,11 @@ def _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfre
 # lane kernel, which contracts (lanes._FM), calls this; without its own flags, whichever kernel
 # compiled it first in a process, or in the process that wrote the cache, decided whether the
 # set-up used fused multiply-adds (seen: the contact model's results moved by 1e-12 with the order
-# of the first calls; initial states differing in the last bit between processes).  Every njit
-# function of the kernels' modules sets its flags (tests/engine/test_lane_reproducibility.py).
-@njit(cache=True, fastmath=False)
+# of the first calls; initial states differing in the last bit between processes).  The error
+# model is inherited the same way and changes the bits too (a first call from Python compiles
+# with error_model='python', the kernels' calls with 'numpy': measured 1.8e-15 on the outputs).
+# Every njit function of the kernels' modules sets both (tests/engine/test_lane_reproducibility.py).
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _case_constants(p: np.ndarray, spr: np.ndarray, pts: np.ndarray, y0: np.ndarray, pt_arms: np.ndarray,
                     cx: np.ndarray) -> None:
     """A case's initial state y0, critical-pair arms pt_arms (m, 2, 3) and packed constants cx

@@ -578,7 +578,7 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, ws_n, step, output_every, y0_ou
                 gap_out[j] = np.nan
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(parallel=True, cache=True, fastmath=False, error_model='numpy')
 def _run_batch(params, springs, points, env_a, va, env_b, vb, ws_n, step, output_every, y0, y_rel, y_fin, times, status,
                pairs, gaps, flags, hist, hist_n, clr, hist_clr) -> None:
     n = params.shape[0]
@@ -587,7 +587,7 @@ def _run_batch(params, springs, points, env_a, va, env_b, vb, ws_n, step, output
                   y_fin[i], times[i], status[i], pairs[i], gaps[i], flags[i], hist[i], hist_n[i], clr[i], hist_clr[i])
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _run_batch_serial(params, springs, points, env_a, va, env_b, vb, ws_n, step, output_every, y0, y_rel, y_fin, times,
                       status, pairs, gaps, flags, hist, hist_n, clr, hist_clr) -> None:
     """_run_batch on the calling thread: for a handful of cases, waking the worker threads costs
@@ -598,7 +598,7 @@ def _run_batch_serial(params, springs, points, env_a, va, env_b, vb, ws_n, step,
 
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model='numpy')
 def _rhs_batch(t, y, params, springs, out) -> None:
     """separation.rhs: the right-hand side of a batch of states at one time (contact springs all
     engaged)."""

@@ -6,9 +6,9 @@ The lane kernel contracts multiplications and additions into fused multiply-adds
 its on-disk cache index on the float flags, and compiles a callee that sets no flags of its own
 with its caller's: a function shared by the kernels would then carry whichever kernel's flags
 compiled it first in a process, or wrote it to the cache (docs/performance.md, "Fused
-multiply-adds, reproducibly").  So every compiled function of the kernels' modules sets its
-flags itself (or is inlined into its caller, whose flags it then takes), and a fresh compile and
-a cache load are compared bit for bit in child processes.
+multiply-adds, reproducibly").  The error model is inherited the same way.  So every compiled
+function of the kernels' modules sets both itself (or is inlined into its caller, whose flags it
+then takes), and a fresh compile and a cache load are compared bit for bit in child processes.
 """
 
 from __future__ import annotations
@@ -74,9 +74,11 @@ def test_a_freshly_compiled_and_a_cache_loaded_lane_rhs_compute_the_same_bits(tm
 
 
 def test_every_compiled_function_of_the_kernels_sets_its_own_float_flags():
-    """A function compiled with no fastmath of its own takes its first caller's, and keeps it
-    for every later caller and in the cache: the order in which a process first ran the kernels
-    would decide the bits.  Inlined functions take their caller's flags by design."""
+    """A function compiled with no fastmath or error model of its own takes its first caller's
+    (a call from Python: error_model 'python'), and keeps it for every later caller and in the
+    cache: the order in which a process first ran the kernels would decide the bits (measured:
+    the set-up compiled from Python first moved the lane kernel's outputs by 1.8e-15).  Inlined
+    functions take their caller's flags by design."""
     from numba.core.registry import CPUDispatcher
 
     from sepengine import frames, gravity
@@ -89,10 +91,10 @@ def test_every_compiled_function_of_the_kernels_sets_its_own_float_flags():
             if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == mod.__name__:
                 count += 1
                 opts = obj.targetoptions
-                if opts.get("inline") != "always" and "fastmath" not in opts:
+                if opts.get("inline") != "always" and not {"fastmath", "error_model"} <= set(opts):
                     missing.append(f"{mod.__name__}.{name}")
     assert count > 40
-    assert not missing, f"no fastmath of their own: {missing}"
+    assert not missing, f"no fastmath or error_model of their own: {missing}"
 
 
 def test_the_lane_kernel_contracts_and_the_scalar_kernel_does_not():
@@ -105,3 +107,5 @@ def test_the_lane_kernel_contracts_and_the_scalar_kernel_does_not():
         assert f.targetoptions["fastmath"] == lanes._FM
     for f in (packing._case_constants, packing._setup, scalar_run._run_case):
         assert f.targetoptions["fastmath"] is False
+    for f in (lanes._rhs, lanes._run_group, packing._case_constants, packing._setup, scalar_run._run_case):
+        assert f.targetoptions["error_model"] == "numpy"
