@@ -76,8 +76,9 @@ def test_a_freshly_compiled_and_a_cache_loaded_lane_rhs_compute_the_same_bits(tm
 def test_every_compiled_function_of_the_kernels_sets_its_own_float_flags():
     """A function compiled with no fastmath or error model of its own takes its first caller's
     (a call from Python: error_model 'python'), and keeps it for every later caller and in the
-    cache: the order in which a process first ran the kernels would decide the bits (measured:
-    the set-up compiled from Python first moved the lane kernel's outputs by 1.8e-15).  Inlined
+    cache: the order in which a process first ran the kernels would decide the bits (measured
+    with bench/fma_reproducibility.py: the set-up compiled from Python first, or from the
+    contracting lane kernel first, gave the lane kernel's outputs other last bits).  Inlined
     functions take their caller's flags by design."""
     from numba.core.registry import CPUDispatcher
 
