@@ -290,7 +290,8 @@ def _pack_cx(mass, inertia, inv_inertia, t_el, t_lb0, t_cbi_eci, arms, kap, lfre
 # set-up used fused multiply-adds (seen: the contact model's results moved by 1e-12 with the order
 # of the first calls; initial states differing in the last bit between processes).  The error
 # model is inherited the same way and changes the bits too (a first call from Python compiles
-# with error_model='python', the kernels' calls with 'numpy': measured 1.8e-15 on the outputs).
+# with error_model='python', the kernels' calls with 'numpy'; the lane kernel's outputs then
+# differed in their last bits: docs/performance.md, "Fused multiply-adds, reproducibly").
 # Every njit function of the kernels' modules sets both (tests/engine/test_lane_reproducibility.py).
 @njit(cache=True, fastmath=False, error_model='numpy')
 def _case_constants(p: np.ndarray, spr: np.ndarray, pts: np.ndarray, y0: np.ndarray, pt_arms: np.ndarray,
