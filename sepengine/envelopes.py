@@ -16,8 +16,10 @@ frame, origin at the hull's vertex centroid): a conservative envelope (never a l
 than the mesh itself).  A mesh with ``exact: true`` becomes a MESH row instead: the same hull
 vertices (its support function, bounds and pictures) followed in the body's vertex array by its
 triangle block (``geometry.MESH``: the triangle soup, per-triangle bounding spheres, the bounding
-box; 5 nt + 2 rows), all in the same arrays the kernel already takes; the kernel then measures
-each triangle (``geometry._mesh_pair``).  docs/validation.md (clearance) says so.
+box; 5 nt + 2 rows) and its bounding-volume hierarchy (``geometry.mesh_bvh``: 6 (nt - 1) rows, the
+row's column 19 pointing at it), all in the same arrays the kernel already takes; the kernel then
+measures the triangles the hierarchy cannot rule out (``geometry._mesh_pair``).
+docs/validation.md (clearance) says so.
 """
 
 from __future__ import annotations
@@ -37,6 +39,11 @@ from .case import (
     SeparationCase,
     SphereShape,
 )
+
+#: Exact meshes are packed with their bounding-volume hierarchy (``geometry.mesh_bvh``, the MESH
+#: row's column 19).  False packs them without it, so the kernel scans every triangle: the method
+#: before the hierarchy, kept as bench/clearance_mesh.py's baseline and the tests' reference.
+MESH_BVH = True
 
 
 @dataclass(frozen=True)
@@ -130,13 +137,19 @@ def shape_rows(shapes: list, verts: list[np.ndarray], start: int) -> list[np.nda
             verts.append(hv - centre)
             origin = (float(centre[0]), float(centre[1]), float(centre[2]))
             if s.exact:
+                nt = len(s.faces)
                 block = g.mesh_block(bv, np.asarray(s.faces, dtype=np.int64), centre)
                 verts.append(block)
                 r = _row(g.MESH, origin, np.eye(3), (float(nv), float(hv.shape[0]), float(nv + hv.shape[0]),
-                                                     float(len(s.faces))))
+                                                     float(nt)))
                 r[18] = 1.0 if g.mesh_topology(np.asarray(s.faces))["closed"] else 0.0
-                rows.append(r)
                 nv += hv.shape[0] + block.shape[0]
+                if MESH_BVH and nt >= 2:
+                    tree = g.mesh_bvh(block, nt)
+                    verts.append(tree)
+                    r[19] = float(nv)
+                    nv += tree.shape[0]
+                rows.append(r)
             else:
                 rows.append(_row(g.HULL, origin, np.eye(3), (float(nv), float(hv.shape[0]))))
                 nv += hv.shape[0]

@@ -24,7 +24,8 @@ Row layout (one shape)::
                         d = triangle count (block layout at ``MESH``)
     17       bounding-sphere radius about the origin (culling), filled by ``finish_rows``
     18       MESH: 1 if the mesh is closed (inside/outside defined), else 0; other kinds 0
-    19       reserved (0)
+    19       MESH: first row of its bounding-volume hierarchy in the vertex array (``BVH_NODE_ROWS``;
+             0: none, the triangles are scanned); other kinds 0
 
 Method.  Every shape is a convex *core* dilated by a *margin*: a sphere is a point dilated by its
 radius, a capsule a segment dilated by its radius, every other kind has margin 0.  The distance of
@@ -67,6 +68,20 @@ MESH = 6
 #: An exact mesh's triangle is skipped when a bound proves it no closer than the best so far less
 #: this (m): triangles that tie with the minimum (a flat wall beside a body) are not each measured.
 MESH_TIE_M = 1e-12
+#: An exact mesh's bounding-volume hierarchy (``mesh_bvh``, built once when the case is packed):
+#: nt - 1 internal nodes of a binary tree whose nt leaves are the triangles, node k at rows
+#: b0 + BVH_NODE_ROWS k of the vertex array (b0 = the row's column 19), in the shape frame:
+#:   +0       the centre of the node's oriented box
+#:   +1..+3   the box's unit axes: the triangles' vertex spread's principal axes, largest first
+#:            (+3 the thinnest: a flat patch's normal)
+#:   +4       the box's half-extents along them (grown by 1e-14 (1 + |v|) m against round-off)
+#:   +5       (bounding-sphere radius about the centre, child 0, child 1); a child k >= 0 is
+#:            internal node k, k < 0 is triangle -k - 1
+#: The node's triangles are split in two halves at the median of their centres along the first
+#: axis, so the tree's depth is at most ceil(log2 nt) and the traversal's stack is bounded.
+BVH_NODE_ROWS = 6
+#: The traversal's stack (entries; the workspace holds codes and bounds): depth <= log2 nt + 1.
+BVH_STACK = 64
 KIND_NAMES = ("sphere", "capsule", "cylinder", "frustum", "box", "hull", "mesh")
 ROW_COLS = 20
 COL_KIND = 0
@@ -182,6 +197,11 @@ def check_rows(rows: np.ndarray, hull_vertices: np.ndarray | None = None) -> lis
                 if t0 != c or nt != d or t0 < 0 or nt < 1 or t0 + 5 * nt + 2 > verts.shape[0]:
                     out.append(f"row {i} ({name}): triangle block of {d} triangles from row {c} not within"
                                f" {verts.shape[0]} vertices")
+                b0 = row[19]
+                if b0 != 0 and (b0 != int(b0) or b0 < t0 + 5 * nt + 2 or nt < 2
+                                or int(b0) + BVH_NODE_ROWS * (nt - 1) > verts.shape[0]):
+                    out.append(f"row {i} ({name}): bounding-volume hierarchy from row {b0} not within"
+                               f" {verts.shape[0]} vertices after the triangle block")
     return out
 
 
@@ -1087,17 +1107,124 @@ def _soup_parity_inside(verts, t0, nt, px, py, pz):
     return count % 2 == 1
 
 
-@njit(cache=True)
-def _mesh_pair(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, cutoff):
-    """Signed distance of a MESH row (frame fm) and one shape of B (frame fb; a MESH row of B acts
-    as its hull here): ``mesh_distance``'s per-triangle method on the packed triangle block, with
-    the union's best so far as ``cutoff`` (a result >= cutoff means: this pair cannot win, the
-    witness left as it was).  witness[0] on the mesh, witness[1] on B.  ``trow`` (ROW_COLS) is
-    scratch: each triangle is measured as a 3-vertex HULL over its rows of the soup, no copy.
+@njit(cache=True, inline='always')
+def _height_b(row_b, verts_b, fb, fm, nx, ny, nz, ma):
+    """B's support height along the unit mesh-frame direction n, measured from the mesh origin
+    (B's farthest point along n, its margin included): the separating-plane bounds' other half."""
+    wx = fm[0] * nx + fm[1] * ny + fm[2] * nz
+    wy = fm[3] * nx + fm[4] * ny + fm[5] * nz
+    wz = fm[6] * nx + fm[7] * ny + fm[8] * nz
+    sx, sy, sz = _support_world(row_b, verts_b, fb, wx, wy, wz)
+    return wx * (sx - fm[9]) + wy * (sy - fm[10]) + wz * (sz - fm[11]) + ma
 
-    Sign as ``mesh_distance``: positive exact (GJK's tolerance); B meeting a triangle gives minus
-    that triangle's depth (sign exact, magnitude indicative); B wholly inside a closed mesh gives
-    minus the least triangle distance found (a lower bound on the depth, or the cutoff's)."""
+
+@njit(cache=True)
+def _mesh_tri(t, t0, nt, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, best, cx, cy, cz, rb, ma,
+              planes, tie):
+    """Triangle t of a MESH row's soup against B (B's origin (cx, cy, cz) in the mesh frame, bound
+    radius rb, margin ma): (0, best) when a bound or GJK's cutoff proves it no closer than ``best``
+    (the plane bounds, with ``planes``, and GJK's cutoff less ``tie``), (1, d) a new best d with its witness
+    written, (2, d) B meets the triangle, d <= 0 that triangle's depth (indicative), witness
+    written.  The per-triangle step shared by the brute-force scan and the BVH traversal."""
+    cen = t0 + 3 * nt
+    rad = t0 + 4 * nt
+    # the sphere bound (cheaper than a workspace of nt bounds)
+    nx = verts_m[cen + t, 0] - cx
+    ny = verts_m[cen + t, 1] - cy
+    nz = verts_m[cen + t, 2] - cz
+    ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if ln - verts_m[rad + t, 0] - rb >= best:
+        return 0, best
+    if planes and ln > 0.0:
+        # the plane normal to n (B's origin -> the triangle's centre) through B's farthest
+        # point along n: the triangle is beyond it by min_i n.v_i
+        nx /= ln
+        ny /= ln
+        nz /= ln
+        lo = np.inf
+        for i in range(3):
+            j = t0 + 3 * t + i
+            q = nx * verts_m[j, 0] + ny * verts_m[j, 1] + nz * verts_m[j, 2]
+            if q < lo:
+                lo = q
+        hb = _height_b(row_b, verts_b, fb, fm, nx, ny, nz, ma)
+        if lo - hb >= best - tie:
+            return 0, best
+        # the same bound along the triangle's own normal (turned toward the triangle from B's
+        # origin): tight for a flat face beside B, where many triangles tie at the minimum
+        j = t0 + 3 * t
+        e1x = verts_m[j + 1, 0] - verts_m[j, 0]
+        e1y = verts_m[j + 1, 1] - verts_m[j, 1]
+        e1z = verts_m[j + 1, 2] - verts_m[j, 2]
+        e2x = verts_m[j + 2, 0] - verts_m[j, 0]
+        e2y = verts_m[j + 2, 1] - verts_m[j, 1]
+        e2z = verts_m[j + 2, 2] - verts_m[j, 2]
+        gx = e1y * e2z - e1z * e2y
+        gy = e1z * e2x - e1x * e2z
+        gz = e1x * e2y - e1y * e2x
+        lg = math.sqrt(gx * gx + gy * gy + gz * gz)
+        if lg > 0.0:
+            if gx * nx + gy * ny + gz * nz < 0.0:
+                lg = -lg
+            gx /= lg
+            gy /= lg
+            gz /= lg
+            lo = gx * verts_m[j, 0] + gy * verts_m[j, 1] + gz * verts_m[j, 2]
+            hb = _height_b(row_b, verts_b, fb, fm, gx, gy, gz, ma)
+            if lo - hb >= best - tie:
+                return 0, best
+    trow[13] = t0 + 3 * t
+    status, n, dcore = _gjk(trow, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, best + ma - tie)
+    if status == 2:
+        return 0, best  # proved no closer than the best so far
+    if status == 1 or dcore - ma <= 0.0:
+        # B meets this triangle: the sign is settled; the triangle's own depth for a magnitude
+        d = _pair(trow, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness)
+        return 2, min(d, 0.0)
+    d = dcore - ma
+    if d >= best:
+        return 0, best
+    ux = (tmp[3] - tmp[0]) / dcore
+    uy = (tmp[4] - tmp[1]) / dcore
+    uz = (tmp[5] - tmp[2]) / dcore
+    witness[0, 0] = tmp[0]
+    witness[0, 1] = tmp[1]
+    witness[0, 2] = tmp[2]
+    witness[1, 0] = tmp[3] - ma * ux
+    witness[1, 1] = tmp[4] - ma * uy
+    witness[1, 2] = tmp[5] - ma * uz
+    return 1, d
+
+
+@njit(cache=True, inline='always')
+def _trow_init(trow):
+    """``trow`` as a 3-vertex HULL row in the mesh frame (dims a set per triangle)."""
+    for c in range(ROW_COLS):
+        trow[c] = 0.0
+    trow[0] = HULL
+    trow[14] = 3.0
+
+
+@njit(cache=True)
+def _mesh_inside(row_m, verts_m, cx, cy, cz, stk):
+    """Is B's origin (cx, cy, cz, mesh frame) inside the closed mesh of a MESH row: its bounding
+    box, then ray parity over the triangles (through the BVH when the row has one)."""
+    t0 = int(row_m[15])
+    nt = int(row_m[16])
+    bx = t0 + 5 * nt
+    if not (verts_m[bx, 0] <= cx <= verts_m[bx + 1, 0] and verts_m[bx, 1] <= cy <= verts_m[bx + 1, 1]
+            and verts_m[bx, 2] <= cz <= verts_m[bx + 1, 2]):
+        return False
+    if row_m[19] > 0.0:
+        return _bvh_parity_inside(verts_m, t0, int(row_m[19]), cx, cy, cz, stk)
+    return _soup_parity_inside(verts_m, t0, nt, cx, cy, cz)
+
+
+@njit(cache=True)
+def _mesh_pair_brute(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, cutoff, stk):
+    """``_mesh_pair`` by a scan of every triangle (the nearest bounding sphere first, then in
+    order): the method before the BVH, for a MESH row without one (column 19 = 0); kept as the
+    baseline of bench/clearance_mesh.py and the reference the BVH is pinned to by tests."""
     t0 = int(row_m[15])
     nt = int(row_m[16])
     cen = t0 + 3 * nt
@@ -1118,102 +1245,251 @@ def _mesh_pair(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, tro
         if lb < lb_first:
             lb_first = lb
             first = t
-    for c in range(ROW_COLS):
-        trow[c] = 0.0
-    trow[0] = HULL
-    trow[14] = 3.0
+    _trow_init(trow)
     best = cutoff
     ma = _margin(row_b)
     for k in range(nt + 1):
         t = first if k == 0 else k - 1
         if k > 0 and t == first:
             continue
-        # the sphere bound again (cheaper than a workspace of nt bounds)
-        nx = verts_m[cen + t, 0] - cx
-        ny = verts_m[cen + t, 1] - cy
-        nz = verts_m[cen + t, 2] - cz
-        ln = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if ln - verts_m[rad + t, 0] - rb >= best:
-            continue
-        if k > 0 and ln > 0.0:
-            # the plane normal to n (B's origin -> the triangle's centre) through B's farthest
-            # point along n: the triangle is beyond it by min_i n.v_i
-            nx /= ln
-            ny /= ln
-            nz /= ln
-            lo = np.inf
-            for i in range(3):
-                j = t0 + 3 * t + i
-                q = nx * verts_m[j, 0] + ny * verts_m[j, 1] + nz * verts_m[j, 2]
-                if q < lo:
-                    lo = q
-            wx = fm[0] * nx + fm[1] * ny + fm[2] * nz
-            wy = fm[3] * nx + fm[4] * ny + fm[5] * nz
-            wz = fm[6] * nx + fm[7] * ny + fm[8] * nz
-            sx, sy, sz = _support_world(row_b, verts_b, fb, wx, wy, wz)
-            hb = wx * (sx - fm[9]) + wy * (sy - fm[10]) + wz * (sz - fm[11]) + ma
-            if lo - hb >= best - MESH_TIE_M:
-                continue
-            # the same bound along the triangle's own normal (turned toward the triangle from B's
-            # origin): tight for a flat face beside B, where many triangles tie at the minimum
-            j = t0 + 3 * t
-            e1x = verts_m[j + 1, 0] - verts_m[j, 0]
-            e1y = verts_m[j + 1, 1] - verts_m[j, 1]
-            e1z = verts_m[j + 1, 2] - verts_m[j, 2]
-            e2x = verts_m[j + 2, 0] - verts_m[j, 0]
-            e2y = verts_m[j + 2, 1] - verts_m[j, 1]
-            e2z = verts_m[j + 2, 2] - verts_m[j, 2]
-            gx = e1y * e2z - e1z * e2y
-            gy = e1z * e2x - e1x * e2z
-            gz = e1x * e2y - e1y * e2x
-            lg = math.sqrt(gx * gx + gy * gy + gz * gz)
-            if lg > 0.0:
-                if gx * nx + gy * ny + gz * nz < 0.0:
-                    lg = -lg
-                gx /= lg
-                gy /= lg
-                gz /= lg
-                lo = gx * verts_m[j, 0] + gy * verts_m[j, 1] + gz * verts_m[j, 2]
-                wx = fm[0] * gx + fm[1] * gy + fm[2] * gz
-                wy = fm[3] * gx + fm[4] * gy + fm[5] * gz
-                wz = fm[6] * gx + fm[7] * gy + fm[8] * gz
-                sx, sy, sz = _support_world(row_b, verts_b, fb, wx, wy, wz)
-                hb = wx * (sx - fm[9]) + wy * (sy - fm[10]) + wz * (sz - fm[11]) + ma
-                if lo - hb >= best - MESH_TIE_M:
-                    continue
-        trow[13] = t0 + 3 * t
-        status, n, dcore = _gjk(trow, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, best + ma - MESH_TIE_M)
-        if status == 2:
-            continue  # proved no closer than the best so far
-        if status == 1 or dcore - ma <= 0.0:
-            # B meets this triangle: the sign is settled; the triangle's own depth for a magnitude
-            d = _pair(trow, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness)
-            return min(d, 0.0)
-        d = dcore - ma
-        if d < best:
-            best = d
-            ux = (tmp[3] - tmp[0]) / dcore
-            uy = (tmp[4] - tmp[1]) / dcore
-            uz = (tmp[5] - tmp[2]) / dcore
-            witness[0, 0] = tmp[0]
-            witness[0, 1] = tmp[1]
-            witness[0, 2] = tmp[2]
-            witness[1, 0] = tmp[3] - ma * ux
-            witness[1, 1] = tmp[4] - ma * uy
-            witness[1, 2] = tmp[5] - ma * uz
-    if row_m[18] > 0.5:
-        # apart from every triangle: B is wholly inside the closed mesh or wholly outside
-        bx = t0 + 5 * nt
-        if (verts_m[bx, 0] <= cx <= verts_m[bx + 1, 0] and verts_m[bx, 1] <= cy <= verts_m[bx + 1, 1]
-                and verts_m[bx, 2] <= cz <= verts_m[bx + 1, 2]
-                and _soup_parity_inside(verts_m, t0, nt, cx, cy, cz)):
-            return -abs(best)
+        code, d = _mesh_tri(t, t0, nt, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, best,
+                            cx, cy, cz, rb, ma, k > 0, MESH_TIE_M)
+        if code == 2:
+            return d
+        best = d
+    if row_m[18] > 0.5 and _mesh_inside(row_m, verts_m, cx, cy, cz, stk):
+        # apart from every triangle: B is wholly inside the closed mesh
+        return -abs(best)
     return best
+
+
+@njit(cache=True, inline='always')
+def _tie(best):
+    """The BVH's tie with the best distance so far: GJK's own accuracy there (``GJK_TOL_M``-like
+    ``MESH_TIE_M``, or ``GJK_REL_TOL`` of the distance), so that near-equal facets are not each
+    measured to decide what GJK cannot resolve."""
+    if best < np.inf:
+        return max(MESH_TIE_M, GJK_REL_TOL * abs(best))
+    return MESH_TIE_M
+
+
+@njit(cache=True)
+def _node_bound(verts_m, nb, row_b, verts_b, fb, fm, cx, cy, cz, rb, ma, stop):
+    """A lower bound on the distance from B to every triangle under the BVH node whose rows start
+    at nb (layout at ``BVH_NODE_ROWS``): its bounding sphere against B's, then separating planes
+    through B's farthest point along the direction to the node's centre and along the node box's
+    three axes (the thinnest first: a flat patch's normal), each against the box's nearest
+    corner.  Returns as soon as one reaches ``stop``."""
+    ox = verts_m[nb, 0]
+    oy = verts_m[nb, 1]
+    oz = verts_m[nb, 2]
+    dx = ox - cx
+    dy = oy - cy
+    dz = oz - cz
+    ln = math.sqrt(dx * dx + dy * dy + dz * dz)
+    lb = ln - verts_m[nb + 5, 0] - rb
+    if lb >= stop:
+        return lb
+    if ln > 0.0:
+        nx = dx / ln
+        ny = dy / ln
+        nz = dz / ln
+        lo = nx * ox + ny * oy + nz * oz
+        for i in range(3):
+            u = nb + 1 + i
+            lo -= verts_m[nb + 4, i] * abs(nx * verts_m[u, 0] + ny * verts_m[u, 1] + nz * verts_m[u, 2])
+        q = lo - _height_b(row_b, verts_b, fb, fm, nx, ny, nz, ma)
+        if q > lb:
+            lb = q
+            if lb >= stop:
+                return lb
+    for i in (2, 0, 1):
+        u = nb + 1 + i
+        nx = verts_m[u, 0]
+        ny = verts_m[u, 1]
+        nz = verts_m[u, 2]
+        if nx * dx + ny * dy + nz * dz < 0.0:
+            nx = -nx
+            ny = -ny
+            nz = -nz
+        lo = nx * ox + ny * oy + nz * oz - verts_m[nb + 4, i]
+        q = lo - _height_b(row_b, verts_b, fb, fm, nx, ny, nz, ma)
+        if q > lb:
+            lb = q
+            if lb >= stop:
+                return lb
+    return lb
+
+
+@njit(cache=True)
+def _mesh_pair_bvh(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, cutoff, stk):
+    """``_mesh_pair`` through the row's bounding-volume hierarchy: depth first, the child with
+    the lower bound first, the other kept on the stack ``stk`` (2 BVH_STACK floats: node codes,
+    then their bounds) with its bound; a node is skipped when its bound (``_node_bound``) is
+    within ``_tie(best)`` of the best so far or above, a triangle as in the scan (``_mesh_tri``)
+    with that tie.  The distance is the scan's to GJK's tolerance (the least over the triangles;
+    a triangle within GJK's own accuracy of the best is a tie, not measured); on a tie the
+    triangle that wins, hence the witness, may differ, and on contact the first triangle met,
+    hence the indicative depth, may be another."""
+    t0 = int(row_m[15])
+    nt = int(row_m[16])
+    b0 = int(row_m[19])
+    cen = t0 + 3 * nt
+    rad = t0 + 4 * nt
+    ex = fb[9] - fm[9]
+    ey = fb[10] - fm[10]
+    ez = fb[11] - fm[11]
+    cx = fm[0] * ex + fm[3] * ey + fm[6] * ez
+    cy = fm[1] * ex + fm[4] * ey + fm[7] * ez
+    cz = fm[2] * ex + fm[5] * ey + fm[8] * ez
+    rb = row_b[17]
+    ma = _margin(row_b)
+    _trow_init(trow)
+    best = cutoff
+    sp = 0
+    cur = 0  # node codes: k >= 0 internal node k, -(t + 1) triangle t
+    stop = best - _tie(best)
+    live = _node_bound(verts_m, b0, row_b, verts_b, fb, fm, cx, cy, cz, rb, ma, stop) < stop
+    while True:
+        while live:
+            if cur < 0:
+                code, d = _mesh_tri(-cur - 1, t0, nt, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow,
+                                    best, cx, cy, cz, rb, ma, True, _tie(best))
+                if code == 2:
+                    return d
+                best = d
+                break
+            nb = b0 + BVH_NODE_ROWS * cur
+            c0 = int(verts_m[nb + 5, 1])
+            c1 = int(verts_m[nb + 5, 2])
+            stop = best - _tie(best)
+            if c0 < 0:
+                t = -c0 - 1
+                l0 = math.sqrt((verts_m[cen + t, 0] - cx) ** 2 + (verts_m[cen + t, 1] - cy) ** 2
+                               + (verts_m[cen + t, 2] - cz) ** 2) - verts_m[rad + t, 0] - rb
+                a0 = l0 < best
+            else:
+                l0 = _node_bound(verts_m, b0 + BVH_NODE_ROWS * c0, row_b, verts_b, fb, fm, cx, cy, cz, rb, ma, stop)
+                a0 = l0 < stop
+            if c1 < 0:
+                t = -c1 - 1
+                l1 = math.sqrt((verts_m[cen + t, 0] - cx) ** 2 + (verts_m[cen + t, 1] - cy) ** 2
+                               + (verts_m[cen + t, 2] - cz) ** 2) - verts_m[rad + t, 0] - rb
+                a1 = l1 < best
+            else:
+                l1 = _node_bound(verts_m, b0 + BVH_NODE_ROWS * c1, row_b, verts_b, fb, fm, cx, cy, cz, rb, ma, stop)
+                a1 = l1 < stop
+            if a0 and a1:
+                if l1 < l0:
+                    c0, c1 = c1, c0
+                    l0, l1 = l1, l0
+                stk[sp] = c1
+                stk[BVH_STACK + sp] = l1
+                sp += 1
+                cur = c0
+            elif a0:
+                cur = c0
+            elif a1:
+                cur = c1
+            else:
+                live = False
+        live = False
+        while sp > 0:
+            sp -= 1
+            code = int(stk[sp])
+            if stk[BVH_STACK + sp] < (best if code < 0 else best - _tie(best)):
+                cur = code
+                live = True
+                break
+        if not live:
+            break
+    if row_m[18] > 0.5 and _mesh_inside(row_m, verts_m, cx, cy, cz, stk):
+        # apart from every triangle: B is wholly inside the closed mesh
+        return -abs(best)
+    return best
+
+
+@njit(cache=True)
+def _ray_hits_node(verts_m, nb, px, py, pz):
+    """Does the ray from p along ``_RAY`` meet the node's box (slab test in the box's axes, the
+    box grown by a relative 1e-9 so that round-off never loses a crossing)."""
+    dx, dy, dz = _RAY
+    sx = px - verts_m[nb, 0]
+    sy = py - verts_m[nb, 1]
+    sz = pz - verts_m[nb, 2]
+    grow = 1e-9 * verts_m[nb + 5, 0] + 1e-12
+    tmin = 0.0
+    tmax = np.inf
+    for i in range(3):
+        u = nb + 1 + i
+        o = sx * verts_m[u, 0] + sy * verts_m[u, 1] + sz * verts_m[u, 2]
+        d = dx * verts_m[u, 0] + dy * verts_m[u, 1] + dz * verts_m[u, 2]
+        e = verts_m[nb + 4, i] + grow
+        if d == 0.0:
+            if abs(o) > e:
+                return False
+            continue
+        ta = (-e - o) / d
+        tb = (e - o) / d
+        if ta > tb:
+            ta, tb = tb, ta
+        if ta > tmin:
+            tmin = ta
+        if tb < tmax:
+            tmax = tb
+        if tmin > tmax:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _bvh_parity_inside(verts, t0, b0, px, py, pz, stk):
+    """``_soup_parity_inside`` through the BVH: only the triangles under boxes the ray meets are
+    tested, so the count of crossings is the scan's."""
+    count = 0
+    stk[0] = 0.0
+    sp = 1
+    while sp > 0:
+        sp -= 1
+        code = int(stk[sp])
+        if code < 0:
+            i = t0 + 3 * (-code - 1)
+            ax = verts[i, 0]
+            ay = verts[i, 1]
+            az = verts[i, 2]
+            if _ray_crosses(ax, ay, az, verts[i + 1, 0] - ax, verts[i + 1, 1] - ay, verts[i + 1, 2] - az,
+                            verts[i + 2, 0] - ax, verts[i + 2, 1] - ay, verts[i + 2, 2] - az, px, py, pz):
+                count += 1
+            continue
+        nb = b0 + BVH_NODE_ROWS * code
+        if _ray_hits_node(verts, nb, px, py, pz):
+            stk[sp] = verts[nb + 5, 1]
+            stk[sp + 1] = verts[nb + 5, 2]
+            sp += 2
+    return count % 2 == 1
+
+
+@njit(cache=True)
+def _mesh_pair(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, cutoff, stk):
+    """Signed distance of a MESH row (frame fm) and one shape of B (frame fb; a MESH row of B acts
+    as its hull here): ``mesh_distance``'s per-triangle method on the packed triangle block, with
+    the union's best so far as ``cutoff`` (a result >= cutoff means: this pair cannot win, the
+    witness left as it was).  witness[0] on the mesh, witness[1] on B.  ``trow`` (ROW_COLS) is
+    scratch: each triangle is measured as a 3-vertex HULL over its rows of the soup, no copy;
+    ``stk`` (2 BVH_STACK) the traversal's stack.  Through the row's BVH when it has one
+    (``_mesh_pair_bvh``), else by the scan (``_mesh_pair_brute``).
+
+    Sign as ``mesh_distance``: positive exact (GJK's tolerance); B meeting a triangle gives minus
+    that triangle's depth (sign exact, magnitude indicative); B wholly inside a closed mesh gives
+    minus the least triangle distance found (a lower bound on the depth, or the cutoff's)."""
+    if row_m[19] > 0.0:
+        return _mesh_pair_bvh(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, cutoff, stk)
+    return _mesh_pair_brute(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, cutoff, stk)
 
 
 def workspace_size(n_a: int, n_b: int) -> int:
     """Length of the float64 workspace ``envelope_distance_ws`` needs for n_a and n_b shapes."""
-    return 12 * (n_a + n_b) + 2 * n_a * n_b + 36 + 4 + 8 + 6 + 6 + ROW_COLS
+    return 12 * (n_a + n_b) + 2 * n_a * n_b + 36 + 4 + 8 + 6 + 6 + ROW_COLS + 2 * BVH_STACK
 
 
 @njit(cache=True)
@@ -1235,6 +1511,7 @@ def envelope_distance_ws(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, w
     wk = ws[o + 48:o + 54].reshape((2, 3))
     wk2 = ws[o + 54:o + 60].reshape((2, 3))
     trow = ws[o + 60:o + 60 + ROW_COLS]
+    stk = ws[o + 60 + ROW_COLS:o + 60 + ROW_COLS + 2 * BVH_STACK]
     for i in range(na):
         _shape_frame(rows_a[i], r_a, p_a, fr[i])
     for j in range(nb):
@@ -1265,19 +1542,19 @@ def envelope_distance_ws(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, w
         ka = int(rows_a[i, 0])
         kb = int(rows_b[j, 0])
         if ka == MESH:
-            d = _mesh_pair(rows_a[i], verts_a, fr[i], rows_b[j], verts_b, fr[na + j], S, lam, tmp, wk, trow, best)
+            d = _mesh_pair(rows_a[i], verts_a, fr[i], rows_b[j], verts_b, fr[na + j], S, lam, tmp, wk, trow, best, stk)
             if kb == MESH and d < best:
                 # two exact meshes: each measured against the other's hull gives a lower bound on
                 # their distance (a hull holds its mesh); the larger of the two is kept
                 d2 = _mesh_pair(rows_b[j], verts_b, fr[na + j], rows_a[i], verts_a, fr[i], S, lam, tmp, wk2, trow,
-                                best)
+                                best, stk)
                 if d2 > d:
                     d = d2
                     for c in range(3):
                         wk[0, c] = wk2[1, c]
                         wk[1, c] = wk2[0, c]
         elif kb == MESH:
-            d = _mesh_pair(rows_b[j], verts_b, fr[na + j], rows_a[i], verts_a, fr[i], S, lam, tmp, wk2, trow, best)
+            d = _mesh_pair(rows_b[j], verts_b, fr[na + j], rows_a[i], verts_a, fr[i], S, lam, tmp, wk2, trow, best, stk)
             for c in range(3):
                 wk[0, c] = wk2[1, c]
                 wk[1, c] = wk2[0, c]
@@ -1305,8 +1582,9 @@ def envelope_distance(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, witn
     farther apart than the best distance so far are skipped.  (-1, -1) and +inf when a body has
     no shape.
     """
-    ws = np.empty(12 * (rows_a.shape[0] + rows_b.shape[0]) + 2 * rows_a.shape[0] * rows_b.shape[0] + 60
-                  + ROW_COLS)
+    na = rows_a.shape[0]
+    nb = rows_b.shape[0]
+    ws = np.empty(12 * (na + nb) + 2 * na * nb + 60 + ROW_COLS + 2 * BVH_STACK)  # workspace_size
     return envelope_distance_ws(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, witness, ws)
 
 
@@ -1454,6 +1732,179 @@ def mesh_block(vertices, faces, origin) -> np.ndarray:
     rad_rows[:, 0] = radius
     return np.ascontiguousarray(np.concatenate([tri.reshape(-1, 3), centre, rad_rows,
                                                 v.min(axis=0)[None], v.max(axis=0)[None]]))
+
+
+@njit(cache=True)
+def _bvh_box(tri, perm, a, b, nodes, k, m, C, lo, hi):
+    """Node k's box and sphere (layout at ``BVH_NODE_ROWS``) over triangles perm[a:b]: the
+    principal axes of their vertices' spread, the extents grown against round-off."""
+    m[:] = 0.0
+    for i in range(a, b):
+        for j in range(3):
+            for c in range(3):
+                m[c] += tri[perm[i], j, c]
+    m /= 3.0 * (b - a)
+    C[:, :] = 0.0
+    scale = 0.0
+    for i in range(a, b):
+        for j in range(3):
+            for r in range(3):
+                scale = max(scale, abs(tri[perm[i], j, r]))
+                for c in range(3):
+                    C[r, c] += (tri[perm[i], j, r] - m[r]) * (tri[perm[i], j, c] - m[c])
+    _, U = np.linalg.eigh(C)  # ascending: the last column is the largest spread
+    for c in range(3):
+        nodes[k, 1, c] = U[c, 2]
+        nodes[k, 2, c] = U[c, 1]
+    nodes[k, 3, 0] = U[1, 2] * U[2, 1] - U[2, 2] * U[1, 1]  # right-handed third axis
+    nodes[k, 3, 1] = U[2, 2] * U[0, 1] - U[0, 2] * U[2, 1]
+    nodes[k, 3, 2] = U[0, 2] * U[1, 1] - U[1, 2] * U[0, 1]
+    lo[:] = np.inf
+    hi[:] = -np.inf
+    for i in range(a, b):
+        for j in range(3):
+            for ax in range(3):
+                q = (tri[perm[i], j, 0] * nodes[k, 1 + ax, 0] + tri[perm[i], j, 1] * nodes[k, 1 + ax, 1]
+                     + tri[perm[i], j, 2] * nodes[k, 1 + ax, 2])
+                lo[ax] = min(lo[ax], q)
+                hi[ax] = max(hi[ax], q)
+    grow = 1e-14 * (1.0 + scale)
+    for c in range(3):
+        nodes[k, 0, c] = 0.0
+    for ax in range(3):
+        mid = 0.5 * (lo[ax] + hi[ax])
+        nodes[k, 4, ax] = 0.5 * (hi[ax] - lo[ax]) + grow
+        for c in range(3):
+            nodes[k, 0, c] += mid * nodes[k, 1 + ax, c]
+    rr = 0.0
+    for i in range(a, b):
+        for j in range(3):
+            q = 0.0
+            for c in range(3):
+                q += (tri[perm[i], j, c] - nodes[k, 0, c]) ** 2
+            rr = max(rr, q)
+    nodes[k, 5, 0] = math.sqrt(rr) + grow
+
+
+@njit(cache=True)
+def _sort_range(perm, a, b, key):
+    """perm[a:b] reordered by key[a:b] (a stable sort: the same tree for the same mesh)."""
+    order = np.argsort(key[a:b], kind='mergesort')
+    sub = perm[a:b].copy()
+    for i in range(b - a):
+        perm[a + i] = sub[order[i]]
+
+
+@njit(cache=True)
+def _bvh_build(tri, patch, patches):
+    """The hierarchy of the triangles ``tri`` ((nt, 3, 3), shape frame) as (nt - 1,
+    BVH_NODE_ROWS, 3) nodes (layout at ``BVH_NODE_ROWS``) and its depth, top down: each node's
+    triangles ordered along its box's first axis and halved at the median, or, with ``patches``,
+    at the boundary between two flat patches (``patch``: a plane id per triangle) nearest the
+    median unless that leaves less than a quarter to one side.  Whole flat patches under one node
+    give it an exact bound along their normal, which is what tells apart the many facets of a
+    faceted surface that nearly tie (a ring round a coaxial cylinder)."""
+    nt = tri.shape[0]
+    nodes = np.zeros((max(nt - 1, 0), BVH_NODE_ROWS, 3))
+    perm = np.arange(nt)
+    key = np.empty(nt)
+    cen = np.empty((nt, 3))
+    npatch = 0
+    for t in range(nt):
+        npatch = max(npatch, patch[t] + 1)
+    pcen = np.zeros((npatch, 3))
+    pcount = np.zeros(npatch)
+    for t in range(nt):
+        for c in range(3):
+            cen[t, c] = (tri[t, 0, c] + tri[t, 1, c] + tri[t, 2, c]) / 3.0
+            pcen[patch[t], c] += cen[t, c]
+        pcount[patch[t]] += 1.0
+    for p in range(npatch):
+        pcen[p] /= pcount[p]
+    st = np.empty((nt, 4), dtype=np.int64)
+    st[0, 0] = 0
+    st[0, 1] = 0
+    st[0, 2] = nt
+    st[0, 3] = 1
+    sp = 1
+    nxt = 1
+    depth = 0
+    C = np.empty((3, 3))
+    m = np.empty(3)
+    lo = np.empty(3)
+    hi = np.empty(3)
+    while sp > 0:
+        sp -= 1
+        k, a, b, dep = st[sp, 0], st[sp, 1], st[sp, 2], st[sp, 3]
+        depth = max(depth, dep)
+        _bvh_box(tri, perm, a, b, nodes, k, m, C, lo, hi)
+        ux, uy, uz = nodes[k, 1, 0], nodes[k, 1, 1], nodes[k, 1, 2]
+        for i in range(a, b):
+            key[i] = cen[perm[i], 0] * ux + cen[perm[i], 1] * uy + cen[perm[i], 2] * uz
+        _sort_range(perm, a, b, key)
+        h = a + (b - a) // 2
+        if patches:
+            # (patch centre, patch, triangle) order: each patch contiguous
+            for i in range(a, b):
+                key[i] = patch[perm[i]]
+            _sort_range(perm, a, b, key)
+            for i in range(a, b):
+                p = patch[perm[i]]
+                key[i] = pcen[p, 0] * ux + pcen[p, 1] * uy + pcen[p, 2] * uz
+            _sort_range(perm, a, b, key)
+            best = -1
+            for i in range(a + 1, b):
+                if patch[perm[i]] != patch[perm[i - 1]]:
+                    if best < 0 or abs(i - h) < abs(best - h):
+                        best = i
+            if best >= 0 and min(best - a, b - best) * 4 >= b - a:
+                h = best
+            elif best >= 0:
+                for i in range(a, b):
+                    key[i] = cen[perm[i], 0] * ux + cen[perm[i], 1] * uy + cen[perm[i], 2] * uz
+                _sort_range(perm, a, b, key)
+        for side in range(2):
+            ca = a if side == 0 else h
+            cb = h if side == 0 else b
+            if cb - ca == 1:
+                nodes[k, 5, 1 + side] = -(perm[ca] + 1)
+            else:
+                nodes[k, 5, 1 + side] = nxt
+                st[sp, 0] = nxt
+                st[sp, 1] = ca
+                st[sp, 2] = cb
+                st[sp, 3] = dep + 1
+                sp += 1
+                nxt += 1
+    return nodes, depth
+
+
+def flat_patches(tri: np.ndarray, quantum: float = 1e-11) -> np.ndarray:
+    """A plane id per triangle ((nt, 3, 3)): triangles whose unit normal and offset agree to
+    ``quantum`` (m) share one (a quantisation: a plane on a bin edge may split in two, which
+    costs speed only)."""
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    off = (n * tri[:, 0]).sum(axis=1)
+    key = np.round(np.c_[n, off] / quantum).astype(np.int64)
+    _, inv = np.unique(key, axis=0, return_inverse=True)
+    return np.ascontiguousarray(inv.astype(np.int64).ravel())
+
+
+def mesh_bvh(block: np.ndarray, nt: int) -> np.ndarray:
+    """The bounding-volume hierarchy rows (``BVH_NODE_ROWS`` (nt - 1) of them, layout there) of a
+    MESH row's triangle block (``mesh_block``, nt triangles), to append after it; built once per
+    mesh when the case is packed.  Flat patches are kept whole where that keeps the tree
+    balanced; should the tree still be deeper than the traversal's stack it is rebuilt by plain
+    median splits (depth at most ceil(log2 nt) + 1)."""
+    tri = np.ascontiguousarray(np.asarray(block, dtype=np.float64)[:3 * nt].reshape(nt, 3, 3))
+    if nt < 2:
+        return np.zeros((0, 3))
+    pid = flat_patches(tri)
+    nodes, depth = _bvh_build(tri, pid, True)
+    if depth + 1 > BVH_STACK:
+        nodes, depth = _bvh_build(tri, pid, False)
+    return nodes.reshape(-1, 3)
 
 
 @njit(cache=True)

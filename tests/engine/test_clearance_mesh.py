@@ -5,47 +5,21 @@ its triangle block, ``geometry.MESH``) instead of by its convex hull."""
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from sepengine import envelopes
 from sepengine import geometry as g
-from sepengine.case import SeparationCase
-from sepengine.examples import jeyakumar2006
 from sepengine.fosm import engine_fosm
 from sepengine.nominal import run_nominal
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "validation"))
+from mesh_cases import ring_case, ring_mesh
+
 pytestmark = pytest.mark.timeout(900)
-
-
-def ring_mesh(r_in: float, r_out: float, z0: float, z1: float, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """A closed, outward-oriented annular tube (a payload ring): n segments round, m along z.
-    Its inner wall is a prism whose flat faces lie r_in cos(pi/n) from the axis."""
-    th = 2.0 * math.pi * np.arange(n) / n
-    zs = np.linspace(z0, z1, m + 1)
-    verts = []
-    for r in (r_out, r_in):
-        for z in zs:
-            verts += [[r * math.cos(a), r * math.sin(a), z] for a in th]
-    v = np.array(verts)
-
-    def idx(wall: int, k: int, i: int) -> int:
-        return wall * (m + 1) * n + k * n + (i % n)
-
-    faces = []
-    for k in range(m):
-        for i in range(n):
-            a, b, c, d = idx(0, k, i), idx(0, k, i + 1), idx(0, k + 1, i + 1), idx(0, k + 1, i)
-            faces += [[a, b, c], [a, c, d]]  # outer wall, normal outward
-            a, b, c, d = idx(1, k, i), idx(1, k, i + 1), idx(1, k + 1, i + 1), idx(1, k + 1, i)
-            faces += [[a, c, b], [a, d, c]]  # inner wall, normal toward the axis
-    for i in range(n):
-        o0, o1, i0, i1 = idx(0, 0, i), idx(0, 0, i + 1), idx(1, 0, i), idx(1, 0, i + 1)
-        faces += [[o0, i1, o1], [o0, i0, i1]]  # z0 end, normal -z
-        o0, o1, i0, i1 = idx(0, m, i), idx(0, m, i + 1), idx(1, m, i), idx(1, m, i + 1)
-        faces += [[o0, o1, i1], [o0, i1, i0]]  # z1 end, normal +z
-    return v, np.array(faces)
 
 
 def icosphere(radius: float, subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
@@ -178,30 +152,8 @@ def test_exact_equals_hull_for_a_convex_mesh() -> None:
     assert n_apart > 10
 
 
-def _ring_case(exact: bool, n: int = 64, m: int = 12) -> tuple[SeparationCase, int]:
-    """The paper's bodies pushed straight apart (no rotation) with a payload ring on the stage round
-    the bus's aft end: the ring's hole clears the bus by 0.7 cos(pi/n) - 0.6 (the minimum, the
-    cone 0.3 m aft being farther); its hull overlaps the bus."""
-    d = jeyakumar2006().model_dump(mode="json")
-    for b in ("ongoing", "spent"):
-        for k in ("cg_x_m", "cg_y_m", "ixy_kg_m2", "ixz_kg_m2", "iyz_kg_m2"):
-            d["bodies"][b][k] = 0.0
-    for k in ("r_deg_s", "q_deg_s", "p_deg_s", "disturbance_rate_deg_s"):
-        d["mission"][k] = 0.0
-    d["integration"]["gravity"] = False
-    d["integration"]["coast_duration_s"] = 0.5
-    v, f = ring_mesh(0.7, 0.9, 6.5, 6.9, n, m)  # (x, y, station)
-    d["bodies"]["ongoing"]["envelope"] = [
-        {"kind": "cylinder", "name": "bus", "station_from_m": 5.0, "station_to_m": 7.0, "radius_m": 0.6}]
-    d["bodies"]["spent"]["envelope"] = [
-        {"kind": "frustum", "name": "cone", "station_from_m": 7.3, "station_to_m": 8.0,
-         "radius_from_m": 0.5, "radius_to_m": 1.0},
-        {"kind": "mesh", "name": "ring", "vertices_m": v.tolist(), "faces": f.tolist(), "exact": exact}]
-    return SeparationCase.model_validate(d), len(f)
-
-
 def test_nominal_run_with_an_exact_mesh_of_thousands_of_triangles() -> None:
-    case, nt = _ring_case(exact=True)
+    case, nt = ring_case(exact=True)
     assert 2000 <= nt <= 5000
     r = run_nominal(case, history=False)
     e = r["metrics"]["envelope"]
@@ -209,12 +161,12 @@ def test_nominal_run_with_an_exact_mesh_of_thousands_of_triangles() -> None:
     assert e["min_clearance_m"] == pytest.approx(0.7 * math.cos(math.pi / 64) - 0.6, abs=1e-9)
     assert e["shapes"] == {"ongoing": "bus", "spent": "ring"}
     assert not e["recontact"]
-    hull = run_nominal(_ring_case(exact=False)[0], history=False)["metrics"]["envelope"]
+    hull = run_nominal(ring_case(exact=False)[0], history=False)["metrics"]["envelope"]
     assert hull["min_clearance_m"] < 0.0 and hull["recontact"], "the hull reports a contact that is not there"
 
 
 def test_fosm_run_with_an_exact_mesh() -> None:
-    case, _ = _ring_case(exact=True)
+    case, _ = ring_case(exact=True)
     f = engine_fosm(case)
     assert f.ok
     k = f.names.index("min_clearance_m")
@@ -222,3 +174,166 @@ def test_fosm_run_with_an_exact_mesh() -> None:
     # lateral CG dispersions tilt the bus in the ring: the mean stays near the nominal clearance
     assert f.result.mean[k] == pytest.approx(nominal, abs=0.02)
     assert f.result.mean[k] > 0.0 and np.isfinite(f.result.std[k])
+
+
+# -- the bounding-volume hierarchy (geometry.mesh_bvh) pinned to the scan it replaces -------------------
+
+def _scan_rows(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``_mesh_rows(exact=True)`` packed without the hierarchy (the brute-force scan)."""
+    envelopes.MESH_BVH = False
+    try:
+        return _mesh_rows(v, f, exact=True)
+    finally:
+        envelopes.MESH_BVH = True
+
+
+def _torus(n_major: int, n_minor: int, major: float = 0.8, minor: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    u = 2.0 * math.pi * np.arange(n_major) / n_major
+    w = 2.0 * math.pi * np.arange(n_minor) / n_minor
+    uu, ww = np.meshgrid(u, w, indexing="ij")
+    v = np.c_[((major + minor * np.cos(ww)) * np.cos(uu)).ravel(), ((major + minor * np.cos(ww)) * np.sin(uu)).ravel(),
+              (minor * np.sin(ww)).ravel()]
+    f = []
+    for i in range(n_major):
+        for j in range(n_minor):
+            a, b = i * n_minor + j, ((i + 1) % n_major) * n_minor + j
+            c, d = ((i + 1) % n_major) * n_minor + (j + 1) % n_minor, i * n_minor + (j + 1) % n_minor
+            f += [[a, b, c], [a, c, d]]
+    return v, np.array(f)
+
+
+def test_bvh_holds_every_triangle_once_in_boxes_that_contain_them() -> None:
+    """The tree of a ring (flat patches) and of a torus (none): nt - 1 nodes, each triangle a leaf
+    exactly once, every node's box and sphere holding all the triangles under it, unit orthogonal
+    axes, depth within the traversal's stack."""
+    for v, f in (ring_mesh(0.7, 0.9, -0.2, 0.2, 32, 6), _torus(20, 12)):
+        rows, vv = _mesh_rows(v, f, exact=True)
+        r = rows[0]
+        t0, nt, b0 = int(r[15]), int(r[16]), int(r[19])
+        assert b0 == t0 + 5 * nt + 2 and vv.shape[0] == b0 + g.BVH_NODE_ROWS * (nt - 1)
+        tri = vv[t0:t0 + 3 * nt].reshape(nt, 3, 3)
+        nodes = vv[b0:].reshape(nt - 1, g.BVH_NODE_ROWS, 3)
+        seen = np.zeros(nt, dtype=int)
+        under: dict[int, list[int]] = {}
+
+        def collect(k: int, depth: int) -> list[int]:
+            assert depth <= g.BVH_STACK
+            out: list[int] = []
+            for c in nodes[k, 5, 1:].astype(int):
+                if c < 0:
+                    seen[-c - 1] += 1
+                    out.append(-c - 1)
+                else:
+                    out += collect(c, depth + 1)
+            under[k] = out
+            return out
+
+        collect(0, 1)
+        assert (seen == 1).all() and len(under) == nt - 1
+        for k, ts in under.items():
+            axes = nodes[k, 1:4]
+            assert np.allclose(axes @ axes.T, np.eye(3), atol=1e-12) and np.linalg.det(axes) > 0
+            p = (tri[ts].reshape(-1, 3) - nodes[k, 0]) @ axes.T
+            assert (np.abs(p) <= nodes[k, 4] + 1e-15).all()
+            assert (np.linalg.norm(tri[ts].reshape(-1, 3) - nodes[k, 0], axis=1) <= nodes[k, 5, 0] + 1e-15).all()
+
+
+def test_bvh_distance_equals_the_scan_on_random_poses() -> None:
+    """Ring, torus and icosphere, each against a capsule, cylinder, box and sphere on random poses
+    (apart, touching and inside): through the hierarchy the distance is the scan's to GJK's
+    tolerance when apart, the sign is the scan's always, the shapes' witnesses lie that far apart."""
+    rng = np.random.default_rng(11)
+    none = np.zeros((0, 3))
+    others = [g.finish_rows(np.array([g.make_row(k, dims=d)])) for k, d in
+              ((g.CAPSULE, (0.08, 0.15)), (g.CYLINDER, (0.3, 0.4)), (g.BOX, (0.2, 0.1, 0.3)), (g.SPHERE, (0.1,)))]
+    wit, wit0 = np.empty((2, 3)), np.empty((2, 3))
+    n_apart = n_neg = 0
+    for v, f in (ring_mesh(0.7, 0.9, -0.2, 0.2, 48, 6), _torus(24, 16), icosphere(0.5, 2)):
+        rows, vv = _mesh_rows(v, f, exact=True)
+        rows0, vv0 = _scan_rows(v, f)
+        assert rows[0, 19] > 0 and rows0[0, 19] == 0
+        for i in range(60):
+            b = others[i % len(others)]
+            ra, rb = _rot(rng), _rot(rng)
+            pa = rng.normal(size=3)
+            pb = pa + ra @ (rows[0, 1:4] + rng.uniform(-1.0, 1.0, size=3))
+            d, _, _ = g.envelope_distance(rows, vv, ra, pa, b, none, rb, pb, wit)
+            d0, _, _ = g.envelope_distance(rows0, vv0, ra, pa, b, none, rb, pb, wit0)
+            assert (d > 0) == (d0 > 0)
+            if d0 > 0:
+                n_apart += 1
+                assert d == pytest.approx(d0, abs=max(1e-12, 2 * g.GJK_REL_TOL * d0))
+                assert np.linalg.norm(wit[1] - wit[0]) == pytest.approx(d, abs=1e-9)
+            else:
+                n_neg += 1
+    assert n_apart > 100 and n_neg > 10
+
+
+def test_bvh_ray_parity_equals_the_scan() -> None:
+    """Inside/outside of a closed ring by ray parity through the hierarchy = over every triangle,
+    on points in and around the wall (some on the bounding box's faces)."""
+    v, f = ring_mesh(0.7, 0.9, -0.2, 0.2, 40, 5)
+    rows, vv = _mesh_rows(v, f, exact=True)
+    t0, nt, b0 = int(rows[0, 15]), int(rows[0, 16]), int(rows[0, 19])
+    c = rows[0, 1:4]
+    rng = np.random.default_rng(2)
+    stk = np.empty(2 * g.BVH_STACK)
+    n_in = 0
+    for _ in range(400):
+        r, th = rng.uniform(0.6, 1.0), rng.uniform(0.0, 2.0 * math.pi)
+        p = np.array([r * math.cos(th), r * math.sin(th), rng.uniform(-0.25, 0.25)]) - c
+        inside = g._soup_parity_inside(vv, t0, nt, *p)
+        assert g._bvh_parity_inside(vv, t0, b0, *p, stk) == inside
+        n_in += inside
+    assert 50 < n_in < 350
+
+
+def test_bvh_agrees_with_coal() -> None:
+    """The independent library: coal's distance between its own BVH of the torus (OBBRSS) and a
+    primitive equals ours through our hierarchy wherever both are apart (to 1e-9 m: coal's GJK
+    tolerance), on random poses."""
+    coal = pytest.importorskip("coal")
+    v, f = _torus(32, 16)
+    rows, vv = _mesh_rows(v, f, exact=True)
+    model = coal.BVHModelOBBRSS()
+    model.beginModel(len(f), len(v))
+    model.addVertices(np.asarray(v, dtype=float))
+    model.addTriangles(np.asarray(f, dtype=np.int32))
+    model.endModel()
+    req = coal.DistanceRequest()
+    req.gjk_tolerance = 1e-12
+    res = coal.DistanceResult()
+    rng = np.random.default_rng(9)
+    none = np.zeros((0, 3))
+    wit = np.empty((2, 3))
+    n = 0
+    for kind, dims, shape in ((g.BOX, (0.2, 0.1, 0.15), coal.Box(0.4, 0.2, 0.3)), (g.SPHERE, (0.12,), coal.Sphere(0.12)),
+                              (g.CAPSULE, (0.08, 0.2), coal.Capsule(0.08, 0.4))):
+        b = g.finish_rows(np.array([g.make_row(kind, dims=dims)]))
+        for _ in range(25):
+            rb = _rot(rng)
+            pb = rng.normal(size=3)
+            pb *= rng.uniform(0.3, 1.6) / np.linalg.norm(pb)
+            # at the identity pose the rows place the mesh at its own vertex coordinates, as coal has it
+            d, _, _ = g.envelope_distance(rows, vv, np.eye(3), np.zeros(3), b, none, rb, pb, wit)
+            res.clear()
+            dc = coal.distance(model, coal.Transform3s(), shape, coal.Transform3s(rb, pb), req, res)
+            if d > 1e-6 and dc > 1e-6:
+                n += 1
+                assert d == pytest.approx(dc, abs=1e-9)
+    assert n > 30
+
+
+def test_nominal_run_bvh_equals_the_scan() -> None:
+    """The whole nominal run of the 3,328-triangle ring case: the same minimum clearance (to GJK's
+    tolerance) and shapes through the hierarchy as by the scan (its time is not compared: the
+    minimum is a plateau while the bus is in the ring)."""
+    case, _ = ring_case(exact=True)
+    e = run_nominal(case, history=False)["metrics"]["envelope"]
+    envelopes.MESH_BVH = False
+    try:
+        e0 = run_nominal(case, history=False)["metrics"]["envelope"]
+    finally:
+        envelopes.MESH_BVH = True
+    assert e["min_clearance_m"] == pytest.approx(e0["min_clearance_m"], abs=1e-11)
+    assert e["shapes"] == e0["shapes"]
