@@ -1,8 +1,14 @@
 """A tabulated-curve plunger case (with pad friction) over HTTP returns the CLI's numbers (issue
-13, done-when): the app and an in-process worker against ``sepengine.cli.main(["run", ...])``
-(fast, in ``make test``); and, marked slow (a server start, ~1.5 min on the loaded machine),
-``python -m app.serve`` with a worker process against ``python -m sepengine.cli run --json`` on
-the same case file, all real processes.
+13, done-when): the app and an in-process worker against ``sepengine.cli.main(["run", ...])``, on
+both backends.
+
+(A second, real-process copy of this check - ``python -m app.serve`` with a worker process against
+``python -m sepengine.cli run --json`` - was removed on 2026-12-18: it was the same comparison at
+the cost of a server start, a worker warm-up and a CLI process, ~1.5 min on the loaded machine,
+SQLite only.  Real processes returning the engine's numbers bit for bit over HTTP are checked by
+tests/service/test_end_to_end.py, tests/service/test_clearance_api.py and tests/reliability; the
+``-m`` entry point of the CLI by tests/test_cli.py.  Its one extra assertion, that the stored case
+keeps the friction as given, is below.)
 
 Bit for bit, not to a tolerance: both call ``sepengine.nominal.run_nominal`` on the same validated
 case, so the same arrays go to the same kernel (a plunger case runs on the scalar kernel whether or
@@ -16,8 +22,6 @@ worker's) would break this by ulps: then compare to 1e-12.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -29,7 +33,6 @@ from sepengine import cli
 from sepengine.examples import smallsat_ring
 
 from .helpers import work_one
-from .procs import REPO, running_server, service_env, wait_until
 
 
 def _case() -> dict:
@@ -58,34 +61,7 @@ def test_a_tabulated_plunger_run_over_the_api_equals_the_cli(tmp_path: Path, cli
     assert run["result"] == expected  # every number, bit for bit (module doc)
     assert run["result"]["engine"]["spring_model"] == "plunger" and run["result"]["engine"]["events"] >= 6
     assert run["result"]["metrics"]["relative_velocity_m_s"] > 0.5
-
-
-@pytest.mark.slow
-def test_a_tabulated_plunger_run_over_http_equals_the_cli(tmp_path: Path) -> None:
-    case = _case()
-    path = tmp_path / "case.json"
-    path.write_text(json.dumps(case))
-    db = f"sqlite:///{tmp_path / 'plunger.db'}"
-    cli = subprocess.run([sys.executable, "-m", "sepengine.cli", "run", str(path), "--json"], cwd=REPO,
-                         env=service_env(db), capture_output=True, text=True, timeout=600)
-    assert cli.returncode == 0, cli.stderr
-    expected = json.loads(cli.stdout)
-    assert expected["status"] == "ok"
-    with running_server(db, tmp_path, workers=1) as server, server.client() as c:
-        stored = c.post("/v1/cases", json=case)
-        assert stored.status_code == 201, stored.text
-        r = c.post("/v1/runs", json={"case_id": stored.json()["id"], "analysis": {"method": "nominal"}})
-        assert r.status_code == 202, r.text
-
-        def final() -> dict | None:
-            run = c.get(f"/v1/runs/{r.json()['id']}").json()
-            return run if run["status"] in ("succeeded", "failed", "cancelled") else None
-
-        run = wait_until(final, 300.0, what="the run to finish")
-        assert run["status"] == "succeeded", run
-        result = run["result"]
-        assert result == expected  # every number, bit for bit (module doc)
-        assert result["metrics"]["relative_velocity_m_s"] > 0.5
-        # the stored case keeps the friction as given
-        assert c.get(f"/v1/cases/{stored.json()['id']}").json()["case"]["springs"]["pad_friction_coefficient"][
-            "nominal"] == 0.15
+    # the stored case keeps the friction as given (the nominal and the per-spring override)
+    springs = client.get(f"/v1/cases/{stored.json()['id']}").json()["case"]["springs"]
+    assert springs["pad_friction_coefficient"]["nominal"] == 0.15, springs
+    assert [o["pad_friction_coefficient"] for o in springs["overrides"]] == [0.3], springs
