@@ -214,11 +214,15 @@ def test_nominal_run_with_an_exact_mesh_of_thousands_of_triangles() -> None:
 
 
 def test_fosm_run_with_an_exact_mesh() -> None:
-    case, _ = _ring_case(exact=True)
+    # A coarser ring than the nominal test's (384 triangles, not 3,328): the subject here is FOSM's
+    # dispersed batch through the exact-mesh distance, whose cost grows with the triangle count
+    # (84 s of the suite at load 18 with the fine ring; thousands of triangles are the test above's).
+    n = 32
+    case, _ = _ring_case(exact=True, n=n, m=2)
     f = engine_fosm(case)
     assert f.ok
     k = f.names.index("min_clearance_m")
-    nominal = 0.7 * math.cos(math.pi / 64) - 0.6
+    nominal = 0.7 * math.cos(math.pi / n) - 0.6
     # lateral CG dispersions tilt the bus in the ring: the mean stays near the nominal clearance
     assert f.result.mean[k] == pytest.approx(nominal, abs=0.02)
     assert f.result.mean[k] > 0.0 and np.isfinite(f.result.std[k])
