@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
+import pytest
 
-from sepengine import batch
+from sepengine import batch, cli
 from sepengine import layout as L
 from sepengine.examples import EXAMPLES, SMALLSAT_RING_CURVE, smallsat_ring
 from sepengine.results import outputs
@@ -30,8 +28,9 @@ def test_the_ring_example_is_a_plunger_case_with_a_curve_that_runs():
     assert 0.5 < v_r < 1.5 and np.isfinite(v_r)
 
 
-def test_example_list_names_every_example():
-    out = subprocess.run([sys.executable, "-m", "sepengine.cli", "example", "--list"], capture_output=True,
-                         text=True, timeout=300)
-    assert out.returncode == 0, out.stderr
-    assert [line.split()[0] for line in out.stdout.splitlines()] == sorted(EXAMPLES)
+def test_example_list_names_every_example(capsys: pytest.CaptureFixture[str]) -> None:
+    # In-process (the output is the subject; the ``-m sepengine.cli`` entry point is tests/test_cli.py's):
+    # a subprocess here cost an interpreter and engine import, 34 s of the suite at load 19.
+    assert cli.main(["example", "--list"]) == 0
+    out = capsys.readouterr().out
+    assert [line.split()[0] for line in out.splitlines()] == sorted(EXAMPLES)
