@@ -1,7 +1,8 @@
 """SIGKILL of a worker in the middle of a computation, on SQLite and on PostgreSQL.
 
-tests/service/test_end_to_end.py already kills the worker holding a run (SQLite only) and checks
-the run succeeds on attempt 2.  This extends it: both backends; the kill lands mid-computation
+tests/service/test_end_to_end.py had a SQLite-only copy of the first half (the worker holding a
+run killed as soon as the run was ``running``, the run succeeding on attempt 2); it was removed as
+this test's duplicate on 2026-12-18.  Here: both backends; the kill lands mid-computation
 (after the engine reported progress, not during set-up); the retried result must equal the
 engine's own result for the same seed (a retry must not publish something different); the retry
 is done by a different worker; and a run whose every claim is killed ends ``failed`` with

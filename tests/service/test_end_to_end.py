@@ -1,4 +1,10 @@
-"""The real service over real HTTP: ``python -m app.serve`` with worker processes."""
+"""The real service over real HTTP: ``python -m app.serve`` with worker processes.
+
+A SIGKILLed worker's run being requeued and finished by another worker, with the execution log
+``[(1, lost), (2, succeeded)]``, is tests/reliability/test_worker_kill.py (both backends, the kill
+mid-computation, the retried result equal to the engine's); the SQLite-only copy of it that was
+here, with a server of its own, was removed on 2026-12-18 (docs/architecture.md, "Tests").
+"""
 
 from __future__ import annotations
 
@@ -121,42 +127,5 @@ def test_sigterm_stops_api_and_workers_and_a_killed_worker_is_replaced(tmp_path:
             wait_until(lambda: not any(alive(p) for p in replaced), 10, what="workers to exit")
             log = srv.log.read_text()
             assert "restarting" in log and "Traceback" not in log
-    finally:
-        db.dispose()
-
-
-def test_run_of_a_killed_worker_is_requeued_and_finished_by_another(tmp_path: Path, expected: dict) -> None:
-    """SIGKILL the worker holding a run: its lease expires, a reaper requeues the run, another
-    worker executes it; the execution log shows the lost claim and the successful one."""
-    import os
-
-    from sqlalchemy import select
-
-    from app.models import Run
-
-    url = _db(tmp_path)
-    upgrade_to_head(url)
-    db = Database.connect(url)
-    body = {"case": jeyakumar2006().model_dump(mode="json"),
-            "analysis": {"method": "montecarlo", "samples": 60_000, "seed": 3}}
-    try:
-        with running_server(url, tmp_path, workers=2, extra_env={"SEP_LEASE_SECONDS": "3",
-                                                                 "SEP_REAP_INTERVAL_S": "0.5"}) as srv:
-            with srv.client() as c:
-                run_id = c.post("/v1/runs", json=body).json()["id"]
-                wait_until(lambda: c.get(f"/v1/runs/{run_id}").json()["status"] == "running", 60,
-                           what="the run to start")
-                with db.read() as s:
-                    worker_id = s.scalar(select(Run.worker_id).where(Run.id == run_id))
-                    pid = next(w.pid for w in WorkerRepository(s).all() if w.id == worker_id)
-                os.kill(pid, signal.SIGKILL)
-                run = _wait_final(c, run_id, timeout=120)
-                assert run["status"] == "succeeded" and run["attempts"] == 2, run
-                assert "statistics" in run["result"]
-        with db.read() as s:
-            from app.repositories import RunRepository
-
-            log = [(e.attempt, e.outcome) for e in RunRepository(s).executions(run_id)]
-        assert log == [(1, "lost"), (2, "succeeded")]
     finally:
         db.dispose()
