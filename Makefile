@@ -35,9 +35,11 @@ lint: $(DEV)
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports
 
+# --durations: every run's log lists its 30 slowest test phases (setup included), so a test that
+# grows past its share of the 20-minute budget shows up in CI (docs/architecture.md, "Tests").
 test: $(DEV)
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q --durations=30 $(PYTEST_ARGS)
 
 test-fast: $(DEV)
 	$(PY) -m pytest -q -m "not slow" $(PYTEST_ARGS)
