@@ -307,23 +307,6 @@ def test_serve_refuses_a_public_address_without_keys(tmp_path: Path) -> None:
     upgrade_to_head(url)  # the refusal happened after migrating: keys can now be created
 
 
-def test_a_real_servers_log_never_shows_the_key(tmp_path: Path, cheap_case: dict) -> None:
-    """uvicorn's access log, the app's and alembic's lines of a real ``serve``, captured whole."""
-    from .procs import running_server
-
-    url = f"sqlite:///{tmp_path / 'logged.db'}"
-    upgrade_to_head(url)
-    _, key = KeyService(Database.connect(url)).create("alice")
-    with running_server(url, tmp_path, workers=0) as server, server.client() as c:
-        assert c.get("/v1/runs").status_code == 401
-        assert c.post("/v1/runs", json=_nominal(cheap_case), headers=bearer(key)).status_code == 202
-        assert c.get("/v1/runs", headers=bearer(key + "x")).status_code == 401
-        assert c.get("/v1/runs/nope", headers=bearer(key)).status_code == 404
-    log = server.log.read_text()
-    assert "POST /v1/runs" in log  # the access log was captured
-    assert key not in log and key[4:] not in log
-
-
 def test_keys_cli_creates_lists_and_revokes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from sepengine.cli import main
 
@@ -343,9 +326,11 @@ def test_keys_cli_creates_lists_and_revokes(tmp_path: Path, capsys: pytest.Captu
                                                      .revoked_at.isoformat())  # type: ignore[union-attr]
 
 
-def test_a_restarted_server_keeps_requiring_a_key_after_revocation(tmp_path: Path) -> None:
-    """Real ``python -m app.serve`` processes: revoke the only key while serving, restart, and
-    only SEP_ALLOW_KEYLESS=1 (logged) lets a keyless caller in again."""
+def test_a_restarted_server_keeps_requiring_a_key_after_revocation(tmp_path: Path, cheap_case: dict) -> None:
+    """Real ``python -m app.serve`` processes: the first one's log (uvicorn's access log, the
+    app's and alembic's lines, captured whole) never shows the key; revoke the only key while
+    serving, restart, and only SEP_ALLOW_KEYLESS=1 (logged) lets a keyless caller in again.  (The
+    log check had a server start of its own until 2026-12-18: the same server, so merged here.)"""
     from .procs import running_server
 
     url = f"sqlite:///{tmp_path / 'revoked.db'}"
@@ -354,9 +339,16 @@ def test_a_restarted_server_keeps_requiring_a_key_after_revocation(tmp_path: Pat
     info, key = keys.create("alice")
     closed = ("/v1/runs", "/v1/cases", "/ui/runs")
     with running_server(url, tmp_path, workers=0) as server, server.client() as c:
+        assert c.get("/v1/runs").status_code == 401
+        assert c.post("/v1/runs", json=_nominal(cheap_case), headers=bearer(key)).status_code == 202
+        assert c.get("/v1/runs", headers=bearer(key + "x")).status_code == 401
+        assert c.get("/v1/runs/nope", headers=bearer(key)).status_code == 404
         assert c.get("/v1/runs", headers=bearer(key)).status_code == 200
         keys.revoke(info.id)
         assert [c.get(p).status_code for p in closed] == [401] * len(closed)
+    log = server.log.read_text()
+    assert "POST /v1/runs" in log  # the access log was captured
+    assert key not in log and key[4:] not in log
     with running_server(url, tmp_path, workers=0) as server, server.client() as c:
         assert [c.get(p).status_code for p in closed] == [401] * len(closed)
         assert c.post("/v1/runs", json={"case_id": "x"}).status_code == 401
