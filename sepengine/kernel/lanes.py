@@ -439,6 +439,16 @@ _S_ROWS = 24
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
+def _at(A: np.ndarray, i: int) -> float:
+    """A[i] for an index known to be >= 0, read through an unsigned index: numba wraps a signed
+    index that it cannot prove non-negative (i < 0 -> i + len), and in a lane loop whose row
+    depends on the spring count (C[(_CX_ARMS + 3 ns + 3 j) * LANES + l]) that select made LLVM
+    load each row by a vgatherqpd (inspect_asm: 128 gathers in _rhs_c) instead of one contiguous
+    vector load.  The same element, so the same bits."""
+    return A[np.uint64(i)]
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
 def _seat_f(Y: np.ndarray, F: np.ndarray, l: int, b: int, a0: float, a1: float,
             a2: float) -> tuple[float, float, float]:
     """CBI position of the point with body-axis arm (a0, a1, a2) from body b's CG, from the frame
@@ -458,24 +468,24 @@ def _curve_rows(C: np.ndarray, S: np.ndarray, o: int, nint: int) -> None:
     the scalar kernel's search stops on), then its cubic by Horner's rule in the same order."""
     for l in range(LANES):
         c = (o + _CR_INTERVALS) * LANES + l
-        S[(_S_CV + 1) * LANES + l] = C[c]
-        S[(_S_CV + 2) * LANES + l] = C[c + LANES]
-        S[(_S_CV + 3) * LANES + l] = C[c + 2 * LANES]
-        S[(_S_CV + 4) * LANES + l] = C[c + 3 * LANES]
-        S[(_S_CV + 5) * LANES + l] = C[c + 4 * LANES]
+        S[(_S_CV + 1) * LANES + l] = _at(C, c)
+        S[(_S_CV + 2) * LANES + l] = _at(C, c + LANES)
+        S[(_S_CV + 3) * LANES + l] = _at(C, c + 2 * LANES)
+        S[(_S_CV + 4) * LANES + l] = _at(C, c + 3 * LANES)
+        S[(_S_CV + 5) * LANES + l] = _at(C, c + 4 * LANES)
     for i in range(1, nint):
         fi = float(i)
         r = o + _CR_INTERVALS + _NCC * i
         for l in range(LANES):
-            take = (fi < C[o * LANES + l]) & (S[_S_G * LANES + l] >= C[r * LANES + l])
-            S[(_S_CV + 1) * LANES + l] = C[r * LANES + l] if take else S[(_S_CV + 1) * LANES + l]
-            S[(_S_CV + 2) * LANES + l] = C[(r + 1) * LANES + l] if take else S[(_S_CV + 2) * LANES + l]
-            S[(_S_CV + 3) * LANES + l] = C[(r + 2) * LANES + l] if take else S[(_S_CV + 3) * LANES + l]
-            S[(_S_CV + 4) * LANES + l] = C[(r + 3) * LANES + l] if take else S[(_S_CV + 4) * LANES + l]
-            S[(_S_CV + 5) * LANES + l] = C[(r + 4) * LANES + l] if take else S[(_S_CV + 5) * LANES + l]
+            take = (fi < _at(C, o * LANES + l)) & (S[_S_G * LANES + l] >= _at(C, r * LANES + l))
+            S[(_S_CV + 1) * LANES + l] = _at(C, r * LANES + l) if take else S[(_S_CV + 1) * LANES + l]
+            S[(_S_CV + 2) * LANES + l] = _at(C, (r + 1) * LANES + l) if take else S[(_S_CV + 2) * LANES + l]
+            S[(_S_CV + 3) * LANES + l] = _at(C, (r + 2) * LANES + l) if take else S[(_S_CV + 3) * LANES + l]
+            S[(_S_CV + 4) * LANES + l] = _at(C, (r + 3) * LANES + l) if take else S[(_S_CV + 4) * LANES + l]
+            S[(_S_CV + 5) * LANES + l] = _at(C, (r + 4) * LANES + l) if take else S[(_S_CV + 5) * LANES + l]
     for l in range(LANES):
         dx = S[_S_G * LANES + l] - S[(_S_CV + 1) * LANES + l]
-        S[_S_CV * LANES + l] = C[(o + _CR_FSCALE) * LANES + l] * (
+        S[_S_CV * LANES + l] = _at(C, (o + _CR_FSCALE) * LANES + l) * (
             ((S[(_S_CV + 2) * LANES + l] * dx + S[(_S_CV + 3) * LANES + l]) * dx + S[(_S_CV + 4) * LANES + l]) * dx
             + S[(_S_CV + 5) * LANES + l])
 
@@ -517,19 +527,19 @@ def _springs_contact(Y: np.ndarray, C: np.ndarray, F: np.ndarray, S: np.ndarray,
         re = _CX_ARMS + 8 * ns + j
         if nint == 0:
             for l in range(LANES):
-                ax, ay, az = _seat_f(Y, F, l, 0, C[ra * LANES + l], C[(ra + 1) * LANES + l], C[(ra + 2) * LANES + l])
-                bx, by, bz = _seat_f(Y, F, l, 1, C[rb * LANES + l], C[(rb + 1) * LANES + l], C[(rb + 2) * LANES + l])
+                ax, ay, az = _seat_f(Y, F, l, 0, _at(C, ra * LANES + l), _at(C, (ra + 1) * LANES + l), _at(C, (ra + 2) * LANES + l))
+                bx, by, bz = _seat_f(Y, F, l, 1, _at(C, rb * LANES + l), _at(C, (rb + 1) * LANES + l), _at(C, (rb + 2) * LANES + l))
                 dx, dy, dz = ax - bx, ay - by, az - bz
                 ln = math.sqrt(dx * dx + dy * dy + dz * dz)
-                f = C[rk * LANES + l] * (C[rl * LANES + l] - ln) / ln
-                _add_spring(Y, S, l, C[re * LANES + l] > 0.5, f * dx, f * dy, f * dz, ax, ay, az, bx, by, bz)
+                f = _at(C, rk * LANES + l) * (_at(C, rl * LANES + l) - ln) / ln
+                _add_spring(Y, S, l, _at(C, re * LANES + l) > 0.5, f * dx, f * dy, f * dz, ax, ay, az, bx, by, bz)
             continue
         for l in range(LANES):
-            ax, ay, az = _seat_f(Y, F, l, 0, C[ra * LANES + l], C[(ra + 1) * LANES + l], C[(ra + 2) * LANES + l])
-            bx, by, bz = _seat_f(Y, F, l, 1, C[rb * LANES + l], C[(rb + 1) * LANES + l], C[(rb + 2) * LANES + l])
+            ax, ay, az = _seat_f(Y, F, l, 0, _at(C, ra * LANES + l), _at(C, (ra + 1) * LANES + l), _at(C, (ra + 2) * LANES + l))
+            bx, by, bz = _seat_f(Y, F, l, 1, _at(C, rb * LANES + l), _at(C, (rb + 1) * LANES + l), _at(C, (rb + 2) * LANES + l))
             dx, dy, dz = ax - bx, ay - by, az - bz
             ln = math.sqrt(dx * dx + dy * dy + dz * dz)
-            S[_S_G * LANES + l] = C[rl * LANES + l] - ln
+            S[_S_G * LANES + l] = _at(C, rl * LANES + l) - ln
             g = _S_G + 1
             S[g * LANES + l], S[(g + 1) * LANES + l], S[(g + 2) * LANES + l] = ax, ay, az
             S[(g + 3) * LANES + l], S[(g + 4) * LANES + l], S[(g + 5) * LANES + l] = bx, by, bz
@@ -542,10 +552,10 @@ def _springs_contact(Y: np.ndarray, C: np.ndarray, F: np.ndarray, S: np.ndarray,
             bx, by, bz = S[(g + 3) * LANES + l], S[(g + 4) * LANES + l], S[(g + 5) * LANES + l]
             ln = S[(g + 6) * LANES + l]
             dx, dy, dz = ax - bx, ay - by, az - bz
-            f = C[rk * LANES + l] * (C[rl * LANES + l] - ln) / ln
+            f = _at(C, rk * LANES + l) * (_at(C, rl * LANES + l) - ln) / ln
             fc = S[_S_CV * LANES + l] / ln
-            f = fc if C[o * LANES + l] > 0.5 else f
-            _add_spring(Y, S, l, C[re * LANES + l] > 0.5, f * dx, f * dy, f * dz, ax, ay, az, bx, by, bz)
+            f = fc if _at(C, o * LANES + l) > 0.5 else f
+            _add_spring(Y, S, l, _at(C, re * LANES + l) > 0.5, f * dx, f * dy, f * dz, ax, ay, az, bx, by, bz)
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
@@ -555,7 +565,7 @@ def _engaged_anywhere(C: np.ndarray, ns: int, j: int) -> bool:
     e = (_CX_ARMS + 8 * ns + j) * LANES
     anyon = False
     for l in range(LANES):
-        anyon = anyon | (C[e + l] > 0.5)
+        anyon = anyon | (_at(C, e + l) > 0.5)
     return anyon
 
 
@@ -566,25 +576,25 @@ def _plunger_reach(Y: np.ndarray, T: np.ndarray, tb: int, ts: int, C: np.ndarray
     other body's pad plane, the housing seat B, u (CBI) and whether the housing is in the spent
     body; T holds T_CBI->body of body b at rows tb + ts b (the frame rows F, or TCB)."""
     o = cb + 1 + tw * j
-    hs = C[(o + _CR_HOUSING) * LANES + l] > 0.5  # layout.HOUSING_SPENT
+    hs = _at(C, (o + _CR_HOUSING) * LANES + l) > 0.5  # layout.HOUSING_SPENT
     r0 = _CX_ARMS + 3 * j
     r1 = _CX_ARMS + 3 * ns + 3 * j
     e0 = tb
     e1 = tb + ts
     # both seats, then the housing's and the pad's by a select (the scalar kernel computes the two
     # it needs; the same expressions)
-    s0x = (Y[L.X * LANES + l] + T[(e0 + 0) * LANES + l] * C[r0 * LANES + l] + T[(e0 + 3) * LANES + l] * C[(r0 + 1) * LANES + l]
-           + T[(e0 + 6) * LANES + l] * C[(r0 + 2) * LANES + l])
-    s0y = (Y[L.Y * LANES + l] + T[(e0 + 1) * LANES + l] * C[r0 * LANES + l] + T[(e0 + 4) * LANES + l] * C[(r0 + 1) * LANES + l]
-           + T[(e0 + 7) * LANES + l] * C[(r0 + 2) * LANES + l])
-    s0z = (Y[L.Z * LANES + l] + T[(e0 + 2) * LANES + l] * C[r0 * LANES + l] + T[(e0 + 5) * LANES + l] * C[(r0 + 1) * LANES + l]
-           + T[(e0 + 8) * LANES + l] * C[(r0 + 2) * LANES + l])
-    s1x = (Y[(12 + L.X) * LANES + l] + T[(e1 + 0) * LANES + l] * C[r1 * LANES + l]
-           + T[(e1 + 3) * LANES + l] * C[(r1 + 1) * LANES + l] + T[(e1 + 6) * LANES + l] * C[(r1 + 2) * LANES + l])
-    s1y = (Y[(12 + L.Y) * LANES + l] + T[(e1 + 1) * LANES + l] * C[r1 * LANES + l]
-           + T[(e1 + 4) * LANES + l] * C[(r1 + 1) * LANES + l] + T[(e1 + 7) * LANES + l] * C[(r1 + 2) * LANES + l])
-    s1z = (Y[(12 + L.Z) * LANES + l] + T[(e1 + 2) * LANES + l] * C[r1 * LANES + l]
-           + T[(e1 + 5) * LANES + l] * C[(r1 + 1) * LANES + l] + T[(e1 + 8) * LANES + l] * C[(r1 + 2) * LANES + l])
+    s0x = (Y[L.X * LANES + l] + T[(e0 + 0) * LANES + l] * _at(C, r0 * LANES + l) + T[(e0 + 3) * LANES + l] * _at(C, (r0 + 1) * LANES + l)
+           + T[(e0 + 6) * LANES + l] * _at(C, (r0 + 2) * LANES + l))
+    s0y = (Y[L.Y * LANES + l] + T[(e0 + 1) * LANES + l] * _at(C, r0 * LANES + l) + T[(e0 + 4) * LANES + l] * _at(C, (r0 + 1) * LANES + l)
+           + T[(e0 + 7) * LANES + l] * _at(C, (r0 + 2) * LANES + l))
+    s0z = (Y[L.Z * LANES + l] + T[(e0 + 2) * LANES + l] * _at(C, r0 * LANES + l) + T[(e0 + 5) * LANES + l] * _at(C, (r0 + 1) * LANES + l)
+           + T[(e0 + 8) * LANES + l] * _at(C, (r0 + 2) * LANES + l))
+    s1x = (Y[(12 + L.X) * LANES + l] + T[(e1 + 0) * LANES + l] * _at(C, r1 * LANES + l)
+           + T[(e1 + 3) * LANES + l] * _at(C, (r1 + 1) * LANES + l) + T[(e1 + 6) * LANES + l] * _at(C, (r1 + 2) * LANES + l))
+    s1y = (Y[(12 + L.Y) * LANES + l] + T[(e1 + 1) * LANES + l] * _at(C, r1 * LANES + l)
+           + T[(e1 + 4) * LANES + l] * _at(C, (r1 + 1) * LANES + l) + T[(e1 + 7) * LANES + l] * _at(C, (r1 + 2) * LANES + l))
+    s1z = (Y[(12 + L.Z) * LANES + l] + T[(e1 + 2) * LANES + l] * _at(C, r1 * LANES + l)
+           + T[(e1 + 5) * LANES + l] * _at(C, (r1 + 1) * LANES + l) + T[(e1 + 8) * LANES + l] * _at(C, (r1 + 2) * LANES + l))
     bx, by, bz = (s1x, s1y, s1z) if hs else (s0x, s0y, s0z)
     qx, qy, qz = (s0x, s0y, s0z) if hs else (s1x, s1y, s1z)
     # u: the housing body's roll axis (row 2 of its T_CBI->body), towards the other body
@@ -614,14 +624,14 @@ def _springs_plunger(Y: np.ndarray, C: np.ndarray, F: np.ndarray, S: np.ndarray,
         if nint == 0:
             for l in range(LANES):
                 s, bx, by, bz, ux, uy, uz, hs = _plunger_reach(Y, F, 4, 22, C, l, ns, cb, tw, j)
-                f = C[rk * LANES + l] * (C[rl * LANES + l] - s)
+                f = _at(C, rk * LANES + l) * (_at(C, rl * LANES + l) - s)
                 f = f if hs else -f  # a housing in the ongoing body is pushed back along u
                 ex, ey, ez = bx + s * ux, by + s * uy, bz + s * uz  # the contact point on the pad
-                _add_spring(Y, S, l, C[re * LANES + l] > 0.5, f * ux, f * uy, f * uz, ex, ey, ez, ex, ey, ez)
+                _add_spring(Y, S, l, _at(C, re * LANES + l) > 0.5, f * ux, f * uy, f * uz, ex, ey, ez, ex, ey, ez)
             continue
         for l in range(LANES):
             s, bx, by, bz, ux, uy, uz, hs = _plunger_reach(Y, F, 4, 22, C, l, ns, cb, tw, j)
-            S[_S_G * LANES + l] = C[rl * LANES + l] - s
+            S[_S_G * LANES + l] = _at(C, rl * LANES + l) - s
             g = _S_G + 1
             S[g * LANES + l], S[(g + 1) * LANES + l], S[(g + 2) * LANES + l] = bx, by, bz
             S[(g + 3) * LANES + l], S[(g + 4) * LANES + l], S[(g + 5) * LANES + l] = ux, uy, uz
@@ -635,11 +645,11 @@ def _springs_plunger(Y: np.ndarray, C: np.ndarray, F: np.ndarray, S: np.ndarray,
             ux, uy, uz = S[(g + 3) * LANES + l], S[(g + 4) * LANES + l], S[(g + 5) * LANES + l]
             s = S[(g + 6) * LANES + l]
             c = S[_S_G * LANES + l]
-            f = C[rk * LANES + l] * c
-            f = S[_S_CV * LANES + l] if C[o * LANES + l] > 0.5 else f
+            f = _at(C, rk * LANES + l) * c
+            f = S[_S_CV * LANES + l] if _at(C, o * LANES + l) > 0.5 else f
             f = f if S[(g + 7) * LANES + l] > 0.5 else -f
             ex, ey, ez = bx + s * ux, by + s * uy, bz + s * uz
-            _add_spring(Y, S, l, C[re * LANES + l] > 0.5, f * ux, f * uy, f * uz, ex, ey, ez, ex, ey, ez)
+            _add_spring(Y, S, l, _at(C, re * LANES + l) > 0.5, f * ux, f * uy, f * uz, ex, ey, ez, ex, ey, ez)
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=_FM)
@@ -823,9 +833,9 @@ def _compressions(Y: np.ndarray, TCB: np.ndarray, C: np.ndarray, ns: int, G: np.
         rb = _CX_ARMS + 3 * ns + 3 * j
         rl = _CX_ARMS + 7 * ns + j
         for l in range(LANES):
-            ax, ay, az = _seat(Y, TCB, l, 0, C[ra * LANES + l], C[(ra + 1) * LANES + l], C[(ra + 2) * LANES + l])
-            bx, by, bz = _seat(Y, TCB, l, 1, C[rb * LANES + l], C[(rb + 1) * LANES + l], C[(rb + 2) * LANES + l])
-            G[j * LANES + l] = C[rl * LANES + l] - math.sqrt((ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2)
+            ax, ay, az = _seat(Y, TCB, l, 0, _at(C, ra * LANES + l), _at(C, (ra + 1) * LANES + l), _at(C, (ra + 2) * LANES + l))
+            bx, by, bz = _seat(Y, TCB, l, 1, _at(C, rb * LANES + l), _at(C, (rb + 1) * LANES + l), _at(C, (rb + 2) * LANES + l))
+            G[j * LANES + l] = _at(C, rl * LANES + l) - math.sqrt((ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2)
 
 
 # ----------------------------------------------------------------------------- one group of cases
@@ -842,7 +852,7 @@ def _compressions_c(model: int, Y: np.ndarray, TCB: np.ndarray, C: np.ndarray, n
     for j in range(ns):
         rl = _CX_ARMS + 7 * ns + j
         for l in range(LANES):
-            G[j * LANES + l] = C[rl * LANES + l] - _plunger_reach(Y, TCB, 0, 9, C, l, ns, cb, tw, j)[0]
+            G[j * LANES + l] = _at(C, rl * LANES + l) - _plunger_reach(Y, TCB, 0, 9, C, l, ns, cb, tw, j)[0]
 
 
 
