@@ -1,22 +1,27 @@
-"""Monte Carlo throughput with envelopes (issue 15): the paper's case with 4 convex primitives per
-body (``examples.jeyakumar2006_envelopes`` plus a boom capsule and a tank sphere on the satellite,
-a nozzle frustum and a box on the stage) and a 1 s coast, against the same dispersed cases without
-envelopes, measured in the same run: on the default dispatch (the lane kernel) and forced onto the
-scalar kernel (which the envelope cases use).
+"""Monte Carlo throughput with envelopes (issue 15 item 6): the paper's case with 4 convex primitives
+per body (``examples.jeyakumar2006_envelopes`` plus a boom capsule and a tank sphere on the
+satellite, a nozzle frustum and a box on the stage) and a 1 s coast, against the same dispersed
+cases without envelopes, measured in the same run: without envelopes on the default dispatch (the
+lane kernel), with envelopes on the default dispatch (the lane kernel's recorded steps measured by
+the scalar kernel's clearance code, ``kernel/lanes_clearance.py``) and with envelopes forced onto the
+scalar kernel (their only path before), plus the scalar kernel without envelopes for reference.
 
     .venv/bin/python bench/clearance.py [--samples N] [--repeat R]
 
-Prints cases/s (best of R) and the ratios.  The machine may be shared: say so beside the figures.
+Prints cases/s (best of R), the ratios to the run without envelopes, and the load average before
+and after (the machine may be shared: say so beside the figures).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
 
 from sepengine import batch, dispersion, stepping
+from sepengine import layout as L
 from sepengine.case import SeparationCase
 from sepengine.examples import jeyakumar2006_envelopes
 from sepengine.separation import simulate
@@ -60,27 +65,42 @@ def main() -> None:
     a = dispersion.apply(batch.pack(case), params, values[ok])
     step = stepping.step_for(case)
     n = a.size
+    env = a.envelopes
+    without = "without envelopes, default dispatch (lane kernel)"
+    lanes_env = "with envelopes, default dispatch (lane kernel + clearance pass)"
+    scalar_env = "with envelopes, scalar kernel"
     runs = {
-        "with envelopes (scalar kernel)": lambda: simulate(a.params, a.springs, a.points, step, envelopes=a.envelopes),
-        "without envelopes, default dispatch (lane kernel)": lambda: simulate(a.params, a.springs, a.points, step),
+        without: lambda: simulate(a.params, a.springs, a.points, step),
+        lanes_env: lambda: simulate(a.params, a.springs, a.points, step, envelopes=env),
+        scalar_env: lambda: simulate(a.params, a.springs, a.points, step, envelopes=env, kernel="scalar"),
         "without envelopes, scalar kernel": lambda: simulate(a.params, a.springs, a.points, step, kernel="scalar"),
     }
     for fn in runs.values():  # compile / load the kernels first
         fn()
-    res = simulate(a.params, a.springs, a.points, step, envelopes=a.envelopes)
+    res = simulate(a.params, a.springs, a.points, step, envelopes=env)
     assert res.clearance is not None
-    evals = res.clearance[:, 11]
+    evals = res.clearance[:, L.C_EVALS]
     steps = res.steps
-    rates = {k: n / _best(fn, args.repeat) for k, fn in runs.items()}
+    load_before = os.getloadavg()
+    # interleaved repeats: a change of the machine's load falls on every variant alike
+    best = dict.fromkeys(runs, np.inf)
+    for _ in range(args.repeat):
+        for k, fn in runs.items():
+            best[k] = min(best[k], _best(fn, 1))
+    load_after = os.getloadavg()
+    rates = {k: n / t for k, t in best.items()}
     print(f"{n} valid cases, {len(case.bodies.ongoing.envelope)} + {len(case.bodies.spent.envelope)} shapes, "
-          f"coast {case.integration.coast_duration_s} s, step {step} t_q, {steps.mean():.0f} steps per case")
+          f"coast {case.integration.coast_duration_s} s, step {step} t_q, {steps.mean():.0f} steps per case, "
+          f"{os.cpu_count()} CPUs")
     print(f"envelope evaluations per case: mean {evals.mean():.1f} (the rate bound skips the rest)")
     for k, r in rates.items():
-        print(f"  {k:52s} {r:10.0f} cases/s")
-    w = rates["with envelopes (scalar kernel)"]
-    print(f"ratio with / without (lane kernel):   {w / rates['without envelopes, default dispatch (lane kernel)']:.2f}")
-    print(f"ratio with / without (scalar kernel): {w / rates['without envelopes, scalar kernel']:.2f}")
-
+        print(f"  {k:66s} {r:10.0f} cases/s")
+    w = rates[without]
+    print(f"ratio with envelopes / without, default dispatch (lane kernel): {rates[lanes_env] / w:.2f}")
+    print(f"ratio with envelopes on the scalar kernel / without (lane):      {rates[scalar_env] / w:.2f}")
+    print(f"speed-up of the lane path over the scalar kernel with envelopes: {rates[lanes_env] / rates[scalar_env]:.2f}")
+    print("load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}, after: {:.2f} {:.2f} {:.2f}".format(
+        *load_before, *load_after))
 
 if __name__ == "__main__":
     main()

@@ -27,7 +27,7 @@ import numba
 import numpy as np
 
 from . import layout as L
-from .kernel import lanes
+from .kernel import lanes, lanes_clearance
 from .kernel.scalar_run import _rhs_batch, _run_batch, _run_batch_serial
 
 
@@ -134,10 +134,12 @@ def _envelope_args(envelopes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
 #: Which kernel runs a case: "auto" sends every case of a call without time histories that the lane
 #: kernel models (``kernel.lanes.runs_on_lanes``: the paper, contact and plunger models, not pad
 #: friction) to the lane kernel, whatever the batch size, so that a case's result never depends on
-#: how many cases share its call (a lone case pays for a group of padding lanes); the others, calls
-#: with histories and calls whose cases carry envelopes (the clearance is measured in the scalar
-#: kernel's loop only) run on the scalar kernel.  "scalar" and "lanes" force one (tests,
-#: benchmarks).
+#: how many cases share its call (a lone case pays for a group of padding lanes); the others and
+#: calls with histories run on the scalar kernel.  With envelopes, only the paper model's cases go
+#: to the lanes (``kernel.lanes_clearance``: the lane kernel records its steps and the scalar
+#: kernel's clearance code measures them); contact and plunger cases with envelopes stay on the
+#: scalar kernel, whose loop measures the clearance as it steps (their events cut the steps).
+#: "scalar" forces the scalar kernel; "lanes" is "auto" (tests, benchmarks).
 KERNELS = ("auto", "scalar", "lanes")
 
 
@@ -171,14 +173,33 @@ def _on_lanes_one_model(p, s, q, step, outs) -> None:
         numba.set_parallel_chunksize(PARALLEL_BLOCK)
 
 
+def _on_lanes_env(p, s, q, step, env, outs, clr) -> None:
+    """lanes_clearance.run_lanes_env on paper-model cases with envelopes, the groups handed out as
+    in ``_on_lanes_one_model``."""
+    if p.shape[0] <= lanes.LANES:
+        lanes_clearance.run_lanes_env_serial(p, s, q, float(step), *env, *outs, clr)
+        return
+    numba.set_parallel_chunksize(1)
+    try:
+        lanes_clearance.run_lanes_env(p, s, q, float(step), *env, *outs, clr)
+    finally:
+        numba.set_parallel_chunksize(PARALLEL_BLOCK)
+
+
+def _lanes_mask(p, s, has_env) -> np.ndarray:
+    """The cases of a chunk that run on the lane kernel (``KERNELS``)."""
+    ok = lanes.runs_on_lanes(p[:, L.SPRING_MODEL], s)
+    if has_env:
+        ok &= np.floor(p[:, L.SPRING_MODEL] + 0.5) == L.SPRING_MODEL_PAPER
+    return ok
+
+
 def _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases,
                  kernel="auto", envelopes=None) -> BatchResult:
     if kernel not in KERNELS:
         raise ValueError(f"kernel must be one of {KERNELS}")
     if kernel == "lanes" and history_rows > 0:
         raise ValueError("the lane kernel keeps no time histories (history_rows must be 0)")
-    if kernel == "lanes" and envelopes is not None:
-        raise ValueError("the lane kernel measures no envelopes (their cases run on the scalar kernel)")
     env = _envelope_args(envelopes)
     has_env = envelopes is not None
     nb, ns, npt = params.shape[0], springs.shape[1], points.shape[1]
@@ -204,16 +225,23 @@ def _run_chunked(params, springs, points, step, output_every, history_rows, chun
             s = np.ascontiguousarray(springs[sl], dtype=np.float64)
             q = np.ascontiguousarray(points[sl], dtype=np.float64)
             on_lanes = np.zeros(p.shape[0], dtype=bool)
-            if kernel != "scalar" and history_rows == 0 and not has_env:
-                on_lanes = lanes.runs_on_lanes(p[:, L.SPRING_MODEL], s)
+            if kernel != "scalar" and history_rows == 0:
+                on_lanes = _lanes_mask(p, s, has_env)
             if on_lanes.all():
-                _on_lanes(p, s, q, step, tuple(o[sl] for o in outs))
+                if has_env:
+                    _on_lanes_env(p, s, q, step, env, tuple(o[sl] for o in outs), clr[sl])
+                else:
+                    _on_lanes(p, s, q, step, tuple(o[sl] for o in outs))
                 continue
             if on_lanes.any():
                 idx = np.flatnonzero(on_lanes) + a
-                sub = tuple(np.empty((idx.size,) + o.shape[1:], dtype=o.dtype) for o in outs)
-                _on_lanes(p[on_lanes], s[on_lanes], q[on_lanes], step, sub)
-                for o, r in zip(outs, sub):
+                lane_outs = outs + ((clr,) if has_env else ())
+                sub = tuple(np.empty((idx.size,) + o.shape[1:], dtype=o.dtype) for o in lane_outs)
+                if has_env:
+                    _on_lanes_env(p[on_lanes], s[on_lanes], q[on_lanes], step, env, sub[:-1], sub[-1])
+                else:
+                    _on_lanes(p[on_lanes], s[on_lanes], q[on_lanes], step, sub)
+                for o, r in zip(lane_outs, sub):
                     o[idx] = r
                 idx = np.flatnonzero(~on_lanes) + a
                 rest = outs + (hist, hist_n, clr, hist_clr)
@@ -246,7 +274,8 @@ def simulate(params: np.ndarray, springs: np.ndarray, points: np.ndarray, step: 
     run ``chunk_cases`` cases per kernel call (the results do not depend on it).  ``kernel``: see
     KERNELS (the two kernels agree to a few ulps, tests/engine/test_lanes.py).  ``envelopes``
     (``envelopes.EnvelopeArrays``, shared by the batch) adds the envelope clearance
-    (``BatchResult.clearance``); such calls run on the scalar kernel."""
+    (``BatchResult.clearance``): measured on the lane kernel's recorded steps for the paper model,
+    in the scalar kernel's loop for the others (KERNELS)."""
     params, springs, points = _checked(params, springs, points, step)
     return _run_chunked(params, springs, points, step, output_every, history_rows, chunk_cases, kernel, envelopes)
 

@@ -849,9 +849,15 @@ def _compressions_c(model: int, Y: np.ndarray, TCB: np.ndarray, C: np.ndarray, n
 
 
 @njit(cache=True, error_model='numpy', fastmath=_FM)
-def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_out, gap_out, flags_out) -> None:
+def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_out, gap_out, flags_out,
+               rec) -> None:
     """Integrate cases p[:n] (n <= LANES; the spare lanes repeat the last case and are discarded)
-    as scalar_run._run_case does for the paper model, writing the same outputs."""
+    as scalar_run._run_case does for the paper model, writing the same outputs.
+
+    ``rec`` (steps, 44, LANES), or no rows: the record of every accepted step k (0-based) of lane l,
+    rec[k, :, l] = (its end time before any snap to t_q or to the end, its length, the 24 states at
+    its end, both bodies' T_CBI->body there as in TCB), for the envelope clearance pass
+    (``lanes_clearance``); steps beyond its rows are not recorded."""
     n = p.shape[0]
     ns = spr.shape[1]
     npts = pts.shape[1]
@@ -963,6 +969,14 @@ def _run_group(p, spr, pts, step, y0_out, y_rel, y_fin, t_out, status_out, pair_
                 act[l] = 0.0
                 n_active -= 1
                 continue
+            if nsteps[l] <= rec.shape[0]:
+                k = nsteps[l] - 1
+                rec[k, 0, l] = t[l]
+                rec[k, 1, l] = ht[l]
+                for i in range(24):
+                    rec[k, 2 + i, l] = Y[i * LANES + l]
+                for i in range(18):
+                    rec[k, 26 + i, l] = TCB[i * LANES + l]
             was_released[l] = released[l]
             need_g = need_g or released[l]
             for k in range(npts):
@@ -1334,7 +1348,7 @@ def _group(params, springs, points, step, y0, y_rel, y_fin, times, status, pairs
     model = int(math.floor(params[a, L.SPRING_MODEL] + 0.5))
     if model == 0:
         _run_group(params[a:b], springs[a:b], points[a:b], step, y0[a:b], y_rel[a:b], y_fin[a:b], times[a:b],
-                   status[a:b], pairs[a:b], gaps[a:b], flags[a:b])
+                   status[a:b], pairs[a:b], gaps[a:b], flags[a:b], np.empty((0, 44, LANES)))
     else:
         _run_group_c(model, params[a:b], springs[a:b], points[a:b], step, y0[a:b], y_rel[a:b], y_fin[a:b],
                      times[a:b], status[a:b], pairs[a:b], gaps[a:b], flags[a:b])

@@ -258,6 +258,91 @@ def _clearance_refine(lo, t_a, y_a, t_b, y_b, hi, x0, f0, h, w, cx, arms, env_a,
         w[_W_ATY + i] = save[24 + i]
 
 
+# The clearance bookkeeping of one case between steps, in ``cs`` (so that the lane kernel's
+# clearance pass, ``lanes_clearance``, runs this same code on its recorded steps):
+_CS_CAND, _CS_SLACK, _CS_RATE, _CS_TKM1, _CS_TK, _CS_REGIME = 0, 1, 2, 3, 4, 5
+#: Floats of ``cs``; then the states at t_(k-1) and t_k around the running minimum's sample k.
+N_CLEARANCE_STATE = 6
+
+
+@njit(cache=True, error_model='numpy')
+def _clearance_start(p, w, env_a, va, env_b, vb, arms, rad, ra, pa, rb, pb, wit, ws, clr, cs, y_km1, y_k) -> None:
+    """The arms and envelope radii of both bodies, and the clearance at the initial state w[_W_Y:]
+    (its attitude record in w[_W_ATY:]): the section above ``_run_case``."""
+    for b in range(2):
+        o = L.BODY0 + b * L.N_BODY_PARAMS
+        arms[b, 0] = -p[o + L.B_CGX]
+        arms[b, 1] = -p[o + L.B_CGY]
+        arms[b, 2] = p[o + L.B_CGZ]
+        rows = env_a if b == 0 else env_b
+        for k in range(rows.shape[0]):
+            ox = rows[k, 1] + arms[b, 0]
+            oy = rows[k, 2] + arms[b, 1]
+            oz = rows[k, 3] + arms[b, 2]
+            rad[b] = max(rad[b], math.sqrt(ox * ox + oy * oy + oz * oz) + rows[k, 17])
+    d, ia, ib = _clearance_at(w, _W_Y, _W_ATY, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws)
+    clr[L.C_EVALS] = 1.0
+    clr[L.C_INITIAL] = d
+    _clearance_keep(clr, d, 0.0, ia, ib, wit, w, _W_Y)
+    for i in range(24):
+        y_km1[i] = w[_W_Y + i]
+        y_k[i] = w[_W_Y + i]
+    cs[_CS_CAND] = 1.0
+    cs[_CS_RATE] = _rate_bound_w(w, _W_Y, _W_ATY, rad)
+
+
+@njit(cache=True, error_model='numpy')
+def _clearance_step(t_start, y_start, t, h_done, h, every, w, cx, env_a, va, env_b, vb, arms, rad, ra, pa, rb, pb,
+                    wit, ws, clr, save, cs, y_km1, y_k) -> float:
+    """After the step (t_start, y_start) -> (t, w[_W_Y:]) (its attitude record in w[_W_ATY:]): the
+    rate bound, and the clearance unless it cannot be a new minimum (``every``: always), with the
+    search of the bracket around a sample that stopped being the running minimum.  Returns the
+    clearance evaluated, NaN if skipped."""
+    clr_now = np.nan
+    rate = _rate_bound_w(w, _W_Y, _W_ATY, rad)
+    cs[_CS_SLACK] -= CLEARANCE_RATE_MARGIN * max(rate, cs[_CS_RATE]) * h_done
+    cs[_CS_RATE] = rate
+    if cs[_CS_SLACK] <= 0.0 or cs[_CS_CAND] > 0.5 or every:
+        clr[L.C_EVALS] += 1.0
+        d, ia, ib = _clearance_at(w, _W_Y, _W_ATY, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws)
+        clr_now = d
+        if d < clr[L.C_MIN]:
+            _clearance_keep(clr, d, t, ia, ib, wit, w, _W_Y)
+            for i in range(24):
+                y_km1[i] = y_start[i]
+                y_k[i] = w[_W_Y + i]
+            cs[_CS_TKM1] = t_start
+            cs[_CS_TK] = t
+            cs[_CS_CAND] = 1.0
+        elif cs[_CS_CAND] > 0.5:
+            # sample k is a minimum of the samples: search [t_(k-1), t_(k+1)]
+            cs[_CS_CAND] = 0.0
+            fk = clr[L.C_MIN]
+            t_km1 = cs[_CS_TKM1]
+            t_k = cs[_CS_TK]
+            if cs[_CS_REGIME] <= t_km1:
+                _clearance_refine(t_km1, t_km1, y_km1, t_k, y_k, t, t_k, fk, h, w, cx, arms, env_a, va, env_b,
+                                  vb, ra, pa, rb, pb, wit, ws, clr, save)
+            elif cs[_CS_REGIME] <= t_k:
+                _clearance_refine(t_k, t_k, y_k, t_k, y_k, t, t_k, fk, h, w, cx, arms, env_a, va, env_b, vb,
+                                  ra, pa, rb, pb, wit, ws, clr, save)
+        cs[_CS_SLACK] = d - clr[L.C_MIN]
+    return clr_now
+
+
+@njit(cache=True, error_model='numpy')
+def _clearance_finish(h, w, cx, env_a, va, env_b, vb, arms, ra, pa, rb, pb, wit, ws, clr, save, cs, y_km1,
+                      y_k) -> None:
+    """At the end of a run that ended normally: the search of the last step when the running
+    minimum is its last sample."""
+    t_km1 = cs[_CS_TKM1]
+    t_k = cs[_CS_TK]
+    if cs[_CS_CAND] > 0.5 and t_k > 0.0 and cs[_CS_REGIME] <= t_km1:
+        _clearance_refine(t_km1, t_km1, y_km1, t_k, y_k, t_k, t_k, clr[L.C_MIN], h, w, cx, arms, env_a, va, env_b,
+                          vb, ra, pa, rb, pb, wit, ws, clr, save)
+
+
+
 @njit(cache=True, error_model='numpy')
 def _run_case(p, spr, pts, env_a, va, env_b, vb, ws_n, step, output_every, y0_out, y_rel, y_fin, t_out, status_out,
               pair_out, gap_out, flags_out, hist, hist_n, clr, hist_clr) -> None:
@@ -303,35 +388,14 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, ws_n, step, output_every, y0_ou
     y_km1 = np.empty(24)  # the states at t_(k-1) and t_k around the running minimum's sample k
     y_k = np.empty(24)
     save = np.empty(24 + 2 * _N_ATT)
-    t_km1 = 0.0
-    t_k = 0.0
-    regime_t = 0.0  # when the equations last changed (release, a contact event)
-    cand = False  # the last evaluated sample is the running minimum (a bracket may follow)
-    slack = 0.0
-    rate_prev = 0.0
+    # cand (the last evaluated sample is the running minimum: a bracket may follow), slack, the
+    # rate bound at the last step, t_(k-1), t_k, and when the equations last changed (release, a
+    # contact event): _CS_*
+    cs = np.zeros(N_CLEARANCE_STATE)
     for i in range(clr.shape[0]):
         clr[i] = np.nan
     if has_env:
-        for b in range(2):
-            o = L.BODY0 + b * L.N_BODY_PARAMS
-            arms[b, 0] = -p[o + L.B_CGX]
-            arms[b, 1] = -p[o + L.B_CGY]
-            arms[b, 2] = p[o + L.B_CGZ]
-            rows = env_a if b == 0 else env_b
-            for k in range(rows.shape[0]):
-                ox = rows[k, 1] + arms[b, 0]
-                oy = rows[k, 2] + arms[b, 1]
-                oz = rows[k, 3] + arms[b, 2]
-                rad[b] = max(rad[b], math.sqrt(ox * ox + oy * oy + oz * oz) + rows[k, 17])
-        d, ia, ib = _clearance_at(w, _W_Y, _W_ATY, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws)
-        clr[L.C_EVALS] = 1.0
-        clr[L.C_INITIAL] = d
-        _clearance_keep(clr, d, 0.0, ia, ib, wit, w, _W_Y)
-        for i in range(24):
-            y_km1[i] = y[i]
-            y_k[i] = y[i]
-        cand = True
-        rate_prev = _rate_bound_w(w, _W_Y, _W_ATY, rad)
+        _clearance_start(p, w, env_a, va, env_b, vb, arms, rad, ra, pa, rb, pb, wit, ws, clr, cs, y_km1, y_k)
     if hist_clr.shape[0] > 0:
         hist_clr[0] = clr[L.C_MIN]
     for kk in range(npts):
@@ -452,7 +516,7 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, ws_n, step, output_every, y0_ou
                     break
         t = t + h_done
         if event:
-            regime_t = t
+            cs[_CS_REGIME] = t
         # the Euler kinematics (eq 6) are singular at psi = +-90 deg: a step across it (cos psi
         # changing sign) integrated through the singularity, and its result is not to be trusted
         crossed = (w[_W_ATY + _AT_CP] * w[_W_ATN + _AT_CP] <= 0.0
@@ -473,32 +537,8 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, ws_n, step, output_every, y0_ou
                     recontact = 1
         clr_now = np.nan
         if has_env:
-            rate = _rate_bound_w(w, _W_Y, _W_ATY, rad)
-            slack -= CLEARANCE_RATE_MARGIN * max(rate, rate_prev) * h_done
-            rate_prev = rate
-            if slack <= 0.0 or cand or cap > 0:
-                clr[L.C_EVALS] += 1.0
-                d, ia, ib = _clearance_at(w, _W_Y, _W_ATY, arms, env_a, va, env_b, vb, ra, pa, rb, pb, wit, ws)
-                clr_now = d
-                if d < clr[L.C_MIN]:
-                    _clearance_keep(clr, d, t, ia, ib, wit, w, _W_Y)
-                    for i in range(24):
-                        y_km1[i] = y_start[i]
-                        y_k[i] = y[i]
-                    t_km1 = t_start
-                    t_k = t
-                    cand = True
-                elif cand:
-                    # sample k is a minimum of the samples: search [t_(k-1), t_(k+1)]
-                    cand = False
-                    fk = clr[L.C_MIN]
-                    if regime_t <= t_km1:
-                        _clearance_refine(t_km1, t_km1, y_km1, t_k, y_k, t, t_k, fk, h, w, cx, arms, env_a, va, env_b,
-                                          vb, ra, pa, rb, pb, wit, ws, clr, save)
-                    elif regime_t <= t_k:
-                        _clearance_refine(t_k, t_k, y_k, t_k, y_k, t, t_k, fk, h, w, cx, arms, env_a, va, env_b, vb,
-                                          ra, pa, rb, pb, wit, ws, clr, save)
-                slack = d - clr[L.C_MIN]
+            clr_now = _clearance_step(t_start, y_start, t, h_done, h, cap > 0, w, cx, env_a, va, env_b, vb, arms, rad,
+                                      ra, pa, rb, pb, wit, ws, clr, save, cs, y_km1, y_k)
         for kk in range(npts):
             d = _pair_distance_w(w, _W_Y, _W_ATY, pt_arms, kk)
             if d < pair_out[kk, 2]:
@@ -525,7 +565,7 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, ws_n, step, output_every, y0_ou
             if just_released:
                 released = True
                 t_release = t
-                regime_t = t
+                cs[_CS_REGIME] = t
                 t_final = t + coast
                 cx[_CX_SC + _SC_PHASE] = 1.0
                 for i in range(24):
@@ -557,10 +597,8 @@ def _run_case(p, spr, pts, env_a, va, env_b, vb, ws_n, step, output_every, y0_ou
             nh += 1
         if done:
             break
-    if has_env and cand and status == L.STATUS_OK and t_k > 0.0 and regime_t <= t_km1:
-        # the running minimum is the last sample: search the last step
-        _clearance_refine(t_km1, t_km1, y_km1, t_k, y_k, t_k, t_k, clr[L.C_MIN], h, w, cx, arms, env_a, va, env_b,
-                          vb, ra, pa, rb, pb, wit, ws, clr, save)
+    if has_env and status == L.STATUS_OK:
+        _clearance_finish(h, w, cx, env_a, va, env_b, vb, arms, ra, pa, rb, pb, wit, ws, clr, save, cs, y_km1, y_k)
     for i in range(24):
         y_fin[i] = y[i]
     t_out[0] = tq

@@ -110,12 +110,14 @@ def test_refined_minimum_agrees_with_a_finer_step() -> None:
 
 def test_skipping_evaluations_finds_the_same_minimum() -> None:
     """Without a history the kernel skips evaluations the distance-rate bound rules out; the
-    minimum is that of evaluating every step (a history run)."""
+    minimum is that of evaluating every step (a history run).  Both on the scalar kernel (a
+    history run always is): without a history a paper-model case runs on the lane kernel, whose
+    states differ at rounding level (tests/engine/test_lanes_clearance.py)."""
     case = _tipoff(3.0)
     a = batch.pack(case)
     step = step_for(case)
     every = simulate(a.params, a.springs, a.points, step, history_rows=4000, envelopes=a.envelopes)
-    skip = simulate(a.params, a.springs, a.points, step, envelopes=a.envelopes)
+    skip = simulate(a.params, a.springs, a.points, step, envelopes=a.envelopes, kernel="scalar")
     assert skip.clearance is not None and every.clearance is not None
     assert skip.clearance[0, L.C_MIN] == every.clearance[0, L.C_MIN]
     assert skip.clearance[0, L.C_EVALS] < 0.5 * every.clearance[0, L.C_EVALS]
