@@ -176,12 +176,13 @@ def _on_lanes_one_model(p, s, q, step, outs) -> None:
 def _on_lanes_env(p, s, q, step, env, outs, clr) -> None:
     """lanes_clearance.run_lanes_env on paper-model cases with envelopes, the groups handed out as
     in ``_on_lanes_one_model``."""
+    args: tuple = (p, s, q, float(step), *env, *outs, clr)
     if p.shape[0] <= lanes.LANES:
-        lanes_clearance.run_lanes_env_serial(p, s, q, float(step), *env, *outs, clr)
+        lanes_clearance.run_lanes_env_serial(*args)
         return
     numba.set_parallel_chunksize(1)
     try:
-        lanes_clearance.run_lanes_env(p, s, q, float(step), *env, *outs, clr)
+        lanes_clearance.run_lanes_env(*args)
     finally:
         numba.set_parallel_chunksize(PARALLEL_BLOCK)
 
