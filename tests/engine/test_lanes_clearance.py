@@ -3,9 +3,10 @@ kernel's, and its independence of the batch.
 
 A paper-model case with envelopes runs its dynamics on the lane kernel, which records its steps;
 the scalar kernel's own clearance code then walks them.  The recorded states differ from the scalar
-kernel's at rounding level (the lane kernel's sin/cos, tests/engine/test_lanes.py), so every float
-clearance output must agree to 1e-12 of its column's scale, and the shapes, the evaluation count,
-the NaN pattern and every discrete output of the dynamics exactly.
+kernel's at rounding level (the lane kernel's sin/cos, tests/engine/test_lanes.py), so the minimum
+and initial clearance must agree to 1e-12 of their scale, the time and state of the minimum and
+the witness points to the looser tolerances of FLOAT_COLS (ill-conditioned), and the shapes, the
+evaluation count, the NaN pattern and every discrete output of the dynamics exactly.
 """
 
 from __future__ import annotations
@@ -26,11 +27,18 @@ from sepengine.stepping import step_for
 pytestmark = pytest.mark.timeout(900)
 
 RTOL = 1e-12
-#: The clearance's float columns (layout.C_*) and its discrete ones.
-FLOAT_COLS = ([L.C_MIN, L.C_TIME, L.C_INITIAL] + list(range(L.C_WITNESS_ONGOING, L.C_WITNESS_ONGOING + 3))
-              + list(range(L.C_WITNESS_SPENT, L.C_WITNESS_SPENT + 3))
-              + list(range(L.C_STATE, L.C_STATE + L.N_STATE)))
+#: The clearance's float columns (layout.C_*) with their tolerance (of the column's scale), and its
+#: discrete ones.  The distances agree to rounding (measured: 8e-14); where along a flat minimum
+#: it falls (its time, the state there) is ill-conditioned, dt ~ sqrt(dd / d''), and so are the
+#: witness points on near-parallel features (measured on the bench case: 6e-11, 1e-10, 4e-9; at a
+#: 3 deg/s tip-off the time by 1.2e-6 s, a few of the search's 1e-4-step tolerances).
+FLOAT_COLS = ([(L.C_MIN, RTOL), (L.C_INITIAL, RTOL), (L.C_TIME, 1e-5)]
+              + [(c, 1e-5) for c in range(L.C_WITNESS_ONGOING, L.C_WITNESS_ONGOING + 3)]
+              + [(c, 1e-5) for c in range(L.C_WITNESS_SPENT, L.C_WITNESS_SPENT + 3)]
+              + [(c, 1e-5) for c in range(L.C_STATE, L.C_STATE + L.N_STATE)])
 DISCRETE_COLS = [L.C_SHAPE_ONGOING, L.C_SHAPE_SPENT, L.C_EVALS]
+#: A penetration depth's agreement, m (measured at a 5 deg/s tip-off: 2e-7 of the column's scale).
+PENETRATION_TOL_M = 1e-8
 
 
 def _case(rate_deg_s: float | None = None, coast_s: float = 0.3) -> SeparationCase:
@@ -64,12 +72,17 @@ def _dispersed(n: int, rate_deg_s: float | None = None, seed: int = 11):
 def _agree_clearance(got: np.ndarray, want: np.ndarray, label: str) -> None:
     np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=f"{label}: NaN pattern")
     np.testing.assert_array_equal(got[:, DISCRETE_COLS], want[:, DISCRETE_COLS], err_msg=f"{label}: discrete")
-    for c in FLOAT_COLS:
+    # a penetration depth (EPA, to its own tolerance) is conditioned less well than a distance
+    pen = want[:, L.C_MIN] <= 0.0
+    assert np.all(np.abs(got[pen, L.C_MIN] - want[pen, L.C_MIN]) <= PENETRATION_TOL_M), label
+    got, want = got.copy(), want.copy()
+    got[pen, L.C_MIN] = want[pen, L.C_MIN]
+    for c, tol in FLOAT_COLS:
         y = want[:, c]
         scale = np.nanmax(np.abs(y)) if np.any(np.isfinite(y)) else 1.0
         scale = scale if scale > 0.0 else 1.0
         err = np.nanmax(np.where(np.isnan(y), 0.0, np.abs(got[:, c] - y))) / scale
-        assert err <= RTOL, f"{label}: column {c} differs by {err:.3g} of its scale"
+        assert err <= tol, f"{label}: column {c} differs by {err:.3g} of its scale"
 
 
 def _agree_dynamics(got, want, label: str) -> None:
