@@ -260,7 +260,7 @@ def _support_local(row, verts, x, y, z):
     return verts[bi, 0], verts[bi, 1], verts[bi, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _shape_frame(row, r, p, f):
     """f[0:9] = r @ R_shape (shape -> common, row-major), f[9:12] = r @ origin + p."""
     for i in range(3):
@@ -315,7 +315,7 @@ def _seg(ax, ay, az, bx, by, bz):
     return 1.0 - t, t
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _tri_edges(ax, ay, az, bx, by, bz, cx, cy, cz, skip_a, skip_b, skip_c):
     """The best of the triangle's edges (those opposite a vertex flagged skip_* are left out)."""
     best = np.inf
@@ -351,7 +351,7 @@ def _tri_edges(ax, ay, az, bx, by, bz, cx, cy, cz, skip_a, skip_b, skip_c):
     return r0, r1, r2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _tri(ax, ay, az, bx, by, bz, cx, cy, cz):
     """Barycentric (la, lb, lc) of the point of triangle abc closest to the origin.
 
@@ -411,7 +411,7 @@ def _tri(ax, ay, az, bx, by, bz, cx, cy, cz):
     return _tri_edges(ax, ay, az, bx, by, bz, cx, cy, cz, not oa, not ob, not oc)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _tri_sub(S, i, j, k):
     return _tri(S[i, 0], S[i, 1], S[i, 2], S[j, 0], S[j, 1], S[j, 2], S[k, 0], S[k, 1], S[k, 2])
 
@@ -433,7 +433,7 @@ def _det(S, i, j, k, o):
     return nx * (S[o, 0] - S[i, 0]) + ny * (S[o, 1] - S[i, 1]) + nz * (S[o, 2] - S[i, 2])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _closest(S, n, lam):
     """Reduce simplex S[:n] to the smallest sub-simplex holding its point closest to the origin.
 
@@ -514,7 +514,7 @@ def _closest(S, n, lam):
 
 # -- GJK -------------------------------------------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _gjk(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out, cutoff=np.inf):
     """Distance between the CORES of two shapes (frames fa, fb).
 
@@ -594,7 +594,7 @@ def _gjk(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out, cutoff=np.inf):
 
 # -- EPA -------------------------------------------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _face_plane(V, F, FN, f):
     a = F[f, 0]
     b = F[f, 1]
@@ -624,7 +624,7 @@ def _face_plane(V, F, FN, f):
     FN[f, 3] = nx * V[a, 0] + ny * V[a, 1] + nz * V[a, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _bary(V, ia, ib, ic, qx, qy, qz):
     """Barycentric weights of point q (in the triangle's plane) in triangle V[ia] V[ib] V[ic]."""
     px = qx - V[ia, 0]
@@ -649,7 +649,7 @@ def _bary(V, ia, ib, ic, qx, qy, qz):
     return 1.0 - lb - lc, lb, lc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _perpendicular(ux, uy, uz):
     """A unit vector perpendicular to u (u need not be unit, must be nonzero)."""
     ax = abs(ux)
@@ -667,7 +667,7 @@ def _perpendicular(ux, uy, uz):
     return px / ln, py / ln, pz / ln
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _epa(row_a, verts_a, fa, row_b, verts_b, fb, S, n, out):
     """Penetration depth of overlapping CORES, from GJK's last simplex S[:n].
 
@@ -942,7 +942,7 @@ def _epa(row_a, verts_a, fa, row_b, verts_b, fb, S, n, out):
     return depth, nx, ny, nz
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out, depth, nx, ny, nz, iterations):
     """Refine a penetration depth on curved kinds, where EPA's inscribed polytope converges slowly.
 
@@ -997,7 +997,7 @@ def _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out, depth, nx, ny, 
 
 # -- one pair, a union of pairs ------------------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _pair(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, witness, cutoff=np.inf):
     """Signed distance of two shapes given their frames; witness[0], witness[1] on A and B."""
     ma = _margin(row_a)
@@ -1060,7 +1060,7 @@ def _pair(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, witness, cutoff=n
 _RAY = (0.5773502691896258 + 0.0123, 0.5773502691896258 - 0.0311, 0.5773502691896258 + 0.0077)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline='always')
 def _ray_crosses(ax, ay, az, e1x, e1y, e1z, e2x, e2y, e2z, px, py, pz):
     """Does the ray from p along ``_RAY`` cross the triangle (a, a + e1, a + e2): Moller-Trumbore,
     shared by both parity tests (the mesh's faces and a MESH row's packed triangles)."""
@@ -1087,7 +1087,7 @@ def _ray_crosses(ax, ay, az, e1x, e1y, e1z, e2x, e2y, e2z, px, py, pz):
     return (e2x * qx + e2y * qy + e2z * qz) * inv > 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _soup_parity_inside(verts, t0, nt, px, py, pz):
     """``_ray_parity_inside`` over a MESH row's triangle soup (rows t0 .. t0 + 3 nt)."""
     count = 0
@@ -1118,7 +1118,7 @@ def _height_b(row_b, verts_b, fb, fm, nx, ny, nz, ma):
     return wx * (sx - fm[9]) + wy * (sy - fm[10]) + wz * (sz - fm[11]) + ma
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _mesh_tri(t, t0, nt, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, best, cx, cy, cz, rb, ma,
               planes, tie):
     """Triangle t of a MESH row's soup against B (B's origin (cx, cy, cz) in the mesh frame, bound
@@ -1205,7 +1205,7 @@ def _trow_init(trow):
     trow[14] = 3.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _mesh_inside(row_m, verts_m, cx, cy, cz, stk):
     """Is B's origin (cx, cy, cz, mesh frame) inside the closed mesh of a MESH row: its bounding
     box, then ray parity over the triangles (through the BVH when the row has one)."""
@@ -1220,7 +1220,7 @@ def _mesh_inside(row_m, verts_m, cx, cy, cz, stk):
     return _soup_parity_inside(verts_m, t0, nt, cx, cy, cz)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _mesh_pair_brute(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, cutoff, stk):
     """``_mesh_pair`` by a scan of every triangle (the nearest bounding sphere first, then in
     order): the method before the BVH, for a MESH row without one (column 19 = 0); kept as the
@@ -1273,7 +1273,7 @@ def _tie(best):
     return MESH_TIE_M
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _node_bound(verts_m, nb, row_b, verts_b, fb, fm, cx, cy, cz, rb, ma, stop):
     """A lower bound on the distance from B to every triangle under the BVH node whose rows start
     at nb (layout at ``BVH_NODE_ROWS``): its bounding sphere against B's, then separating planes
@@ -1321,7 +1321,7 @@ def _node_bound(verts_m, nb, row_b, verts_b, fb, fm, cx, cy, cz, rb, ma, stop):
     return lb
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _mesh_pair_bvh(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, cutoff, stk):
     """``_mesh_pair`` through the row's bounding-volume hierarchy: depth first, the child with
     the lower bound first, the other kept on the stack ``stk`` (2 BVH_STACK floats: node codes,
@@ -1409,7 +1409,7 @@ def _mesh_pair_bvh(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness,
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _ray_hits_node(verts_m, nb, px, py, pz):
     """Does the ray from p along ``_RAY`` meet the node's box (slab test in the box's axes, the
     box grown by a relative 1e-9 so that round-off never loses a crossing)."""
@@ -1442,7 +1442,7 @@ def _ray_hits_node(verts_m, nb, px, py, pz):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _bvh_parity_inside(verts, t0, b0, px, py, pz, stk):
     """``_soup_parity_inside`` through the BVH: only the triangles under boxes the ray meets are
     tested, so the count of crossings is the scan's."""
@@ -1469,7 +1469,7 @@ def _bvh_parity_inside(verts, t0, b0, px, py, pz, stk):
     return count % 2 == 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _mesh_pair(row_m, verts_m, fm, row_b, verts_b, fb, S, lam, tmp, witness, trow, cutoff, stk):
     """Signed distance of a MESH row (frame fm) and one shape of B (frame fb; a MESH row of B acts
     as its hull here): ``mesh_distance``'s per-triangle method on the packed triangle block, with
@@ -1492,7 +1492,7 @@ def workspace_size(n_a: int, n_b: int) -> int:
     return 12 * (n_a + n_b) + 2 * n_a * n_b + 36 + 4 + 8 + 6 + 6 + ROW_COLS + 2 * BVH_STACK
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def envelope_distance_ws(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, witness, ws):
     """``envelope_distance`` with a caller-owned workspace (length ``workspace_size``): no allocation."""
     na = rows_a.shape[0]
@@ -1570,7 +1570,7 @@ def envelope_distance_ws(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, w
     return best, bi, bj
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def envelope_distance(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, witness):
     """Signed minimum distance between the union of shapes A and the union of shapes B.
 
@@ -1588,7 +1588,7 @@ def envelope_distance(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, witn
     return envelope_distance_ws(rows_a, verts_a, r_a, p_a, rows_b, verts_b, r_b, p_b, witness, ws)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def shape_distance_info(row_a, verts_a, r_a, p_a, row_b, verts_b, r_b, p_b, witness, info):
     """``shape_distance``, also writing how it ended into info (8,): info[6] GJK iterations or EPA
     vertices, info[7] the exit (GJK: 0 converged, 1 repeated support point, 2 no progress,
@@ -1603,7 +1603,7 @@ def shape_distance_info(row_a, verts_a, r_a, p_a, row_b, verts_b, r_b, p_b, witn
     return _pair(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, info, witness)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def shape_distance(row_a, verts_a, r_a, p_a, row_b, verts_b, r_b, p_b, witness):
     """Signed distance between one shape of A and one of B (arguments as ``envelope_distance``)."""
     info = np.empty(8)
@@ -1734,7 +1734,7 @@ def mesh_block(vertices, faces, origin) -> np.ndarray:
                                                 v.min(axis=0)[None], v.max(axis=0)[None]]))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _bvh_box(tri, perm, a, b, nodes, k, m, C, lo, hi):
     """Node k's box and sphere (layout at ``BVH_NODE_ROWS``) over triangles perm[a:b]: the
     principal axes of their vertices' spread, the extents grown against round-off."""
@@ -1786,7 +1786,7 @@ def _bvh_box(tri, perm, a, b, nodes, k, m, C, lo, hi):
     nodes[k, 5, 0] = math.sqrt(rr) + grow
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _sort_range(perm, a, b, key):
     """perm[a:b] reordered by key[a:b] (a stable sort: the same tree for the same mesh)."""
     order = np.argsort(key[a:b], kind='mergesort')
@@ -1795,7 +1795,7 @@ def _sort_range(perm, a, b, key):
         perm[a + i] = sub[order[i]]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _bvh_build(tri, patch, patches):
     """The hierarchy of the triangles ``tri`` ((nt, 3, 3), shape frame) as (nt - 1,
     BVH_NODE_ROWS, 3) nodes (layout at ``BVH_NODE_ROWS``) and its depth, top down: each node's
@@ -1907,7 +1907,7 @@ def mesh_bvh(block: np.ndarray, nt: int) -> np.ndarray:
     return nodes.reshape(-1, 3)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def _ray_parity_inside(v, f, px, py, pz):
     """Is point p (mesh frame) inside the closed mesh: parity of the crossings of a ray from p
     (Moller-Trumbore), in a direction no mesh of flat, axis-aligned faces lines up with."""
@@ -1927,7 +1927,7 @@ def _ray_parity_inside(v, f, px, py, pz):
     return count % 2 == 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy', fastmath=False)
 def mesh_distance(mesh_v, mesh_f, mesh_spheres, row_mesh, r_a, p_a, row_b, verts_b, r_b, p_b, witness):
     """Exact distance between a triangle mesh of body A and one convex shape of body B.
 

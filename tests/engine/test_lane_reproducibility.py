@@ -80,14 +80,22 @@ def test_every_compiled_function_of_the_kernels_sets_its_own_float_flags():
     with bench/fma_reproducibility.py: the set-up compiled from Python first, or from the
     contracting lane kernel first, gave the lane kernel's outputs other last bits).  Inlined
     functions take their caller's flags by design."""
+    import importlib
+
     from numba.core.registry import CPUDispatcher
 
-    from sepengine import frames, gravity
-    from sepengine.kernel import lanes, packing, scalar, scalar_run
+    from sepengine._jitcache import kernel_sources
+
+    root = Path(__file__).resolve().parents[2]
+    # every module a kernel compiles from (derived as the numba cache guard derives it), so a new
+    # kernel module or a model module a kernel starts to call is covered without editing this test
+    names = [".".join(p.resolve().relative_to(root).with_suffix("").parts) for p in kernel_sources()]
+    mods = [importlib.import_module(n.removesuffix(".__init__")) for n in names]
+    assert {"sepengine.kernel.lanes", "sepengine.geometry", "sepengine.kernel.lanes_clearance"} <= {m.__name__ for m in mods}
 
     missing = []
     count = 0
-    for mod in (lanes, packing, scalar, scalar_run, frames, gravity):
+    for mod in mods:
         for name, obj in vars(mod).items():
             if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == mod.__name__:
                 count += 1
