@@ -78,15 +78,16 @@ class Step:
 #: more CPU (the callees they share are compiled by both) but finish in about half the time on an
 #: idle machine.
 #:
-#: A case with envelopes (issue 15) runs on the scalar kernel whatever its size: a nominal run
-#: with its history on the calling thread (``_run_batch_serial``, the "history" step's kernel, plus
-#: the envelope packing and distance code it calls), and its FOSM and Monte Carlo batches on
-#: numba's threads (``_run_batch``, which no run without envelopes of the paper model uses: before
-#: these steps the first envelope Monte Carlo on a fresh worker compiled it for minutes).  Their
-#: ``case`` is "envelopes" (``examples.jeyakumar2006_envelopes``); the FOSM step then also
-#: compiles nothing the Monte Carlo one has not, but costs a second, and keeps the warm-up honest
-#: if the two ever take different paths.  The Monte Carlo step's samples are more than
-#: ``separation.SERIAL_BELOW``, so that the batch runs on the threads.
+#: A case with envelopes (issue 15): its nominal run keeps a history and runs on the scalar
+#: kernel (``_run_batch_serial``, the "history" step's kernel, plus the envelope packing and
+#: distance code it calls); its FOSM and Monte Carlo batches of the paper model run on the lane
+#: kernel with the clearance pass of ``kernel/lanes_clearance`` (since 2026-12-18): a batch of one
+#: group on the calling thread (``run_lanes_env_serial``: the 16-sample Monte Carlo step) and a
+#: larger one on numba's threads (``run_lanes_env``: the FOSM step's 2n+1 cases).  Both reuse the
+#: lane kernel's ``_run_group`` (compiled by "lone") and the scalar clearance bookkeeping (compiled
+#: by "envelopes"); ``after`` names the second, so a second process may compile ``_run_group``
+#: again, which costs CPU, not a wrong result.  Their ``case`` is "envelopes"
+#: (``examples.jeyakumar2006_envelopes``).
 STEPS = (
     Step("lone", "lone case (lane kernel)", {"history": False}, None, 30.0),
     Step("history", "case with a time history (scalar kernel)", {"history": True}, None, 25.0),
@@ -94,9 +95,9 @@ STEPS = (
          "lone", 8.0),
     Step("envelopes", "case with envelopes and a history (scalar kernel)", {"history": True}, "history", 30.0,
          case="envelopes"),
-    Step("envelopes_montecarlo", "Monte Carlo with envelopes (scalar kernel on threads)",
+    Step("envelopes_montecarlo", "Monte Carlo with envelopes (lane kernel, one group)",
          {"method": "montecarlo", "samples": 16, "seed": 0}, "envelopes", 60.0, case="envelopes"),
-    Step("envelopes_fosm", "FOSM with envelopes (scalar kernel on threads)", {"method": "fosm"},
+    Step("envelopes_fosm", "FOSM with envelopes (lane kernel on threads)", {"method": "fosm"},
          "envelopes_montecarlo", 5.0, case="envelopes"),
 )
 

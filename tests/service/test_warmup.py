@@ -101,7 +101,7 @@ def test_two_processes_compile_each_specialisation_once_and_in_parallel(tmp_path
     assert lone[2] != hist[2] and max(lone[0], hist[0]) < min(lone[1], hist[1])
     # ... and the one sharing the lane kernel only after it (not beside it).
     assert engine.compiled["montecarlo"][0] >= engine.compiled["lone"][1]
-    # The envelope steps share the scalar kernel with the history step, and each other's callees.
+    # The envelope steps share the scalar kernel (its clearance code) with the history step, and each other's callees.
     for step, first in (("envelopes", "history"), ("envelopes_montecarlo", "envelopes"),
                         ("envelopes_fosm", "envelopes_montecarlo")):
         assert engine.compiled[step][0] >= engine.compiled[first][1], step
