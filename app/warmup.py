@@ -64,7 +64,8 @@ class Step:
     #: elsewhere (it would compile the shared kernel a second time), but after it.
     after: str | None
     #: Seconds its compilation took on a quiet 2-core machine, for the first log line (before a
-    #: compilation here has been measured).
+    #: compilation here has been measured): a cold `sepengine warm-up` on the idle 2-core machine on
+    #: 2026-12-18 (two processes side by side, 8.5 min in all).
     typical_s: float
     #: Which of ``CASES`` it runs: the kernels a case compiles depend on it (envelopes).
     case: str = "plain"
@@ -89,16 +90,16 @@ class Step:
 #: again, which costs CPU, not a wrong result.  Their ``case`` is "envelopes"
 #: (``examples.jeyakumar2006_envelopes``).
 STEPS = (
-    Step("lone", "lone case (lane kernel)", {"history": False}, None, 30.0),
-    Step("history", "case with a time history (scalar kernel)", {"history": True}, None, 25.0),
+    Step("lone", "lone case (lane kernel)", {"history": False}, None, 455.0),
+    Step("history", "case with a time history (scalar kernel)", {"history": True}, None, 283.0),
     Step("montecarlo", "Monte Carlo (lane kernel on threads)", {"method": "montecarlo", "samples": 40, "seed": 0},
-         "lone", 8.0),
-    Step("envelopes", "case with envelopes and a history (scalar kernel)", {"history": True}, "history", 30.0,
+         "lone", 41.0),
+    Step("envelopes", "case with envelopes and a history (scalar kernel)", {"history": True}, "history", 1.0,
          case="envelopes"),
     Step("envelopes_montecarlo", "Monte Carlo with envelopes (lane kernel, one group)",
-         {"method": "montecarlo", "samples": 16, "seed": 0}, "envelopes", 60.0, case="envelopes"),
+         {"method": "montecarlo", "samples": 16, "seed": 0}, "envelopes", 130.0, case="envelopes"),
     Step("envelopes_fosm", "FOSM with envelopes (lane kernel on threads)", {"method": "fosm"},
-         "envelopes_montecarlo", 5.0, case="envelopes"),
+         "envelopes_montecarlo", 1.0, case="envelopes"),
 )
 
 #: The cases the steps run (``Step.case``), made cheap by a coarse step (the kernels compiled do
