@@ -104,6 +104,8 @@ EPA_TOL_M = 1e-12
 #: EPA's polytope size cap (vertices); its face buffer is EPA_FACE_FACTOR times that.
 EPA_MAX_VERTS = 160
 EPA_FACE_FACTOR = 4
+#: Starts of the depth's polish when EPA's buffers fill: its nearest faces (``_pair``).
+EPA_POLISH_STARTS = 8
 
 
 # -- rows ---------------------------------------------------------------------------------------
@@ -668,11 +670,14 @@ def _perpendicular(ux, uy, uz):
 
 
 @njit(cache=True, error_model='numpy', fastmath=False)
-def _epa(row_a, verts_a, fa, row_b, verts_b, fb, S, n, out):
+def _epa(row_a, verts_a, fa, row_b, verts_b, fb, S, n, out, cand):
     """Penetration depth of overlapping CORES, from GJK's last simplex S[:n].
 
     Returns (depth, nx, ny, nz): n the unit normal pointing from A towards B (B moved by
-    depth * n touches A); out[0:3], out[3:6] the witness points on A and B (pA - pB = depth * n)."""
+    depth * n touches A); out[0:3], out[3:6] the witness points on A and B (pA - pB = depth * n).
+    cand (K, 4): when the buffers fill (exit 11) the normals and distances of the K faces nearest
+    the origin, nearest first (distance inf in unused rows): the starts ``_pair`` polishes from,
+    since the nearest face of a capped polytope may lie in another basin of h than the depth."""
     mv = EPA_MAX_VERTS
     mf = mv * EPA_FACE_FACTOR
     V = np.empty((mv, 9))
@@ -889,6 +894,28 @@ def _epa(row_a, verts_a, fa, row_b, verts_b, fb, S, n, out):
             FA[FA[f, 1], 2] = f
         nv += 1
     out[6] = nv
+    for r in range(cand.shape[0]):
+        cand[r, 3] = np.inf
+    if out[7] == 11.0:
+        # the K nearest faces, by K passes (K is small, the faces a few hundred)
+        for r in range(cand.shape[0]):
+            fr = -1
+            dr = np.inf
+            for f in range(nf):
+                if not alive[f] or FN[f, 3] >= dr:
+                    continue
+                taken = False
+                for r2 in range(r):
+                    if cand[r2, 3] == FN[f, 3] and cand[r2, 0] == FN[f, 0] and cand[r2, 1] == FN[f, 1] \
+                            and cand[r2, 2] == FN[f, 2]:
+                        taken = True
+                if not taken:
+                    fr = f
+                    dr = FN[f, 3]
+            if fr < 0:
+                break
+            for c in range(4):
+                cand[r, c] = FN[fr, c]
     if fbest < 0:
         out[7] = 13.0
         return 0.0, 1.0, 0.0, 0.0
@@ -950,8 +977,11 @@ def _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out, depth, nx, ny, 
     nearest pair there and its direction u.  The fixed point u = n is the optimality condition of
     the depth (the boundary point depth * n of A - B has normal n); the iteration contracts by about
     T / (T + the distance from the origin to the centre of curvature).  Returns the upper bound
-    h_{A-B}(n) at the last n (EPA's face distance is a lower bound) with that iteration's pair
-    (pA - pB = T n - d u, = depth * n at the fixed point); EPA's result if GJK fails.  With
+    h_{A-B}(n) least over the iterations (EPA's face distance is a lower bound; every h is an upper
+    bound, so the least is the best answer: the iteration can leave EPA's basin for another
+    stationary point of h with a larger value, as a cylinder against a hull did) with that
+    iteration's pair (pA - pB = T n - d u, = depth * n at the fixed point); EPA's result if GJK
+    fails.  With
     iterations = 1 only the pair is taken (B moved by depth + eps along EPA's converged normal) and
     EPA's depth kept."""
     fs = np.empty(12)
@@ -962,6 +992,11 @@ def _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out, depth, nx, ny, 
     eps = 1e-4 * (scale if scale > 0.0 else 1.0)
     done = False
     h = depth
+    best = np.inf  # the least upper bound so far, its normal and pair
+    bx = nx
+    by = ny
+    bz = nz
+    bp = np.empty(6)
     for _ in range(iterations):
         if iterations == 1:
             h = depth
@@ -974,15 +1009,20 @@ def _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out, depth, nx, ny, 
         fs[11] = fb[11] + t * nz
         status, m, d = _gjk(row_a, verts_a, fa, row_b, verts_b, fs, S, lam, w6)
         if status != 0:
-            return depth, nx, ny, nz  # (cannot happen: apart by eps along n) keep EPA's answer
+            break  # (cannot happen: apart by eps along n) keep the best so far, or EPA's answer
         ux = (w6[3] - w6[0]) / d
         uy = (w6[4] - w6[1]) / d
         uz = (w6[5] - w6[2]) / d
-        for c in range(3):
-            out[c] = w6[c]
-        out[3] = w6[3] - t * nx
-        out[4] = w6[4] - t * ny
-        out[5] = w6[5] - t * nz
+        if h < best:
+            best = h
+            bx = nx
+            by = ny
+            bz = nz
+            for c in range(3):
+                bp[c] = w6[c]
+            bp[3] = w6[3] - t * nx
+            bp[4] = w6[4] - t * ny
+            bp[5] = w6[5] - t * nz
         dn = (ux - nx) ** 2 + (uy - ny) ** 2 + (uz - nz) ** 2
         if dn < 1e-22 or iterations == 1:
             done = True
@@ -990,9 +1030,13 @@ def _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, out, depth, nx, ny, 
         nx = ux
         ny = uy
         nz = uz
+    if best == np.inf:
+        return depth, nx, ny, nz
+    for c in range(6):
+        out[c] = bp[c]
     if not done:
-        out[7] = 15.0  # polish did not settle: the last upper bound and its pair
-    return h, nx, ny, nz
+        out[7] = 15.0  # polish did not settle: the least upper bound met and its pair
+    return best, bx, by, bz
 
 
 # -- one pair, a union of pairs ------------------------------------------------------------------
@@ -1040,13 +1084,31 @@ def _pair(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, witness, cutoff=n
             nx, ny, nz = 0.0, 0.0, 1.0
         depth = 0.0
     else:
-        depth, nx, ny, nz = _epa(row_a, verts_a, fa, row_b, verts_b, fb, S, n, tmp)
+        cand = np.empty((EPA_POLISH_STARTS, 4))
+        depth, nx, ny, nz = _epa(row_a, verts_a, fa, row_b, verts_b, fb, S, n, tmp, cand)
         if tmp[7] == 16.0:
             # EPA converged but its pair is off (a sliver face): the pair from B moved just apart
             depth, nx, ny, nz = _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, depth, nx, ny, nz, 1)
         elif tmp[7] != 10.0:
-            # EPA stopped short (its polytope cap, on a curved surface)
+            # EPA stopped short (its polytope cap, on a curved surface): polish from its nearest
+            # face, and from the next nearest ones (each result is an upper bound on the depth, so
+            # the least is kept): the fixed point of one start can be a stationary point of h
+            # other than the depth (a cylinder against a hull: 0.7565 m from the nearest face,
+            # 0.6443 m the depth, tests/engine/test_geometry.py)
             depth, nx, ny, nz = _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, tmp, depth, nx, ny, nz, 60)
+            alt = np.empty(8)
+            for r in range(1, cand.shape[0]):
+                if not cand[r, 3] < np.inf:
+                    break
+                alt[7] = tmp[7]
+                # depth inf: a start whose GJK fails returns inf, never taken
+                d2, mx, my, mz = _polish(row_a, verts_a, fa, row_b, verts_b, fb, S, lam, alt, np.inf,
+                                         cand[r, 0], cand[r, 1], cand[r, 2], 60)
+                if d2 < depth:
+                    depth, nx, ny, nz = d2, mx, my, mz
+                    for c in range(6):
+                        tmp[c] = alt[c]
+                    tmp[7] = alt[7]
     witness[0, 0] = tmp[0] + ma * nx
     witness[0, 1] = tmp[1] + ma * ny
     witness[0, 2] = tmp[2] + ma * nz

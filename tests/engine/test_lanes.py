@@ -21,6 +21,8 @@ from sepengine.kernel.lanes import LANES, sincos
 from sepengine.separation import simulate
 
 RTOL = 1e-12
+#: Least column scale, SI units (m, s, rad, m/s, rad/s): see _agree.
+SCALE_FLOOR = 1e-3
 FLOATS = ("y0", "y_release", "y_final", "quarter_period_s", "release_time_s", "final_time_s", "pairs",
           "seat_opening_m")
 DISCRETE = ("status", "recontact", "events", "steps")
@@ -75,7 +77,11 @@ def _agree(a, b, label: str) -> None:
             continue
         axes = tuple(range(y.ndim - 1)) if y.ndim > 1 else (0,)
         scale = np.nanmax(np.abs(y), axis=axes, keepdims=True)
-        scale = np.where(scale > 0.0, scale, 1.0)
+        # a column that is zero up to round-off (a point pair that coincides at the start: 2e-16 m,
+        # the noise of positions of ~1 m) has no scale of its own; SCALE_FLOOR (SI units) keeps its
+        # tolerance at 1e-15 absolute instead of 1e-12 of its own noise (with fused multiply-adds
+        # in the lane kernel such a column differed by 3e-16 from the scalar kernel's)
+        scale = np.maximum(scale, SCALE_FLOOR)
         err = np.nanmax(np.where(np.isnan(y), 0.0, np.abs(x - y)) / scale)
         assert err <= RTOL, f"{label} {f}: {err:.3g} of the column scale"
     for f in DISCRETE:
