@@ -21,6 +21,12 @@ from sepengine.kernel.lanes import LANES, sincos
 from sepengine.separation import simulate
 
 RTOL = 1e-12
+#: The compression-driven models on the lane kernel (fused multiply-adds since 2026-12-18) against
+#: the scalar kernel (none): their springs couple the bodies and each release is located by regula
+#: falsi, so the two roundings drift apart over the 100-760 steps more than the paper model's do -
+#: 1.11e-12 of the column scale measured (contact, 19 draws, y_release) against <= 1e-12 without
+#: contraction; the discrete outputs (events, steps, status) stay equal.
+RTOL_COMPRESSION = 1e-11
 #: Least column scale, SI units (m, s, rad, m/s, rad/s): see _agree.
 SCALE_FLOOR = 1e-3
 FLOATS = ("y0", "y_release", "y_final", "quarter_period_s", "release_time_s", "final_time_s", "pairs",
@@ -68,7 +74,7 @@ def _dispersed(n: int, seed: int = 3):
     return arrays
 
 
-def _agree(a, b, label: str) -> None:
+def _agree(a, b, label: str, rtol: float = RTOL) -> None:
     for f in FLOATS:
         x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
         assert x.shape == y.shape, (label, f)
@@ -83,7 +89,7 @@ def _agree(a, b, label: str) -> None:
         # in the lane kernel such a column differed by 3e-16 from the scalar kernel's)
         scale = np.maximum(scale, SCALE_FLOOR)
         err = np.nanmax(np.where(np.isnan(y), 0.0, np.abs(x - y)) / scale)
-        assert err <= RTOL, f"{label} {f}: {err:.3g} of the column scale"
+        assert err <= rtol, f"{label} {f}: {err:.3g} of the column scale"
     for f in DISCRETE:
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f"{label} {f}")
 
@@ -244,7 +250,7 @@ def test_compression_models_on_lanes_equal_scalar_kernel(model, n):
     a = _compression_draws(model, n)
     lanes = simulate(a.params, a.springs, a.points, COMPRESSION_STEP, kernel="lanes")
     scalar = simulate(a.params, a.springs, a.points, COMPRESSION_STEP, kernel="scalar")
-    _agree(lanes, scalar, f"{model} n={n}")
+    _agree(lanes, scalar, f"{model} n={n}", RTOL_COMPRESSION)
     assert np.all(lanes.status == L.STATUS_OK)
     # every release is an event of its own: the asymmetric draws release their springs one by one
     assert np.all(lanes.events >= 1) and lanes.events.max() > 1
