@@ -43,6 +43,17 @@ def bench_case() -> SeparationCase:
     return SeparationCase.model_validate(d)
 
 
+def dispersed_batch(samples: int):
+    """The bench case and its valid dispersed draws (seed 1), packed: the batch both clearance
+    benches time."""
+    case = bench_case()
+    params = dispersion.table(case)
+    rng = np.random.default_rng(np.random.SeedSequence(1))
+    values = dispersion.values_from_scores(params, dispersion.standard_scores(rng, samples, len(params)))
+    ok, _ = dispersion.validity(case, params, values)
+    return case, dispersion.apply(batch.pack(case), params, values[ok])
+
+
 def _best(fn, repeat: int) -> float:
     best = np.inf
     for _ in range(repeat):
@@ -57,12 +68,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=2000)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    case = bench_case()
-    params = dispersion.table(case)
-    rng = np.random.default_rng(np.random.SeedSequence(1))
-    values = dispersion.values_from_scores(params, dispersion.standard_scores(rng, args.samples, len(params)))
-    ok, _ = dispersion.validity(case, params, values)
-    a = dispersion.apply(batch.pack(case), params, values[ok])
+    case, a = dispersed_batch(args.samples)
     step = stepping.step_for(case)
     n = a.size
     env = a.envelopes

@@ -20,10 +20,10 @@ import numpy as np
 from numba import njit
 
 sys.path.insert(0, os.path.dirname(__file__))
-from clearance import bench_case
+from clearance import dispersed_batch
 
-from sepengine import batch, dispersion, stepping
 from sepengine import layout as L
+from sepengine import stepping
 from sepengine.kernel import lanes, lanes_clearance
 from sepengine.kernel.packing import _N_W, _W_ATY, _W_Y, _case_constants, _n_cx_curves
 from sepengine.kernel.scalar import _att
@@ -59,12 +59,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--samples", type=int, default=320)
     args = ap.parse_args()
-    case = bench_case()
-    params = dispersion.table(case)
-    rng = np.random.default_rng(np.random.SeedSequence(1))
-    values = dispersion.values_from_scores(params, dispersion.standard_scores(rng, args.samples, len(params)))
-    ok, _ = dispersion.validity(case, params, values)
-    a = dispersion.apply(batch.pack(case), params, values[ok])
+    case, a = dispersed_batch(args.samples)
     step = float(stepping.step_for(case))
     n = a.size
     p, s, q = (np.ascontiguousarray(x) for x in (a.params, a.springs, a.points))

@@ -43,10 +43,10 @@ def ring_mesh(r_in: float, r_out: float, z0: float, z1: float, n: int, m: int) -
 
 
 
-def ring_case(exact: bool, n: int = 64, m: int = 12) -> tuple[SeparationCase, int]:
-    """The paper's bodies pushed straight apart (no rotation) with a payload ring on the stage round
-    the bus's aft end: the ring's hole clears the bus by 0.7 cos(pi/n) - 0.6 (the minimum, the
-    cone 0.3 m aft being farther); its hull overlaps the bus."""
+def straight_apart() -> dict:
+    """The paper's case as a dict with the CGs on the axis, no products of inertia, no rates or
+    disturbance, gravity off and a 0.5 s coast: the springs (evenly spaced, equal) push the bodies
+    straight apart, so a clearance has a closed form."""
     d = jeyakumar2006().model_dump(mode="json")
     for b in ("ongoing", "spent"):
         for k in ("cg_x_m", "cg_y_m", "ixy_kg_m2", "ixz_kg_m2", "iyz_kg_m2"):
@@ -55,6 +55,14 @@ def ring_case(exact: bool, n: int = 64, m: int = 12) -> tuple[SeparationCase, in
         d["mission"][k] = 0.0
     d["integration"]["gravity"] = False
     d["integration"]["coast_duration_s"] = 0.5
+    return d
+
+
+def ring_case(exact: bool, n: int = 64, m: int = 12) -> tuple[SeparationCase, int]:
+    """The paper's bodies pushed straight apart (``straight_apart``) with a payload ring on the
+    stage round the bus's aft end: the ring's hole clears the bus by 0.7 cos(pi/n) - 0.6 (the
+    minimum, the cone 0.3 m aft being farther); its hull overlaps the bus."""
+    d = straight_apart()
     v, f = ring_mesh(0.7, 0.9, 6.5, 6.9, n, m)  # (x, y, station)
     d["bodies"]["ongoing"]["envelope"] = [
         {"kind": "cylinder", "name": "bus", "station_from_m": 5.0, "station_to_m": 7.0, "radius_m": 0.6}]

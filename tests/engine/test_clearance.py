@@ -5,6 +5,8 @@ and the Monte Carlo probability of a clearance below the margin."""
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,10 +15,13 @@ from pydantic import ValidationError
 from sepengine import batch, labels, montecarlo
 from sepengine import layout as L
 from sepengine.case import SeparationCase, validation_problems
-from sepengine.examples import jeyakumar2006, jeyakumar2006_envelopes
+from sepengine.examples import jeyakumar2006_envelopes
 from sepengine.nominal import run_nominal
 from sepengine.separation import simulate
 from sepengine.stepping import step_for
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "validation"))
+from mesh_cases import straight_apart
 
 pytestmark = pytest.mark.timeout(900)
 
@@ -26,16 +31,9 @@ def _case(d: dict) -> SeparationCase:
 
 
 def _no_rotation_case(gap_m: float) -> SeparationCase:
-    """The paper's bodies with the CGs on the axis, no products of inertia, no rates or
-    disturbance, gravity off: the springs (evenly spaced, equal) push straight apart."""
-    d = jeyakumar2006().model_dump(mode="json")
-    for b in ("ongoing", "spent"):
-        for k in ("cg_x_m", "cg_y_m", "ixy_kg_m2", "ixz_kg_m2", "iyz_kg_m2"):
-            d["bodies"][b][k] = 0.0
-    for k in ("r_deg_s", "q_deg_s", "p_deg_s", "disturbance_rate_deg_s"):
-        d["mission"][k] = 0.0
-    d["integration"]["gravity"] = False
-    d["integration"]["coast_duration_s"] = 0.5
+    """The paper's bodies pushed straight apart (``mesh_cases.straight_apart``) between a bus
+    cylinder and a cone-and-stage, gap_m apart at the start."""
+    d = straight_apart()
     d["bodies"]["ongoing"]["envelope"] = [
         {"kind": "cylinder", "name": "bus", "station_from_m": 5.0, "station_to_m": 7.0, "radius_m": 0.6}]
     d["bodies"]["spent"]["envelope"] = [
